@@ -1,0 +1,5 @@
+"""CLI verbs. Heavy imports stay inside the handlers."""
+
+from __future__ import annotations
+
+from graspmatch.cli import verb
