@@ -1,0 +1,83 @@
+"""Thin checked wrappers around the compiled kernels (coerce, allocate, call)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from graspmatch.exceptions import InputError
+
+_KIND = {"s2p": 0, "s2": 1, "so3": 2}
+_POS = {"triangle": 0, "gaussian": 1}
+_MODE = {"sum": 0, "max": 1}
+
+
+def _mode(mode):
+    try:
+        return _MODE[mode]
+    except KeyError:
+        raise InputError(f"Unknown mode {mode!r}; use 'sum' or 'max'") from None
+
+
+def make_density_index(dist):
+    from graspmatch.native import density
+
+    return density.make_index(dist.positions, dist.orientations, dist.weights, dist.h,
+                              dist.kappa, _POS[dist.position_kernel], _KIND[dist.kind])
+
+
+def _queries(dist, positions, orientations):
+    from graspmatch.surface import _coerce_orientations
+
+    p = np.asarray(positions, dtype=np.float64)
+    if p.ndim == 1 and p.shape == (3,):
+        p = p[None]
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise InputError(f"Expected query positions with shape (Q, 3), got {p.shape}")
+    o = np.asarray(orientations, dtype=np.float64)
+    if o.ndim == 1:
+        o = o[None]
+    o = _coerce_orientations(o, dist.kind, p.shape[0], "query orientations")
+    if not (np.isfinite(p).all() and np.isfinite(o).all()):
+        raise InputError("Query positions and orientations must be finite")
+    n = np.linalg.norm(o, axis=1)
+    if np.any(n < 1e-12):
+        raise InputError("Query orientations must be non-zero")
+    return np.ascontiguousarray(p), np.ascontiguousarray(o / n[:, None])
+
+
+def evaluate(dist, positions, orientations, mode="sum"):
+    """(values (Q,), kernels within support)."""
+    from graspmatch.native import density
+
+    p, o = _queries(dist, positions, orientations)
+    out = np.empty(p.shape[0])
+    n = density.evaluate(dist.index, p, o, _mode(mode), out)
+    return out, int(n)
+
+
+def draw_samples(template, n_samples, rng):
+    """Indices of template points drawn by weight (all points once when n >= N, uniform weights)."""
+    n = len(template)
+    w = template.weights
+    if n_samples >= n and np.allclose(w, w[0]):
+        return np.arange(n)
+    return np.sort(rng.choice(n, size=int(n_samples), replace=True, p=w))
+
+
+def correlate(scene, template, T_scene_template, n_samples=500, seed=None, mode="sum"):
+    """(scores (P,), kernels within support)."""
+    from graspmatch.native import density
+    from graspmatch.poses import as_transform
+
+    if template.kind != scene.kind:
+        raise InputError(f"Template kind {template.kind!r} differs from scene kind {scene.kind!r}")
+    if int(n_samples) < 1:
+        raise InputError(f"n_samples must be at least 1, got {n_samples}")
+    T = as_transform(T_scene_template, "T_scene_template", batch=True)
+    rng = np.random.default_rng(seed)
+    sel = draw_samples(template, n_samples, rng)
+    pos = np.ascontiguousarray(template.positions[sel])
+    ori = np.ascontiguousarray(template.orientations[sel])
+    out = np.empty(T.shape[0])
+    n = density.correlate(scene.index, T, pos, ori, _mode(mode), out)
+    return out, int(n)

@@ -1,0 +1,416 @@
+"""Kernel-density surface distributions: oriented points with weights.
+
+A :class:`SurfaceDistribution` is a weighted sum of kernels (Detry and Piater,
+2010), each the product of a position kernel and an orientation kernel. See
+:mod:`graspmatch.native.density` for the formulas.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from graspmatch import native_api as _nat
+from graspmatch.exceptions import FileFormatError, InputError
+from graspmatch.pointio import POINT_FORMATS, read_points, unit_scale
+
+KINDS = ("s2p", "s2", "so3")
+POSITION_KERNELS = ("triangle", "gaussian")
+MODES = ("sum", "max")
+MESH_FORMATS = (".stl", ".obj", ".off", ".glb", ".gltf")
+
+
+def concentration(sigma: float, kind: str) -> float:
+    """von Mises-Fisher concentration of an orientation bandwidth.
+
+    The kernel falls to exp(-1) at an angle of ``sigma`` radians between the
+    orientations: ``kappa = 1 / (1 - cos(sigma))`` for normals, and
+    ``kappa = 1 / (1 - cos(sigma / 2))`` for quaternions (a rotation by
+    sigma moves a unit quaternion by sigma / 2 on S^3), as Nuklei defines it.
+    """
+    half = sigma / 2.0 if kind == "so3" else sigma
+    return 1.0 / (1.0 - np.cos(half))
+
+
+def suggest_bandwidth(positions) -> float:
+    """A position bandwidth from the point spacing: twice the median nearest-neighbour distance.
+
+    Parameters
+    ----------
+    positions : array-like, shape (N, 3)
+        Any length unit; the bandwidth comes back in the same unit.
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(positions, dtype=np.float64)
+    if len(p) < 2:
+        raise InputError("Cannot suggest a bandwidth from fewer than 2 points; pass h=")
+    sub = p if len(p) <= 20000 else p[np.random.default_rng(0).choice(len(p), 20000, replace=False)]
+    d, _ = cKDTree(sub).query(sub, k=2)
+    spacing = float(np.median(d[:, 1]))
+    if spacing <= 0:
+        raise InputError("Points are all duplicates; pass h= explicitly")
+    return 2.0 * spacing
+
+
+@dataclass(frozen=True)
+class CleaningReport:
+    """What the constructor removed or repaired."""
+
+    nonfinite: int = 0  # rows with NaN or inf dropped
+    zero_orientation: int = 0  # rows with a zero-length normal or quaternion dropped
+    renormalised: int = 0  # non-unit orientations scaled to unit length
+
+
+def _check_kind(kind):
+    if kind not in KINDS:
+        raise InputError(f"Unknown orientation kind {kind!r}; use one of {KINDS}")
+
+
+def _orientation_width(kind):
+    return 4 if kind == "so3" else 3
+
+
+def _coerce_orientations(orientations, kind, n, name="orientations"):
+    o = np.asarray(orientations)
+    if not np.issubdtype(o.dtype, np.number):
+        raise InputError(f"Expected numeric {name}, got dtype {o.dtype}")
+    o = o.astype(np.float64, copy=False)
+    d = _orientation_width(kind)
+    if o.ndim != 2 or o.shape != (n, d):
+        hint = ""
+        if o.ndim == 2 and o.shape[1] == 4 and d == 3:
+            hint = '; pass quaternions with kind="so3"'
+        elif o.ndim == 2 and o.shape[1] == 3 and d == 4:
+            hint = '; pass normals with kind="s2p" (axial) or kind="s2" (directed)'
+        raise InputError(f"Expected {name} with shape ({n}, {d}) for kind={kind!r}, "
+                         f"got {o.shape}{hint}")
+    return o
+
+
+class SurfaceDistribution:
+    """A kernel-density surface distribution.
+
+    Parameters
+    ----------
+    positions : array-like, shape (N, 3)
+        Kernel centres, in ``units`` (converted to metres).
+    orientations : array-like, shape (N, 3) or (N, 4)
+        Unit normals for ``kind="s2p"`` (axial: n and -n are one) or ``"s2"``
+        (directed), unit quaternions wxyz for ``kind="so3"``. Non-unit rows are
+        normalised; zero-length rows are dropped and counted.
+    weights : array-like, shape (N,), optional
+        Non-negative kernel weights; normalised to sum 1 (default uniform).
+    kind : {"s2p", "s2", "so3"}
+    h : float, optional
+        Position bandwidth in metres (after unit conversion). Default: twice
+        the median nearest-neighbour spacing (:func:`suggest_bandwidth`).
+    sigma : float
+        Orientation bandwidth in radians (default 0.4); see :func:`concentration`.
+    position_kernel : {"triangle", "gaussian"}
+        ``max(0, 1 - d / 2h)`` (Nuklei's) or ``exp(-d^2 / 2h^2)`` truncated at 3h.
+    units : {"m", "cm", "mm"}
+        Unit of ``positions`` (and of ``h`` when ``h_in_units`` is True).
+
+    Rows holding NaN or inf are dropped (depth sensors produce them) and
+    counted in :attr:`cleaning`.
+    """
+
+    __slots__ = ("positions", "orientations", "weights", "kind", "h", "sigma",
+                 "position_kernel", "cleaning", "_index")
+
+    def __init__(self, positions, orientations, weights=None, *, kind="s2p", h=None,
+                 sigma=0.4, position_kernel="triangle", units="m", h_in_units=False):
+        _check_kind(kind)
+        if position_kernel not in POSITION_KERNELS:
+            raise InputError(f"Unknown position_kernel {position_kernel!r}; use one of {POSITION_KERNELS}")
+        scale = unit_scale(units)
+        p = np.asarray(positions)
+        if not np.issubdtype(p.dtype, np.number):
+            raise InputError(f"Expected numeric positions, got dtype {p.dtype}")
+        p = p.astype(np.float64, copy=False)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise InputError(f"Expected positions with shape (N, 3), got {p.shape}")
+        n = p.shape[0]
+        o = _coerce_orientations(orientations, kind, n)
+        if weights is None:
+            w = np.ones(n)
+        else:
+            w = np.asarray(weights, dtype=np.float64)
+            if w.shape != (n,):
+                raise InputError(f"Expected weights with shape ({n},), got {w.shape}")
+        finite = np.isfinite(p).all(1) & np.isfinite(o).all(1) & np.isfinite(w)
+        if np.any(w[finite] < 0):
+            raise InputError("Weights must be non-negative")
+        norms = np.linalg.norm(o, axis=1)
+        nonzero = norms > 1e-12
+        keep = finite & nonzero
+        renorm = int(np.count_nonzero(keep & (np.abs(norms - 1.0) > 1e-9)))
+        self.cleaning = CleaningReport(nonfinite=int(np.count_nonzero(~finite)),
+                                       zero_orientation=int(np.count_nonzero(finite & ~nonzero)),
+                                       renormalised=renorm)
+        p = p[keep] * scale
+        o = o[keep] / norms[keep, None]
+        w = w[keep]
+        if p.shape[0] == 0:
+            raise InputError(f"The cloud is empty after removing {self.cleaning.nonfinite} rows "
+                             f"with NaN/inf and {self.cleaning.zero_orientation} zero-length "
+                             "orientations; check the input")
+        if w.sum() <= 0:
+            raise InputError("All weights are zero")
+        if kind == "so3":
+            o[o[:, 0] < 0] *= -1.0  # store with w >= 0
+        if h is None:
+            h = suggest_bandwidth(p) if p.shape[0] > 1 else 0.01
+        else:
+            h = float(h) * (scale if h_in_units else 1.0)
+        if not np.isfinite(h) or h <= 0:
+            raise InputError(f"Position bandwidth h must be positive and finite, got {h}")
+        sigma = float(sigma)
+        if not np.isfinite(sigma) or sigma <= 0 or sigma > np.pi:
+            raise InputError(f"Orientation bandwidth sigma must be in (0, pi] radians, got {sigma}")
+        self.positions = np.ascontiguousarray(p)
+        self.orientations = np.ascontiguousarray(o)
+        self.weights = np.ascontiguousarray(w / w.sum())
+        for arr in (self.positions, self.orientations, self.weights):
+            arr.setflags(write=False)
+        self.kind = kind
+        self.h = h
+        self.sigma = sigma
+        self.position_kernel = position_kernel
+        self._index = None
+
+    # ----------------------------------------------------------------- basics
+    def __len__(self):
+        return self.positions.shape[0]
+
+    def __repr__(self):
+        return (f"SurfaceDistribution({len(self)} points, kind={self.kind!r}, h={self.h:.4g} m, "
+                f"sigma={self.sigma:.3g} rad, position_kernel={self.position_kernel!r})")
+
+    @property
+    def kappa(self) -> float:
+        """Orientation kernel concentration (see :func:`concentration`)."""
+        return concentration(self.sigma, self.kind)
+
+    @property
+    def support(self) -> float:
+        """Radius (metres) beyond which the position kernel is zero."""
+        return (2.0 if self.position_kernel == "triangle" else 3.0) * self.h
+
+    def replace(self, **changes) -> "SurfaceDistribution":
+        """A copy with some of positions, orientations, weights, kind, h, sigma, position_kernel changed."""
+        args = dict(positions=self.positions, orientations=self.orientations, weights=self.weights,
+                    kind=self.kind, h=self.h, sigma=self.sigma,
+                    position_kernel=self.position_kernel)
+        args.update(changes)
+        pos = args.pop("positions")
+        ori = args.pop("orientations")
+        w = args.pop("weights")
+        return SurfaceDistribution(pos, ori, w, **args)
+
+    def subset(self, mask_or_indices) -> "SurfaceDistribution":
+        """The distribution restricted to some points (weights renormalised)."""
+        sel = np.asarray(mask_or_indices)
+        return self.replace(positions=self.positions[sel], orientations=self.orientations[sel],
+                            weights=self.weights[sel])
+
+    def transform(self, T_new_old) -> "SurfaceDistribution":
+        """The distribution moved by a rigid transform T_new_old (4, 4), metres."""
+        from graspmatch.poses import as_transform, matrix_to_quat_wxyz, quat_multiply
+
+        T = as_transform(T_new_old, "T_new_old")
+        pos = self.positions @ T[:3, :3].T + T[:3, 3]
+        if self.kind == "so3":
+            ori = quat_multiply(matrix_to_quat_wxyz(T[:3, :3])[None], self.orientations)
+        else:
+            ori = self.orientations @ T[:3, :3].T
+        return self.replace(positions=pos, orientations=ori)
+
+    def voxel_downsample(self, voxel: float) -> "SurfaceDistribution":
+        """Merge points per voxel of side ``voxel`` metres.
+
+        Each occupied voxel keeps one kernel at the weighted mean position,
+        with the weighted mean orientation (sign-aligned for axial kinds) and
+        the summed weight.
+        """
+        voxel = float(voxel)
+        if not np.isfinite(voxel) or voxel <= 0:
+            raise InputError(f"voxel must be a positive length in metres, got {voxel}")
+        cells = np.floor(self.positions / voxel).astype(np.int64)
+        _, inverse = np.unique(cells, axis=0, return_inverse=True)
+        inverse = inverse.ravel()
+        k = inverse.max() + 1
+        w = self.weights
+        wsum = np.bincount(inverse, weights=w, minlength=k)
+        pos = np.stack([np.bincount(inverse, weights=w * self.positions[:, i], minlength=k)
+                        for i in range(3)], axis=1) / wsum[:, None]
+        ori = self.orientations.copy()
+        if self.kind != "s2":
+            # align each orientation's sign with its voxel's first member before averaging
+            first = np.full(k, -1)
+            first[inverse[::-1]] = np.arange(len(inverse))[::-1]
+            ref = ori[first[inverse]]
+            flip = np.sum(ori * ref, axis=1) < 0
+            ori[flip] *= -1
+        osum = np.stack([np.bincount(inverse, weights=w * ori[:, i], minlength=k)
+                         for i in range(ori.shape[1])], axis=1)
+        norms = np.linalg.norm(osum, axis=1)
+        bad = norms < 1e-12
+        osum[bad] = ori[first[bad]] if self.kind != "s2" else osum[bad]
+        return self.replace(positions=pos, orientations=osum, weights=wsum)
+
+    # ------------------------------------------------------------------ index
+    @property
+    def index(self):
+        """The gridded kernels (built once, on first use)."""
+        if self._index is None:
+            self._index = _nat.make_density_index(self)
+        return self._index
+
+    def evaluate(self, positions, orientations, mode="sum") -> np.ndarray:
+        """Density at query points.
+
+        Parameters
+        ----------
+        positions : array-like, shape (Q, 3)
+            Query positions, metres, in this distribution's frame.
+        orientations : array-like, shape (Q, 3) or (Q, 4)
+            Query orientations of this distribution's kind.
+        mode : {"sum", "max"}
+            Weighted sum of kernels, or the largest single weighted kernel.
+
+        Returns
+        -------
+        values : ndarray, shape (Q,)
+        """
+        return _nat.evaluate(self, positions, orientations, mode)[0]
+
+    def correlate(self, template: "SurfaceDistribution", T_self_template, n_samples=500,
+                  seed=None, mode="sum") -> np.ndarray:
+        """Monte Carlo correlation S(T(template), self) for each pose.
+
+        Parameters
+        ----------
+        template : SurfaceDistribution
+            Of the same kind; its points are drawn by weight.
+        T_self_template : array-like, shape (P, 4, 4) or (4, 4)
+            Poses of the template in this distribution's frame.
+        n_samples : int
+            Template samples per pose (all points, by weight, when larger
+            than the template).
+        seed : int or numpy Generator, optional
+
+        Returns
+        -------
+        scores : ndarray, shape (P,)
+            Mean density of this distribution at the moved samples.
+        """
+        return _nat.correlate(self, template, T_self_template, n_samples, seed, mode)[0]
+
+    # ---------------------------------------------------------- constructors
+    @classmethod
+    def from_arrays(cls, positions, orientations=None, weights=None, *, kind="s2p",
+                    viewpoint=(0.0, 0.0, 0.0), normal_neighbours=20, **kwargs):
+        """From arrays; normals are estimated (Open3D) where ``orientations`` is None.
+
+        Estimated normals are axial unless ``kind="s2"``, in which case they
+        are oriented towards ``viewpoint`` (same unit as positions; the sensor
+        origin by default); they are always oriented towards it.
+        """
+        if orientations is None:
+            if kind == "so3":
+                raise InputError('Quaternions cannot be estimated from points; pass orientations '
+                                 'or use kind="s2p"')
+            positions, orientations = estimate_normals(positions, viewpoint, normal_neighbours)
+        return cls(positions, orientations, weights, kind=kind, **kwargs)
+
+    @classmethod
+    def from_file(cls, path, *, units="m", kind=None, viewpoint=None, **kwargs):
+        """From a point file (.xyz/.txt, .ply, .pcd, .npy) or a mesh file.
+
+        Parameters
+        ----------
+        path : str or Path
+        units : {"m", "cm", "mm"}
+            Unit of the file's coordinates (the Nuklei examples are in mm).
+        kind : str, optional
+            Default: "so3" for 7-column files, "s2p" otherwise.
+        viewpoint : array-like (3,), optional
+            Where normals are oriented towards when they must be estimated,
+            in file units; default the file's VIEWPOINT (.pcd) or the origin.
+        kwargs
+            Passed to the constructor (h, sigma, position_kernel, ...). ``h``
+            is in metres unless ``h_in_units=True``.
+        """
+        path = Path(path)
+        ext = path.suffix.lower()
+        if ext in MESH_FORMATS:
+            import trimesh
+
+            mesh = trimesh.load(path, force="mesh")
+            mesh.apply_scale(unit_scale(units))
+            return cls.from_mesh(mesh, kind=kind or "s2p", **kwargs)
+        if ext not in POINT_FORMATS:
+            raise FileFormatError(f"{path}: unknown format {ext!r}; point files: "
+                                  f"{', '.join(POINT_FORMATS)}; meshes: {', '.join(MESH_FORMATS)}")
+        pf = read_points(path)
+        if pf.quaternions is not None:
+            kind = kind or "so3"
+            if kind != "so3":
+                raise InputError(f"{path} holds quaternions (7 columns); use kind='so3'")
+            return cls(pf.positions, pf.quaternions, kind=kind, units=units, **kwargs)
+        kind = kind or "s2p"
+        if kind == "so3":
+            raise InputError(f"{path} holds no quaternions; use kind='s2p' or 's2'")
+        if pf.normals is not None and np.isfinite(pf.normals).all() and \
+                np.any(np.linalg.norm(pf.normals, axis=1) > 0):
+            return cls(pf.positions, pf.normals, kind=kind, units=units, **kwargs)
+        vp = viewpoint if viewpoint is not None else (pf.viewpoint if pf.viewpoint is not None
+                                                     else np.zeros(3))
+        return cls.from_arrays(pf.positions, None, kind=kind, viewpoint=vp, units=units, **kwargs)
+
+    @classmethod
+    def from_mesh(cls, mesh, n_points=2000, seed=0, *, kind="s2p", **kwargs):
+        """Even surface sampling of a triangle mesh (trimesh), face normals as orientations.
+
+        The mesh is in metres (scale it first). Normals point out of the
+        surface (``kind="s2"`` keeps that direction).
+        """
+        import trimesh
+
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+            raise InputError("from_mesh needs a non-empty trimesh.Trimesh")
+        if kind == "so3":
+            raise InputError('from_mesh gives normals; use kind="s2p" or "s2"')
+        pts, face = trimesh.sample.sample_surface_even(mesh, int(n_points), seed=seed)
+        if len(pts) < n_points // 2:  # even sampling rejects near points; top up uniformly
+            extra, f2 = trimesh.sample.sample_surface(mesh, int(n_points) - len(pts), seed=seed)
+            pts = np.vstack([pts, extra])
+            face = np.concatenate([face, f2])
+        return cls(pts, mesh.face_normals[face], kind=kind, **kwargs)
+
+
+def estimate_normals(positions, viewpoint=(0.0, 0.0, 0.0), neighbours=20):
+    """Normals by local PCA (Open3D), oriented towards a viewpoint.
+
+    Rows with NaN/inf are dropped first (the constructor counts them again
+    as nothing: pass the cleaned positions on). Returns (positions, normals).
+    """
+    import open3d as o3d
+
+    p = np.asarray(positions, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise InputError(f"Expected positions with shape (N, 3), got {p.shape}")
+    finite = np.isfinite(p).all(1)
+    normals = np.full_like(p, np.nan)
+    good = p[finite]
+    if len(good) < 3:
+        raise InputError(f"Need at least 3 finite points to estimate normals, got {len(good)}")
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(good))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(int(neighbours)))
+    pcd.orient_normals_towards_camera_location(np.asarray(viewpoint, dtype=np.float64))
+    normals[finite] = np.asarray(pcd.normals)
+    return p, normals

@@ -1,0 +1,231 @@
+"""Kernel-density evaluation and Monte Carlo correlation of surface distributions.
+
+A distribution is a weighted sum of kernels, each the product of a position
+kernel and an orientation kernel:
+
+- position: triangle ``max(0, 1 - d / (2 h))`` (support 2h) or truncated
+  Gaussian ``exp(-d^2 / (2 h^2))`` for ``d < 3h``;
+- orientation: ``exp(kappa (|mu . x| - 1))`` for axial normals and
+  quaternions, ``exp(kappa (mu . x - 1))`` for directed normals.
+
+The scene's kernels are stored in a grid (see :mod:`graspmatch.native.grid`)
+with cells of the support radius; ``DensityIndex`` bundles its arrays.
+"""
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from ._flags import (JIT, JIT_PARALLEL, MODE_MAX, ORIENT_S2, ORIENT_SO3, POSITION_TRIANGLE)
+from .grid import build_grid, cell_of, find_cell
+
+
+class DensityIndex(NamedTuple):
+    """The arrays of a gridded density, in the grid's point order.
+
+    positions (N, 3), orientations (N, D) with D = 3 (normals) or 4 (wxyz),
+    weights (N,), the grid table (keys, start, count, mask), the cell side
+    and the kernel parameters.
+    """
+
+    positions: np.ndarray
+    orientations: np.ndarray
+    weights: np.ndarray
+    keys: np.ndarray
+    start: np.ndarray
+    count: np.ndarray
+    mask: np.int64
+    cell: float
+    h: float
+    kappa: float
+    position_kernel: np.int64
+    orientation_kind: np.int64
+
+
+def make_index(positions, orientations, weights, h, kappa, position_kernel, orientation_kind):
+    """Grid the kernels. Inputs are trusted: contiguous float64, finite, unit orientations."""
+    support = 2.0 * h if position_kernel == POSITION_TRIANGLE else 3.0 * h
+    order, keys, start, count, mask = build_grid(positions, support)
+    return DensityIndex(
+        np.ascontiguousarray(positions[order]),
+        np.ascontiguousarray(orientations[order]),
+        np.ascontiguousarray(weights[order]),
+        keys, start, count, np.int64(mask), float(support), float(h), float(kappa),
+        np.int64(position_kernel), np.int64(orientation_kind),
+    )
+
+
+@numba.njit(**JIT)
+def point_density(idx, x, y, z, o, mode):
+    """Density (mode 0: weighted sum, 1: largest weighted kernel) at one oriented point.
+
+    ``o`` is the query orientation, length D (3 or 4), unit norm.
+    Returns (value, number of kernels within support).
+    """
+    cell = idx.cell
+    r2 = cell * cell
+    inv = 1.0 / cell
+    two_h = 2.0 * idx.h
+    g = -0.5 / (idx.h * idx.h)
+    kappa = idx.kappa
+    tri = idx.position_kernel == POSITION_TRIANGLE
+    axial = idx.orientation_kind != ORIENT_S2
+    quat = idx.orientation_kind == ORIENT_SO3
+    pos = idx.positions
+    ori = idx.orientations
+    w = idx.weights
+    o0 = o[0]
+    o1 = o[1]
+    o2 = o[2]
+    o3 = o[3] if quat else 0.0
+    cx, cy, cz = cell_of(x, y, z, inv)
+    total = 0.0
+    n_in = 0
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                s = find_cell(idx.keys, idx.count, idx.mask, cx + dx, cy + dy, cz + dz)
+                if s < 0:
+                    continue
+                b = idx.start[s]
+                e = b + idx.count[s]
+                for j in range(b, e):
+                    ex = pos[j, 0] - x
+                    ey = pos[j, 1] - y
+                    ez = pos[j, 2] - z
+                    d2 = ex * ex + ey * ey + ez * ez
+                    if d2 >= r2:
+                        continue
+                    if tri:
+                        kp = 1.0 - np.sqrt(d2) / two_h
+                    else:
+                        kp = np.exp(g * d2)
+                    dot = ori[j, 0] * o0 + ori[j, 1] * o1 + ori[j, 2] * o2
+                    if quat:
+                        dot += ori[j, 3] * o3
+                    if axial:
+                        dot = abs(dot)
+                    v = w[j] * kp * np.exp(kappa * (dot - 1.0))
+                    n_in += 1
+                    if mode == MODE_MAX:
+                        if v > total:
+                            total = v
+                    else:
+                        total += v
+    return total, n_in
+
+
+@numba.njit(**JIT_PARALLEL)
+def evaluate(idx, positions, orientations, mode, out):
+    """Density at each query point: out[i] = point_density(positions[i], orientations[i]).
+
+    Returns the number of kernels within support, summed over queries.
+    """
+    n = positions.shape[0]
+    counts = np.zeros(n, dtype=np.int64)
+    for i in numba.prange(n):
+        v, c = point_density(idx, positions[i, 0], positions[i, 1], positions[i, 2],
+                             orientations[i], mode)
+        out[i] = v
+        counts[i] = c
+    return counts.sum()
+
+
+@numba.njit(**JIT)
+def matrix_to_quat(R, q):
+    """Unit quaternion wxyz (w >= 0) of a rotation matrix, written into q."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0.0:
+        s = np.sqrt(tr + 1.0) * 2.0
+        q[0] = 0.25 * s
+        q[1] = (R[2, 1] - R[1, 2]) / s
+        q[2] = (R[0, 2] - R[2, 0]) / s
+        q[3] = (R[1, 0] - R[0, 1]) / s
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2.0
+        q[0] = (R[2, 1] - R[1, 2]) / s
+        q[1] = 0.25 * s
+        q[2] = (R[0, 1] + R[1, 0]) / s
+        q[3] = (R[0, 2] + R[2, 0]) / s
+    elif R[1, 1] > R[2, 2]:
+        s = np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2.0
+        q[0] = (R[0, 2] - R[2, 0]) / s
+        q[1] = (R[0, 1] + R[1, 0]) / s
+        q[2] = 0.25 * s
+        q[3] = (R[1, 2] + R[2, 1]) / s
+    else:
+        s = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2.0
+        q[0] = (R[1, 0] - R[0, 1]) / s
+        q[1] = (R[0, 2] + R[2, 0]) / s
+        q[2] = (R[1, 2] + R[2, 1]) / s
+        q[3] = 0.25 * s
+    if q[0] < 0.0:
+        for k in range(4):
+            q[k] = -q[k]
+    nrm = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    for k in range(4):
+        q[k] /= nrm
+
+
+@numba.njit(**JIT)
+def transform_orientation(R, qR, kind, src, dst):
+    """Rotate one orientation: normals by R, quaternions by left-multiplying qR."""
+    if kind == ORIENT_SO3:
+        aw, ax, ay, az = qR[0], qR[1], qR[2], qR[3]
+        bw, bx, by, bz = src[0], src[1], src[2], src[3]
+        dst[0] = aw * bw - ax * bx - ay * by - az * bz
+        dst[1] = aw * bx + ax * bw + ay * bz - az * by
+        dst[2] = aw * by - ax * bz + ay * bw + az * bx
+        dst[3] = aw * bz + ax * by - ay * bx + az * bw
+    else:
+        dst[0] = R[0, 0] * src[0] + R[0, 1] * src[1] + R[0, 2] * src[2]
+        dst[1] = R[1, 0] * src[0] + R[1, 1] * src[1] + R[1, 2] * src[2]
+        dst[2] = R[2, 0] * src[0] + R[2, 1] * src[1] + R[2, 2] * src[2]
+
+
+@numba.njit(**JIT)
+def pose_score(idx, T, positions, orientations, mode, begin, end):
+    """Sum over samples begin..end of the density at T applied to each sample.
+
+    Returns (sum, kernels within support).
+    """
+    kind = idx.orientation_kind
+    d = orientations.shape[1]
+    R = T[:3, :3]
+    qR = np.empty(4)
+    if kind == ORIENT_SO3:
+        matrix_to_quat(R, qR)
+    o = np.empty(d)
+    total = 0.0
+    n_in = 0
+    for j in range(begin, end):
+        px = positions[j, 0]
+        py = positions[j, 1]
+        pz = positions[j, 2]
+        x = T[0, 0] * px + T[0, 1] * py + T[0, 2] * pz + T[0, 3]
+        y = T[1, 0] * px + T[1, 1] * py + T[1, 2] * pz + T[1, 3]
+        z = T[2, 0] * px + T[2, 1] * py + T[2, 2] * pz + T[2, 3]
+        transform_orientation(R, qR, kind, orientations[j], o)
+        v, c = point_density(idx, x, y, z, o, mode)
+        total += v
+        n_in += c
+    return total, n_in
+
+
+@numba.njit(**JIT_PARALLEL)
+def correlate(idx, T_scene_template, positions, orientations, mode, out):
+    """Monte Carlo correlation for P poses.
+
+    out[p] = mean over the M samples (positions (M, 3), orientations (M, D),
+    template frame) of the scene density at T_scene_template[p] applied to
+    the sample, its orientation rotated too. Returns the kernels within support.
+    """
+    n_poses = T_scene_template.shape[0]
+    m = positions.shape[0]
+    counts = np.zeros(n_poses, dtype=np.int64)
+    for p in numba.prange(n_poses):
+        s, c = pose_score(idx, T_scene_template[p], positions, orientations, mode, 0, m)
+        out[p] = s / m
+        counts[p] = c
+    return counts.sum()

@@ -1,0 +1,195 @@
+import numpy as np
+import pytest
+
+import naive
+from graspmatch.exceptions import FileFormatError, InputError
+from graspmatch.poses import quat_wxyz_to_matrix, random_transforms
+from graspmatch.surface import SurfaceDistribution, concentration
+
+
+def random_cloud(rng, n, kind):
+    p = rng.uniform(-0.1, 0.1, (n, 3))
+    o = rng.standard_normal((n, 4 if kind == "so3" else 3))
+    o /= np.linalg.norm(o, axis=1, keepdims=True)
+    w = rng.uniform(0.5, 2.0, n)
+    return p, o, w
+
+
+@pytest.mark.parametrize("kind", ["s2p", "s2", "so3"])
+@pytest.mark.parametrize("position_kernel", ["triangle", "gaussian"])
+@pytest.mark.parametrize("mode", ["sum", "max"])
+def test_density_matches_naive(rng, kind, position_kernel, mode):
+    p, o, w = random_cloud(rng, 400, kind)
+    dist = SurfaceDistribution(p, o, w, kind=kind, h=0.02, sigma=0.5,
+                               position_kernel=position_kernel)
+    qp, qo, _ = random_cloud(rng, 300, kind)
+    qp[:50] = p[:50] + 0.003 * rng.standard_normal((50, 3))  # some queries close to kernels
+    got = dist.evaluate(qp, qo, mode=mode)
+    want = naive.density(p, o, w, 0.02, 0.5, kind, position_kernel, qp, qo, mode)
+    assert np.count_nonzero(want) > 50
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize("kind", ["s2p", "s2", "so3"])
+@pytest.mark.parametrize("mode", ["sum", "max"])
+def test_correlation_matches_naive(rng, kind, mode):
+    p, o, w = random_cloud(rng, 500, kind)
+    scene = SurfaceDistribution(p, o, w, kind=kind, h=0.015, sigma=0.6)
+    tp, to, _ = random_cloud(rng, 60, kind)
+    template = SurfaceDistribution(tp, to, kind=kind, h=0.015, sigma=0.6)
+    T = random_transforms(25, rng, translation_scale=0.02)
+    got = scene.correlate(template, T, n_samples=1000, mode=mode)  # >= N: every point once
+    want = naive.correlate((p, o, w, 0.015, 0.6, kind, "triangle"), T, template.positions,
+                           template.orientations, kind, mode)
+    assert np.count_nonzero(want) > 5
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-15)
+
+
+def test_correlation_peaks_at_true_pose(rng):
+    p, o, _ = random_cloud(rng, 2000, "s2p")
+    scene = SurfaceDistribution(p, o, kind="s2p", h=0.01)
+    T_true = random_transforms(1, rng, 0.05)[0]
+    from graspmatch.poses import invert
+
+    template = scene.subset(np.arange(300)).transform(invert(T_true))
+    near = np.repeat(T_true[None], 20, axis=0)
+    near[1:, :3, 3] += rng.normal(0, 0.01, (19, 3))
+    s = scene.correlate(template, near, n_samples=300, seed=0)
+    assert np.argmax(s) == 0
+
+
+def test_grid_far_from_origin_and_spread(rng):
+    # huge coordinates and a cloud spanning many cells exercise the hash table
+    p, o, w = random_cloud(rng, 300, "s2p")
+    p = p * 50 + 1e4
+    dist = SurfaceDistribution(p, o, w, h=0.5)
+    got = dist.evaluate(p[:100], o[:100])
+    want = naive.density(p, o, w, 0.5, 0.4, "s2p", "triangle", p[:100], o[:100])
+    np.testing.assert_allclose(got, want, rtol=1e-9)
+
+
+def test_golden_nuklei_density(nuklei_dir):
+    """Nuklei's kde_evaluate on SE(3) points: h = 40 mm, sigma = 0.4 rad."""
+    p1, q1 = naive.read_golden_points(nuklei_dir / "points1.txt")
+    p2, q2 = naive.read_golden_points(nuklei_dir / "points2.txt")
+    want = np.loadtxt(nuklei_dir / "kde_evaluate.output")
+    dist = SurfaceDistribution(p1, q1, kind="so3", h=40.0, sigma=0.4, units="mm",
+                               h_in_units=True)
+    got = dist.evaluate(p2 * 1e-3, q2)
+    assert got.shape == (100,)
+    np.testing.assert_allclose(got, want, rtol=5e-3)
+
+
+def test_from_file_golden_points_are_so3(nuklei_dir):
+    dist = SurfaceDistribution.from_file(nuklei_dir / "points1.txt", units="mm", h=0.04)
+    assert dist.kind == "so3" and len(dist) == 100
+    assert np.all(dist.orientations[:, 0] >= 0)
+
+
+@pytest.mark.parametrize("name", ["bottle.xyz", "spray.ply", "spray_view.pcd", "tabletop.xyz"])
+def test_reads_real_files_in_mm(nuklei_dir, name):
+    dist = SurfaceDistribution.from_file(nuklei_dir / name, units="mm")
+    assert len(dist) > 400
+    extent = np.ptp(dist.positions, axis=0).max()
+    assert 0.05 < extent < 3.0  # metres, not millimetres
+    np.testing.assert_allclose(np.linalg.norm(dist.orientations, axis=1), 1.0)
+
+
+def test_pcd_normals_face_the_sensor(nuklei_dir):
+    dist = SurfaceDistribution.from_file(nuklei_dir / "spray_view.pcd", units="mm", kind="s2")
+    to_sensor = -dist.positions  # camera at the origin
+    assert np.all(np.sum(dist.orientations * to_sensor, axis=1) >= -1e-9)
+
+
+def test_file_formats_roundtrip(tmp_path, rng):
+    p, o, _ = random_cloud(rng, 50, "s2p")
+    np.savetxt(tmp_path / "a.xyz", np.hstack([p, o]))
+    np.save(tmp_path / "a.npy", np.hstack([p, o]))
+    for name in ("a.xyz", "a.npy"):
+        d = SurfaceDistribution.from_file(tmp_path / name, h=0.01)
+        np.testing.assert_allclose(d.positions, p)
+        np.testing.assert_allclose(d.orientations, o)
+
+
+def test_nonfinite_rows_dropped_and_counted(rng):
+    p, o, _ = random_cloud(rng, 20, "s2p")
+    p[3] = np.nan
+    o[5] = np.inf
+    o[7] = 0.0
+    o[8] *= 3.0
+    d = SurfaceDistribution(p, o, h=0.01)
+    assert len(d) == 17
+    assert d.cleaning.nonfinite == 2 and d.cleaning.zero_orientation == 1
+    assert d.cleaning.renormalised == 1
+    np.testing.assert_allclose(np.linalg.norm(d.orientations, axis=1), 1.0)
+
+
+def test_bad_input_messages(rng, tmp_path):
+    p, o, _ = random_cloud(rng, 10, "s2p")
+    q = rng.standard_normal((10, 4))
+    with pytest.raises(InputError, match='kind="so3"'):
+        SurfaceDistribution(p, q)
+    with pytest.raises(InputError, match=r"shape \(N, 3\)"):
+        SurfaceDistribution(p[:, :2], o)
+    with pytest.raises(InputError, match="numeric"):
+        SurfaceDistribution(np.array([["a", "b", "c"]]), o[:1])
+    with pytest.raises(InputError, match="bandwidth h must be positive"):
+        SurfaceDistribution(p, o, h=-1.0)
+    with pytest.raises(InputError, match="sigma"):
+        SurfaceDistribution(p, o, h=0.1, sigma=0.0)
+    with pytest.raises(InputError, match="empty"):
+        SurfaceDistribution(np.full((4, 3), np.nan), o[:4], h=0.1)
+    with pytest.raises(InputError, match="kind"):
+        SurfaceDistribution(p, o, kind="normals")
+    with pytest.raises(FileFormatError, match="unknown"):
+        SurfaceDistribution.from_file(tmp_path / "x.foo")
+    (tmp_path / "bad.xyz").write_text("1 2 three\n")
+    with pytest.raises(FileFormatError, match="bad.xyz"):
+        SurfaceDistribution.from_file(tmp_path / "bad.xyz")
+    with pytest.raises(FileFormatError, match="no such file"):
+        SurfaceDistribution.from_file(tmp_path / "missing.ply")
+    with pytest.raises(FileFormatError, match="units"):
+        SurfaceDistribution(p, o, units="inch")
+
+
+def test_transform_moves_density(rng):
+    p, o, w = random_cloud(rng, 300, "so3")
+    d = SurfaceDistribution(p, o, w, kind="so3", h=0.02)
+    T = random_transforms(1, rng, 0.1)[0]
+    moved = d.transform(T)
+    qp, qo, _ = random_cloud(rng, 50, "so3")
+    qp[:20] = p[:20]
+    before = d.evaluate(qp, qo)
+    R = T[:3, :3]
+    from graspmatch.poses import matrix_to_quat_wxyz, quat_multiply
+
+    after = moved.evaluate(qp @ R.T + T[:3, 3], quat_multiply(matrix_to_quat_wxyz(R)[None], qo))
+    np.testing.assert_allclose(after, before, rtol=1e-9, atol=1e-15)
+
+
+def test_voxel_downsample_keeps_mass_and_extent(rng):
+    p, o, _ = random_cloud(rng, 5000, "s2p")
+    d = SurfaceDistribution(p, o, h=0.01)
+    small = d.voxel_downsample(0.02)
+    assert 900 <= len(small) <= 1000  # a 10 x 10 x 10 grid of voxels, nearly all occupied
+    np.testing.assert_allclose(small.weights.sum(), 1.0)
+    assert np.all(np.abs(small.positions).max(0) <= 0.1 + 1e-12)
+
+
+def test_mesh_sampling_normals_point_out():
+    import trimesh
+
+    box = trimesh.creation.box((0.1, 0.2, 0.3))
+    d = SurfaceDistribution.from_mesh(box, n_points=500, kind="s2", h=0.01)
+    assert len(d) >= 250
+    assert np.all(np.sum(d.positions * d.orientations, axis=1) > 0)
+
+
+def test_concentration_and_quaternion_helpers(rng):
+    assert np.isclose(np.exp(-concentration(0.3, "s2p") * (1 - np.cos(0.3))), np.exp(-1))
+    q = rng.standard_normal((10, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    from graspmatch.poses import matrix_to_quat_wxyz
+
+    back = matrix_to_quat_wxyz(quat_wxyz_to_matrix(q))
+    np.testing.assert_allclose(np.abs(np.sum(back * q, axis=1)), 1.0, atol=1e-9)
