@@ -59,3 +59,27 @@ def correlate(scene_args, T_scene_template, sample_positions, sample_orientation
 def read_golden_points(path):
     arr = np.loadtxt(path)
     return arr[:, :3], arr[:, 3:7]
+
+
+def obb_intersects(centre_a, R_a, ext_a, T_scene_template, centre_b, R_b, ext_b):
+    """Separating-axis test written out: 15 explicit unit axes, per pose."""
+    out = []
+    for T in T_scene_template:
+        ca = T[:3, :3] @ centre_a + T[:3, 3]
+        Ra = T[:3, :3] @ R_a
+        axes = [Ra[:, i] for i in range(3)] + [R_b[:, j] for j in range(3)]
+        axes += [np.cross(Ra[:, i], R_b[:, j]) for i in range(3) for j in range(3)]
+        t = centre_b - ca
+        hit = True
+        for axis in axes:
+            n = np.linalg.norm(axis)
+            if n < 1e-9:  # parallel edges: the face axes decide
+                continue
+            axis = axis / n
+            ra = np.sum(np.abs(Ra.T @ axis) * ext_a / 2.0)
+            rb = np.sum(np.abs(R_b.T @ axis) * ext_b / 2.0)
+            if abs(t @ axis) > ra + rb:
+                hit = False
+                break
+        out.append(hit)
+    return np.array(out, dtype=bool)
