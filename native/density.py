@@ -18,20 +18,32 @@ import numba
 import numpy as np
 
 from ._flags import (JIT, JIT_PARALLEL, MODE_MAX, ORIENT_S2, ORIENT_SO3, POSITION_TRIANGLE)
-from .grid import build_grid, cell_of, find_cell
+from .fastexp import fast_exp, make_table
+from .grid import build_dense_grid, build_grid, cell_of, find_cell
+
+#: the dense layout is used while the bounding box has at most this many cells
+#: per point (plus a constant), so its memory stays a small multiple of the cloud's
+DENSE_CELLS_PER_POINT = 8
+DENSE_CELLS_MIN = 1 << 20
 
 
 class DensityIndex(NamedTuple):
     """The arrays of a gridded density, in the grid's point order.
 
-    positions (N, 3), orientations (N, D) with D = 3 (normals) or 4 (wxyz),
-    weights (N,), the grid table (keys, start, count, mask), the cell side
-    and the kernel parameters.
+    positions (N, 3), orientations (N, 4): quaternions wxyz, or normals padded
+    with a zero so that one dot product serves every kind,
+    weights (N,); the grid: ``dense`` selects the layout (see
+    :mod:`graspmatch.native.grid`); dense uses ``origin``, ``dims`` and
+    ``start`` (per cell, plus one); hashed uses ``keys``, ``start``, ``count``
+    and ``mask``. Then the cell side and the kernel parameters.
     """
 
     positions: np.ndarray
     orientations: np.ndarray
     weights: np.ndarray
+    dense: bool
+    origin: np.ndarray
+    dims: np.ndarray
     keys: np.ndarray
     start: np.ndarray
     count: np.ndarray
@@ -41,47 +53,107 @@ class DensityIndex(NamedTuple):
     kappa: float
     position_kernel: np.int64
     orientation_kind: np.int64
+    exp_table: np.ndarray
 
 
 def make_index(positions, orientations, weights, h, kappa, position_kernel, orientation_kind):
     """Grid the kernels. Inputs are trusted: contiguous float64, finite, unit orientations."""
     support = 2.0 * h if position_kernel == POSITION_TRIANGLE else 3.0 * h
-    order, keys, start, count, mask = build_grid(positions, support)
+    n = positions.shape[0]
+    lo = positions.min(axis=0) - 1e-9 * (1.0 + np.abs(positions.min(axis=0)))
+    hi = positions.max(axis=0)
+    dims = (np.floor((hi - lo) / support).astype(np.int64) + 1)
+    n_cells = float(np.prod(dims.astype(np.float64)))
+    if n_cells <= DENSE_CELLS_PER_POINT * n + DENSE_CELLS_MIN:
+        order, start = build_dense_grid(positions, support, lo, dims)
+        keys = np.zeros((1, 3), dtype=np.int64)
+        count = np.zeros(1, dtype=np.int64)
+        mask, dense = 0, True
+    else:
+        order, keys, start, count, mask = build_grid(positions, support)
+        dense = False
+    ori4 = np.zeros((n, 4))
+    ori4[:, :orientations.shape[1]] = orientations[order]
     return DensityIndex(
         np.ascontiguousarray(positions[order]),
-        np.ascontiguousarray(orientations[order]),
+        ori4,
         np.ascontiguousarray(weights[order]),
-        keys, start, count, np.int64(mask), float(support), float(h), float(kappa),
-        np.int64(position_kernel), np.int64(orientation_kind),
+        dense, np.ascontiguousarray(lo), dims, keys, start, count, np.int64(mask),
+        float(support), float(h), float(kappa),
+        np.int64(position_kernel), np.int64(orientation_kind), make_table(),
     )
 
 
-@numba.njit(**JIT)
+@numba.njit(inline="always", **JIT)
+def _kernel_run(idx, b, e, x, y, z, o0, o1, o2, o3, total, peak, n_in):
+    """Accumulate the kernels of points b..e: (sum, largest, count within support)."""
+    r2 = idx.cell * idx.cell
+    two_h = 2.0 * idx.h
+    g = -0.5 / (idx.h * idx.h)
+    kappa = idx.kappa
+    tri = idx.position_kernel == POSITION_TRIANGLE
+    # |dot| for axial kinds, dot for directed normals, without a branch per kernel
+    a = 1.0 if idx.orientation_kind != ORIENT_S2 else 0.0
+    pos = idx.positions
+    ori = idx.orientations
+    w = idx.weights
+    table = idx.exp_table
+    for j in range(b, e):
+        ex = pos[j, 0] - x
+        ey = pos[j, 1] - y
+        ez = pos[j, 2] - z
+        d2 = ex * ex + ey * ey + ez * ez
+        if d2 < r2:
+            if tri:
+                kp = 1.0 - np.sqrt(d2) / two_h
+            else:
+                kp = fast_exp(g * d2, table)
+            dot = ori[j, 0] * o0 + ori[j, 1] * o1 + ori[j, 2] * o2 + ori[j, 3] * o3
+            dot = a * abs(dot) + (1.0 - a) * dot
+            v = w[j] * kp * fast_exp(kappa * (dot - 1.0), table)
+            n_in += 1
+            total += v
+            peak = max(peak, v)
+    return total, peak, n_in
+
+
+@numba.njit(inline="always", **JIT)
 def point_density(idx, x, y, z, o, mode):
     """Density (mode 0: weighted sum, 1: largest weighted kernel) at one oriented point.
 
     ``o`` is the query orientation, length D (3 or 4), unit norm.
     Returns (value, number of kernels within support).
     """
-    cell = idx.cell
-    r2 = cell * cell
-    inv = 1.0 / cell
-    two_h = 2.0 * idx.h
-    g = -0.5 / (idx.h * idx.h)
-    kappa = idx.kappa
-    tri = idx.position_kernel == POSITION_TRIANGLE
-    axial = idx.orientation_kind != ORIENT_S2
-    quat = idx.orientation_kind == ORIENT_SO3
-    pos = idx.positions
-    ori = idx.orientations
-    w = idx.weights
     o0 = o[0]
     o1 = o[1]
     o2 = o[2]
-    o3 = o[3] if quat else 0.0
-    cx, cy, cz = cell_of(x, y, z, inv)
+    o3 = o[3] if o.shape[0] == 4 else 0.0
+    inv = 1.0 / idx.cell
     total = 0.0
+    peak = 0.0
     n_in = 0
+    if idx.dense:
+        nx, ny, nz = idx.dims[0], idx.dims[1], idx.dims[2]
+        fx = (x - idx.origin[0]) * inv
+        fy = (y - idx.origin[1]) * inv
+        fz = (z - idx.origin[2]) * inv
+        if fx < -1.0 or fy < -1.0 or fz < -1.0 or fx >= nx + 1 or fy >= ny + 1 or fz >= nz + 1:
+            return 0.0, 0
+        cx = np.int64(np.floor(fx))
+        cy = np.int64(np.floor(fy))
+        cz = np.int64(np.floor(fz))
+        z0 = max(cz - 1, 0)
+        z1 = min(cz + 1, nz - 1)
+        if z0 > z1:
+            return 0.0, 0
+        for ix in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for iy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                base = (ix * ny + iy) * nz
+                total, peak, n_in = _kernel_run(idx, idx.start[base + z0],
+                                                idx.start[base + z1 + 1], x, y, z,
+                                                o0, o1, o2, o3, total, peak, n_in)
+        return (peak if mode == MODE_MAX else total), n_in
+    cx, cy, cz = cell_of(x, y, z, inv)
     for dx in range(-1, 2):
         for dy in range(-1, 2):
             for dz in range(-1, 2):
@@ -89,31 +161,9 @@ def point_density(idx, x, y, z, o, mode):
                 if s < 0:
                     continue
                 b = idx.start[s]
-                e = b + idx.count[s]
-                for j in range(b, e):
-                    ex = pos[j, 0] - x
-                    ey = pos[j, 1] - y
-                    ez = pos[j, 2] - z
-                    d2 = ex * ex + ey * ey + ez * ez
-                    if d2 >= r2:
-                        continue
-                    if tri:
-                        kp = 1.0 - np.sqrt(d2) / two_h
-                    else:
-                        kp = np.exp(g * d2)
-                    dot = ori[j, 0] * o0 + ori[j, 1] * o1 + ori[j, 2] * o2
-                    if quat:
-                        dot += ori[j, 3] * o3
-                    if axial:
-                        dot = abs(dot)
-                    v = w[j] * kp * np.exp(kappa * (dot - 1.0))
-                    n_in += 1
-                    if mode == MODE_MAX:
-                        if v > total:
-                            total = v
-                    else:
-                        total += v
-    return total, n_in
+                total, peak, n_in = _kernel_run(idx, b, b + idx.count[s], x, y, z,
+                                                o0, o1, o2, o3, total, peak, n_in)
+    return (peak if mode == MODE_MAX else total), n_in
 
 
 @numba.njit(**JIT_PARALLEL)

@@ -1,10 +1,14 @@
-"""Voxel-hash grid over point positions.
+"""Grids over point positions, with cells of the kernel's support radius.
 
-Cells are cubes of side ``cell`` (the kernel's support radius), so every point
-within the support of a query lies in the 27 cells around the query's cell.
-Occupied cells live in an open-addressing hash table (linear probing), which
-keeps memory proportional to the number of points whatever the extent of the
-cloud. Points are reordered so that each cell's points are contiguous.
+Every point within the support of a query lies in the 27 cells around the
+query's cell. Two layouts:
+
+- dense: cells numbered ``(ix * ny + iy) * nz + iz`` over the cloud's bounding
+  box, points sorted by cell, ``start`` a prefix sum. The three cells of a
+  z-column neighbourhood are then one contiguous run, so a query reads 9
+  ranges and makes no lookups. Used when the box has few enough cells.
+- hashed: occupied cells in an open-addressing hash table (linear probing),
+  memory proportional to the number of points whatever the cloud's extent.
 """
 
 import numba
@@ -96,3 +100,43 @@ def build_grid(positions, cell):
         order[fill[s]] = i
         fill[s] += 1
     return order, keys, start, count, mask
+
+
+@numba.njit(**JIT)
+def build_dense_grid(positions, cell, origin, dims):
+    """Counting sort of points into a dense grid.
+
+    Parameters
+    ----------
+    positions : (N, 3) float64, inside the box [origin, origin + dims * cell)
+    cell : float
+    origin : (3,) float64
+    dims : (3,) int64, cells per axis
+
+    Returns
+    -------
+    order : (N,) int64, the point order that makes each cell contiguous
+    start : (nx * ny * nz + 1,) int64, first index of each cell's points
+    """
+    n = positions.shape[0]
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    ncell = nx * ny * nz
+    inv = 1.0 / cell
+    cid = np.empty(n, dtype=np.int64)
+    start = np.zeros(ncell + 1, dtype=np.int64)
+    for i in range(n):
+        ix = min(max(np.int64((positions[i, 0] - origin[0]) * inv), 0), nx - 1)
+        iy = min(max(np.int64((positions[i, 1] - origin[1]) * inv), 0), ny - 1)
+        iz = min(max(np.int64((positions[i, 2] - origin[2]) * inv), 0), nz - 1)
+        c = (ix * ny + iy) * nz + iz
+        cid[i] = c
+        start[c + 1] += 1
+    for c in range(ncell):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        c = cid[i]
+        order[fill[c]] = i
+        fill[c] += 1
+    return order, start

@@ -193,3 +193,26 @@ def test_concentration_and_quaternion_helpers(rng):
 
     back = matrix_to_quat_wxyz(quat_wxyz_to_matrix(q))
     np.testing.assert_allclose(np.abs(np.sum(back * q, axis=1)), 1.0, atol=1e-9)
+
+
+def test_fast_exp_matches_exp():
+    from graspmatch.native.fastexp import fast_exp, make_table
+
+    table = make_table()
+    x = np.concatenate([-np.logspace(-12, np.log10(739.0), 2000), [0.0, 1e-12, -745.0]])
+    got = np.array([fast_exp(v, table) for v in x])
+    want = np.exp(np.minimum(x, 0.0))
+    np.testing.assert_allclose(got[:-1], want[:-1], rtol=2e-10)
+    assert got[-1] == 0.0
+
+
+def test_large_query_batches_keep_their_order(rng):
+    from graspmatch import native_api
+
+    p, o, w = random_cloud(rng, 2000, "s2p")
+    dist = SurfaceDistribution(p, o, w, h=0.01)
+    qp, qo, _ = random_cloud(rng, native_api.SORT_QUERIES_ABOVE + 10, "s2p")
+    big = dist.evaluate(qp, qo)
+    small = np.concatenate([dist.evaluate(qp[i:i + 5000], qo[i:i + 5000])
+                            for i in range(0, len(qp), 5000)])
+    np.testing.assert_array_equal(big, small)
