@@ -1,0 +1,711 @@
+"""Robot hands: kinematics, grasp-type presets and collision geometry, read from URDF.
+
+A :class:`Hand` is built from a URDF (parsed by Pinocchio) and a small JSON
+description file that names the finger joints, the wrist frame, the tool centre
+point, the finger pads and one preset per grasp type. Two descriptions ship in
+``graspmatch/hands/``: ``franka.json`` (the Franka hand of example-robot-data's
+Panda) and ``allegro.json`` (the right Allegro hand). Any other hand needs only
+its URDF and such a file; the format is documented in ``docs/hands.md``.
+
+Wrist-frame convention (every hand)
+-----------------------------------
+- +z is the approach direction, from the palm towards the object;
+- +x is the closing (opposition) direction: it points from the first
+  opposition link towards the second one of the hand's first grasp type
+  (the jaw axis of a parallel jaw, the thumb-index axis of a pinch);
+- y = z x x;
+- ``T_wrist_tcp`` is a pure translation along +z to the point between the
+  fingertips.
+
+Frames follow the project's rule: ``T_a_b`` is the (4, 4) pose of frame b in
+frame a, so ``p_a = T_a_b @ p_b``. Lengths are in metres, angles in radians.
+
+Why the URDFs are read directly: example-robot-data 6 ships the robot models
+only (URDF, SRDF, meshes); its Python loaders live in a separate package that
+graspmatch does not depend on, so :func:`example_robot_data_dir` finds the
+files and Pinocchio parses them.
+"""
+
+from __future__ import annotations
+
+import functools
+import glob
+import importlib.metadata
+import json
+import site
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from graspmatch.exceptions import InputError, RobotModelError
+
+__all__ = [
+    "GRASP_TYPES",
+    "Hand",
+    "OrientedBox",
+    "Pad",
+    "available_hands",
+    "example_robot_data_dir",
+    "load_hand",
+]
+
+GRASP_TYPES = ("pinch", "spherical", "parallel")
+
+_HANDS_DIR = Path(__file__).resolve().parent / "hands"
+_ERD_TAIL = ("cmeel.prefix", "share", "example-robot-data", "robots")
+
+
+# --------------------------------------------------------------------------- files
+
+
+@functools.lru_cache(maxsize=1)
+def example_robot_data_dir() -> Path:
+    """Return the ``robots`` folder of the installed example-robot-data package.
+
+    Looks in the package's installed file list (``importlib.metadata``), then in
+    ``<prefix>/lib/python*/site-packages`` and the interpreter's site folders.
+
+    Returns
+    -------
+    Path
+        ``.../site-packages/cmeel.prefix/share/example-robot-data/robots``.
+
+    Raises
+    ------
+    RobotModelError
+        When the folder cannot be found; the message names the package to install.
+    """
+    candidates: list[Path] = []
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError:
+        dist = None
+    if dist is not None:
+        for f in dist.files or ():
+            parts = Path(str(f)).parts
+            if "example-robot-data" in parts and "robots" in parts:
+                full = Path(dist.locate_file(f))
+                cut = len(full.parts) - (len(parts) - parts.index("robots")) + 1
+                candidates.append(Path(*full.parts[:cut]))
+                break
+    roots = [sys.prefix, sys.base_prefix]
+    for root in roots:
+        for sp in glob.glob(str(Path(root) / "lib" / "python*" / "site-packages")):
+            candidates.append(Path(sp).joinpath(*_ERD_TAIL))
+        candidates.append(Path(root).joinpath("Lib", "site-packages", *_ERD_TAIL))
+    try:
+        for sp in site.getsitepackages() + [site.getusersitepackages()]:
+            candidates.append(Path(sp).joinpath(*_ERD_TAIL))
+    except AttributeError:  # some embedded interpreters lack site.getsitepackages
+        pass
+    for c in candidates:
+        if (c / "panda_description").is_dir():
+            return c
+    raise RobotModelError(
+        "Expected the example-robot-data models under "
+        "<site-packages>/cmeel.prefix/share/example-robot-data/robots, found none; "
+        "install them with `pip install example-robot-data` (version 4.1 or newer)"
+    )
+
+
+def available_hands() -> tuple[str, ...]:
+    """Names of the hand descriptions shipped in ``graspmatch/hands/``."""
+    return tuple(sorted(p.stem for p in _HANDS_DIR.glob("*.json")))
+
+
+def _package_dirs(base: Path, extra) -> list[str]:
+    dirs = [str((base / p).resolve()) for p in extra]
+    try:
+        dirs.append(str(example_robot_data_dir().parent.parent))  # .../share
+    except RobotModelError:
+        pass
+    return dirs
+
+
+def _resolve(path: str, base: Path, package_dirs: list[str]) -> Path:
+    """Resolve ``package://pkg/rest``, an absolute path, or a path relative to ``base``."""
+    if path.startswith("package://"):
+        rest = path[len("package://"):]
+        for d in package_dirs:
+            cand = Path(d) / rest
+            if cand.is_file():
+                return cand
+        raise RobotModelError(
+            f"Expected {path!r} under one of the package folders {package_dirs}, found it in none; "
+            "add the folder that holds the package to the description's \"package_dirs\""
+        )
+    p = Path(path)
+    if not p.is_absolute():
+        p = base / p
+    if not p.is_file():
+        raise RobotModelError(f"Expected a URDF file at {p}, found none; fix the description's \"urdf\"")
+    return p
+
+
+# --------------------------------------------------------------------------- small types
+
+
+@dataclass(frozen=True)
+class OrientedBox:
+    """An oriented box.
+
+    Attributes
+    ----------
+    center : ndarray, shape (3,)
+        Centre, in the frame the box is expressed in (metres).
+    rotation : ndarray, shape (3, 3)
+        Columns are the box's axes in that frame.
+    extents : ndarray, shape (3,)
+        Full side lengths along the box's axes (metres).
+    """
+
+    center: np.ndarray
+    rotation: np.ndarray
+    extents: np.ndarray
+
+    def __iter__(self):
+        return iter((self.center, self.rotation, self.extents))
+
+    @property
+    def T_frame_box(self) -> np.ndarray:
+        """(4, 4) pose of the box (centre and axes) in its frame."""
+        T = np.eye(4)
+        T[:3, :3] = self.rotation
+        T[:3, 3] = self.center
+        return T
+
+    def transformed(self, T_a_frame) -> OrientedBox:
+        """The same box expressed in frame a, given ``T_a_frame`` (4, 4)."""
+        T_a_frame = np.asarray(T_a_frame, dtype=np.float64)
+        return OrientedBox(T_a_frame[:3, :3] @ self.center + T_a_frame[:3, 3],
+                           T_a_frame[:3, :3] @ self.rotation, self.extents.copy())
+
+    def contains(self, points, margin: float = 0.0) -> np.ndarray:
+        """Mask of the points inside the box (inflated by ``margin`` metres).
+
+        Parameters
+        ----------
+        points : array-like, shape (N, 3)
+            Points in the box's frame.
+        margin : float
+            Grows every half extent by this much (metres); negative shrinks.
+
+        Returns
+        -------
+        ndarray of bool, shape (N,)
+        """
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        local = (p - self.center) @ self.rotation
+        return np.all(np.abs(local) <= 0.5 * self.extents + margin, axis=1)
+
+
+@dataclass(frozen=True)
+class Pad:
+    """A finger pad: a contact point and its outward normal in its link's frame.
+
+    Attributes
+    ----------
+    link : str
+        The link the pad belongs to.
+    point_link : ndarray, shape (3,)
+        Pad centre in the link frame (metres).
+    normal_link : ndarray, shape (3,)
+        Unit outward normal of the pad in the link frame (points at the object).
+    """
+
+    link: str
+    point_link: np.ndarray
+    normal_link: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Preset:
+    preshape: np.ndarray
+    closed: np.ndarray
+    opposition: tuple[str, str]
+    contact_links: tuple[str, ...]
+    region_margin: np.ndarray  # (2,) half sizes added across the closing axis (y, z)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _rotation_from_spec(spec: dict, what: str) -> np.ndarray:
+    if "rpy" in spec:
+        r, p, y = (float(v) for v in spec["rpy"])
+        cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+        Rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+        Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+        Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+        return Rz @ Ry @ Rx
+    if "x_axis" in spec and "z_axis" in spec:
+        x = np.asarray(spec["x_axis"], dtype=np.float64)
+        z = np.asarray(spec["z_axis"], dtype=np.float64)
+        if abs(np.linalg.norm(x) - 1) > 1e-6 or abs(np.linalg.norm(z) - 1) > 1e-6 or abs(x @ z) > 1e-6:
+            raise RobotModelError(
+                f"Expected {what} x_axis and z_axis to be orthonormal, got x={x.tolist()}, z={z.tolist()}; "
+                "give two perpendicular unit vectors"
+            )
+        return np.column_stack([x, np.cross(z, x), z])
+    return np.eye(3)
+
+
+def _transform_from_spec(spec: dict | None, what: str) -> np.ndarray:
+    T = np.eye(4)
+    if not spec:
+        return T
+    T[:3, :3] = _rotation_from_spec(spec, what)
+    T[:3, 3] = np.asarray(spec.get("xyz", (0.0, 0.0, 0.0)), dtype=np.float64)
+    return T
+
+
+def _inv(T: np.ndarray) -> np.ndarray:
+    Ti = np.eye(4)
+    R = T[:3, :3]
+    Ti[:3, :3] = R.T
+    Ti[:3, 3] = -R.T @ T[:3, 3]
+    return Ti
+
+
+def _geometry_mesh(go):
+    """A trimesh of one Pinocchio geometry object in its own (geometry) frame."""
+    import coal
+    import trimesh
+
+    g = go.geometry
+    if isinstance(g, coal.Box):
+        return trimesh.creation.box(extents=2.0 * np.asarray(g.halfSide))
+    if isinstance(g, coal.Sphere):
+        # Vertices pushed out so the polytope circumscribes the sphere.
+        m = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+        inner = np.min(np.abs(np.einsum("ij,ij->i", m.face_normals, m.vertices[m.faces[:, 0]])))
+        m.vertices *= g.radius / inner
+        return m
+    if isinstance(g, coal.Cylinder):
+        m = trimesh.creation.cylinder(radius=g.radius / np.cos(np.pi / 32), height=2 * g.halfLength,
+                                      sections=32)
+        return m
+    if isinstance(g, coal.Capsule):
+        return trimesh.creation.capsule(height=2 * g.halfLength, radius=g.radius)
+    path = getattr(go, "meshPath", "")
+    if path and Path(path).is_file():
+        m = trimesh.load(path, force="mesh")
+        m.apply_scale(np.asarray(go.meshScale, dtype=np.float64))
+        return m
+    raise RobotModelError(
+        f"Expected collision geometry of {go.name!r} to be a box, sphere, cylinder, capsule or "
+        f"mesh file, got {type(g).__name__} ({path!r}); simplify the URDF's collision element"
+    )
+
+
+# --------------------------------------------------------------------------- the hand
+
+
+class Hand:
+    """A robot hand: finger kinematics, grasp presets, pads and collision hulls.
+
+    Build it with :func:`load_hand`. Poses and points are in the hand's wrist
+    frame (see the module docstring for its axes).
+
+    Attributes
+    ----------
+    name : str
+    joint_names : tuple of str
+        Finger joints, in the order of ``q``.
+    lower, upper : ndarray, shape (n,)
+        Joint limits (radians for revolute, metres for prismatic joints).
+    grasp_types : tuple of str
+        The grasp types this hand offers, a subset of :data:`GRASP_TYPES`.
+    T_wrist_tcp : ndarray, shape (4, 4)
+        Tool centre point in the wrist frame (a translation along +z).
+    T_flange_wrist : ndarray, shape (4, 4)
+        Default pose of the wrist frame in an arm's flange frame (the mount).
+    link_names : tuple of str
+        Links with collision geometry, in the order of :meth:`collision_link_poses`.
+    description_path : Path or None
+        The description file the hand came from.
+    """
+
+    def __init__(self, description: dict, base_dir: Path, description_path: Path | None = None):
+        import pinocchio as pin
+
+        self._pin = pin
+        d = description
+        self.description_path = description_path
+        try:
+            self.name = str(d["name"])
+            urdf = str(d["urdf"])
+            root_link = str(d["root_link"])
+            joint_names = tuple(str(j) for j in d["joints"])
+            presets = d["grasp_types"]
+            wrist_spec = d.get("wrist", {})
+        except KeyError as e:
+            raise RobotModelError(
+                f"Expected key {e.args[0]!r} in the hand description {description_path}, found none; "
+                "see docs/hands.md for the format"
+            ) from None
+        pkg = _package_dirs(base_dir, d.get("package_dirs", ()))
+        urdf_path = _resolve(urdf, base_dir, pkg)
+        self.urdf_path = urdf_path
+
+        full = pin.buildModelFromUrdf(str(urdf_path))
+        try:
+            geom = pin.buildGeomFromUrdf(full, str(urdf_path), pin.GeometryType.COLLISION,
+                                         package_dirs=pkg)
+        except (RuntimeError, ValueError) as e:
+            raise RobotModelError(
+                f"Expected the collision meshes of {urdf_path} to load, got: {e}; "
+                "check the description's \"package_dirs\""
+            ) from e
+        if not full.existFrame(root_link):
+            raise RobotModelError(
+                f"Expected root_link {root_link!r} in {urdf_path.name}, found none; "
+                f"links are {[f.name for f in full.frames if f.type == pin.FrameType.BODY]}"
+            )
+        root_fid = full.getFrameId(root_link)
+
+        # Links below the root link (walking the frame tree towards the universe).
+        def in_subtree(fid: int) -> bool:
+            while True:
+                if fid == root_fid:
+                    return True
+                parent = full.frames[fid].parentFrame
+                if parent == fid or fid == 0:
+                    return False
+                fid = parent
+
+        subtree = [f.name for i, f in enumerate(full.frames)
+                   if f.type == pin.FrameType.BODY and in_subtree(i)]
+
+        # Finger joints: 1-dof, inside the subtree; all other joints are locked.
+        for j in joint_names:
+            if not full.existJointName(j):
+                raise RobotModelError(f"Expected finger joint {j!r} in {urdf_path.name}, found none")
+            jm = full.joints[full.getJointId(j)]
+            if jm.nq != 1:
+                raise RobotModelError(f"Expected finger joint {j!r} to have one degree of freedom, got {jm.nq}")
+        lock = [i for i in range(1, full.njoints) if full.names[i] not in joint_names]
+        q_ref = pin.neutral(full)
+        model = pin.buildReducedModel(full, lock, q_ref) if lock else full
+        self._model = model
+        self._data = model.createData()
+        self._q_index = np.array([model.joints[model.getJointId(j)].idx_q for j in joint_names])
+        self.joint_names = joint_names
+        self.lower = np.array([model.lowerPositionLimit[i] for i in self._q_index], dtype=np.float64)
+        self.upper = np.array([model.upperPositionLimit[i] for i in self._q_index], dtype=np.float64)
+        for j in joint_names:  # a finger joint outside the subtree would move links we do not track
+            jid = full.getJointId(j)
+            child = [f.name for f in full.frames if f.parentJoint == jid and f.type == pin.FrameType.BODY]
+            if not any(c in subtree for c in child):
+                raise RobotModelError(f"Expected finger joint {j!r} below root_link {root_link!r}, it is not")
+
+        # Wrist frame: a fixed offset from a link rigidly attached to the root.
+        wrist_link = str(wrist_spec.get("link", root_link))
+        if wrist_link not in subtree:
+            raise RobotModelError(f"Expected wrist link {wrist_link!r} below root_link {root_link!r}")
+        self.wrist_link = wrist_link
+        self.root_link = root_link
+        self.T_link_wrist = _transform_from_spec(wrist_spec, "wrist")
+        self._frame_ids = {n: model.getFrameId(n) for n in subtree}
+        self._wrist_fid = self._frame_ids[wrist_link]
+        self._root_fid = self._frame_ids[root_link]
+
+        q0 = self._full_q(np.clip(np.zeros(len(joint_names)), self.lower, self.upper))
+        pin.framesForwardKinematics(model, self._data, q0)
+        T_root_wrist = (_inv(self._data.oMf[self._root_fid].homogeneous)
+                        @ self._data.oMf[self._wrist_fid].homogeneous @ self.T_link_wrist)
+        self._check_rigid(q0, T_root_wrist)
+        self.T_flange_wrist = _transform_from_spec(d.get("mount"), "mount") @ T_root_wrist
+
+        tcp_z = float(d.get("tcp_z", 0.0))
+        self.T_wrist_tcp = np.eye(4)
+        self.T_wrist_tcp[2, 3] = tcp_z
+
+        # Collision hulls, one convex hull per link, in that link's frame.
+        self._hulls: list[tuple[str, np.ndarray, np.ndarray]] = []
+        links_wanted = d.get("collision_links")
+        per_link: dict[str, list[np.ndarray]] = {}
+        import trimesh
+
+        for go in geom.geometryObjects:
+            link = full.frames[go.parentFrame].name
+            if link not in subtree or (links_wanted is not None and link not in links_wanted):
+                continue
+            m = _geometry_mesh(go)
+            T_joint_link = full.frames[go.parentFrame].placement.homogeneous
+            T_link_geom = _inv(T_joint_link) @ go.placement.homogeneous
+            v = m.vertices @ T_link_geom[:3, :3].T + T_link_geom[:3, 3]
+            per_link.setdefault(link, []).append(v)
+        for link in subtree:  # frame order: parents before children
+            if link in per_link:
+                hull = trimesh.Trimesh(np.vstack(per_link[link])).convex_hull
+                self._hulls.append((link, np.asarray(hull.vertices, dtype=np.float64),
+                                    np.asarray(hull.faces, dtype=np.int64)))
+        if not self._hulls:
+            raise RobotModelError(f"Expected collision geometry below {root_link!r} in {urdf_path.name}, found none")
+        self.link_names = tuple(h[0] for h in self._hulls)
+        self._hull_fids = np.array([self._frame_ids[n] for n in self.link_names])
+        self._pose_cache: dict[bytes, np.ndarray] = {}
+
+        # Pads.
+        self._pads: dict[str, Pad] = {}
+        for link, spec in d.get("pads", {}).items():
+            if link not in self._frame_ids:
+                raise RobotModelError(f"Expected pad link {link!r} below root_link {root_link!r}")
+            n = np.asarray(spec["normal"], dtype=np.float64)
+            self._pads[link] = Pad(link, np.asarray(spec["point"], dtype=np.float64), n / np.linalg.norm(n))
+
+        # Grasp-type presets.
+        self._presets: dict[str, _Preset] = {}
+        for gt, spec in presets.items():
+            if gt not in GRASP_TYPES:
+                raise RobotModelError(f"Expected grasp types among {GRASP_TYPES}, got {gt!r} in {self.name}")
+            pre = self._vector(spec["preshape"], f"{gt} preshape")
+            clo = self._vector(spec["closed"], f"{gt} closed")
+            opp = tuple(spec["opposition"])
+            contacts = tuple(spec.get("contact_links", opp))
+            if len(opp) != 2:
+                raise RobotModelError(f"Expected two opposition links for {gt}, got {opp}")
+            for link in set(opp) | set(contacts):
+                if link not in self._pads:
+                    raise RobotModelError(
+                        f"Expected a pad for contact link {link!r} of {gt} in \"pads\", found none"
+                    )
+            margin = np.broadcast_to(np.asarray(spec.get("region_margin", 0.01), dtype=np.float64), (2,))
+            self._presets[gt] = _Preset(pre, clo, opp, contacts, margin.copy())
+        if not self._presets:
+            raise RobotModelError(f"Expected at least one grasp type in {self.name}, found none")
+        self.grasp_types = tuple(g for g in GRASP_TYPES if g in self._presets)
+        self._regions = {gt: self._compute_region(gt) for gt in self.grasp_types}
+
+    # ------------------------------------------------------------------ internals
+
+    def __repr__(self) -> str:
+        return (f"Hand({self.name!r}, joints={len(self.joint_names)}, links={len(self.link_names)}, "
+                f"grasp_types={self.grasp_types})")
+
+    def _vector(self, values, what: str) -> np.ndarray:
+        v = np.asarray(values, dtype=np.float64)
+        if v.shape != (len(self.joint_names),):
+            raise RobotModelError(
+                f"Expected {what} of {self.name} with shape ({len(self.joint_names)},), got {v.shape}"
+            )
+        if np.any(v < self.lower - 1e-9) or np.any(v > self.upper + 1e-9):
+            bad = [self.joint_names[i] for i in np.flatnonzero((v < self.lower - 1e-9) | (v > self.upper + 1e-9))]
+            raise RobotModelError(f"Expected {what} of {self.name} inside the joint limits, {bad} are not")
+        return v
+
+    def _full_q(self, q) -> np.ndarray:
+        qf = self._pin.neutral(self._model)
+        qf[self._q_index] = q
+        return qf
+
+    def _check_rigid(self, q0, T_root_wrist) -> None:
+        q1 = self._full_q(self.lower + 0.37 * (self.upper - self.lower))
+        self._pin.framesForwardKinematics(self._model, self._data, q1)
+        T = (_inv(self._data.oMf[self._root_fid].homogeneous)
+             @ self._data.oMf[self._wrist_fid].homogeneous @ self.T_link_wrist)
+        if not np.allclose(T, T_root_wrist, atol=1e-9):
+            raise RobotModelError(
+                f"Expected the wrist link {self.wrist_link!r} to be rigidly attached to the root link, "
+                "but finger joints move it; put the wrist on the palm link"
+            )
+
+    def _check_q(self, q) -> np.ndarray:
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (len(self.joint_names),) or not np.all(np.isfinite(q)):
+            raise InputError(
+                f"Expected q of {self.name} with shape ({len(self.joint_names)},) and finite values, "
+                f"got shape {q.shape}; joints are {self.joint_names}"
+            )
+        return q
+
+    def _check_type(self, grasp_type: str) -> _Preset:
+        try:
+            return self._presets[grasp_type]
+        except KeyError:
+            raise InputError(
+                f"Expected a grasp type of {self.name} among {self.grasp_types}, got {grasp_type!r}"
+            ) from None
+
+    def _fk(self, q) -> np.ndarray:
+        """Run forward kinematics; return T_world_wrist of the model's own world."""
+        q = self._check_q(q)
+        self._pin.framesForwardKinematics(self._model, self._data, self._full_q(q))
+        return self._data.oMf[self._wrist_fid].homogeneous @ self.T_link_wrist
+
+    def _compute_region(self, gt: str) -> OrientedBox:
+        p = self._presets[gt]
+        pts_pre, _ = self.contact_pads(p.preshape, gt, links=p.opposition)
+        axis = pts_pre[1] - pts_pre[0]
+        if np.linalg.norm(axis) < 1e-6:
+            raise RobotModelError(f"Expected the {gt} preshape of {self.name} to open its opposition pads")
+        x = axis / np.linalg.norm(axis)
+        z = np.array([0.0, 0.0, 1.0]) - x[2] * x
+        if np.linalg.norm(z) < 1e-6:  # closing along the approach axis: pick any perpendicular
+            z = np.array([1.0, 0.0, 0.0]) - x[0] * x
+        z /= np.linalg.norm(z)
+        R = np.column_stack([x, np.cross(z, x), z])
+        pts = np.vstack([self.contact_pads(p.preshape, gt)[0], self.contact_pads(p.closed, gt)[0]])
+        local = pts @ R
+        lo, hi = local.min(axis=0), local.max(axis=0)
+        # Along the closing axis the region ends at the opposition pads' preshape positions.
+        lo[0], hi[0] = pts_pre[0] @ x, pts_pre[1] @ x
+        lo[1:] -= p.region_margin
+        hi[1:] += p.region_margin
+        return OrientedBox(R @ (0.5 * (lo + hi)), R, hi - lo)
+
+    # ------------------------------------------------------------------ presets
+
+    def preshape(self, grasp_type: str) -> np.ndarray:
+        """Finger configuration before closing, shape (n,)."""
+        return self._check_type(grasp_type).preshape.copy()
+
+    def closed(self, grasp_type: str) -> np.ndarray:
+        """Finger configuration closed on nothing, shape (n,)."""
+        return self._check_type(grasp_type).closed.copy()
+
+    def opposition_links(self, grasp_type: str) -> tuple[str, str]:
+        """The two links whose pads oppose each other (for a pinch: thumb, index)."""
+        return self._check_type(grasp_type).opposition
+
+    def contact_links(self, grasp_type: str) -> tuple[str, ...]:
+        """The links expected to touch the object (the opposition links first)."""
+        return self._check_type(grasp_type).contact_links
+
+    def pads(self) -> dict[str, Pad]:
+        """Pads of the hand by link name, in their link frames."""
+        return dict(self._pads)
+
+    def closing_region(self, grasp_type: str) -> OrientedBox:
+        """The volume the pads sweep while closing, in the wrist frame.
+
+        The box's x axis runs from the first opposition pad to the second at the
+        preshape, and the box ends at those two pads along it; across it (y, z)
+        the box spans the contact pads at the preshape and at the closed
+        configuration, grown by the preset's ``region_margin``. The opposition
+        fingers themselves (at the preshape) lie outside.
+        """
+        self._check_type(grasp_type)
+        b = self._regions[grasp_type]
+        return OrientedBox(b.center.copy(), b.rotation.copy(), b.extents.copy())
+
+    # ------------------------------------------------------------------ kinematics
+
+    def link_poses(self, q) -> dict[str, np.ndarray]:
+        """Poses of all hand links at ``q``.
+
+        Parameters
+        ----------
+        q : array-like, shape (n,)
+            Finger configuration, in :attr:`joint_names` order.
+
+        Returns
+        -------
+        dict of str to ndarray, shape (4, 4)
+            ``T_wrist_link`` for every link below the root link.
+        """
+        T_inv = _inv(self._fk(q))
+        return {n: T_inv @ self._data.oMf[fid].homogeneous for n, fid in self._frame_ids.items()}
+
+    def collision_link_poses(self, q) -> np.ndarray:
+        """``T_wrist_link`` of the links in :attr:`link_names`, shape (L, 4, 4).
+
+        Results are cached per configuration (the last 64), since many wrist
+        poses are usually checked at one preshape; the returned array is read-only.
+        """
+        q = self._check_q(q)
+        key = q.tobytes()
+        T = self._pose_cache.get(key)
+        if T is None:
+            T_inv = _inv(self._fk(q))
+            oMf = self._data.oMf
+            T = T_inv @ np.stack([oMf[int(f)].homogeneous for f in self._hull_fids])
+            T.setflags(write=False)
+            if len(self._pose_cache) >= 64:
+                self._pose_cache.pop(next(iter(self._pose_cache)))
+            self._pose_cache[key] = T
+        return T
+
+    def contact_pads(self, q, grasp_type: str, links=None) -> tuple[np.ndarray, np.ndarray]:
+        """Pad points and normals of the contact links at ``q``, in the wrist frame.
+
+        Returns
+        -------
+        points_wrist : ndarray, shape (k, 3)
+        normals_wrist : ndarray, shape (k, 3)
+        """
+        links = self._check_type(grasp_type).contact_links if links is None else links
+        T_inv = _inv(self._fk(q))
+        pts, nrm = [], []
+        for link in links:
+            pad = self._pads[link]
+            T = T_inv @ self._data.oMf[self._frame_ids[link]].homogeneous
+            pts.append(T[:3, :3] @ pad.point_link + T[:3, 3])
+            nrm.append(T[:3, :3] @ pad.normal_link)
+        return np.array(pts), np.array(nrm)
+
+    def contact_points(self, q, grasp_type: str) -> np.ndarray:
+        """Pad centres of the contact links at ``q``, shape (k, 3), wrist frame, metres."""
+        return self.contact_pads(q, grasp_type)[0]
+
+    # ------------------------------------------------------------------ geometry
+
+    def collision_hulls(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """Per link: (name, vertices (V, 3) in the link frame, triangle faces (F, 3))."""
+        return [(n, v.copy(), f.copy()) for n, v, f in self._hulls]
+
+    def collision_meshes(self, q) -> list[tuple[str, object]]:
+        """Per link, its convex collision hull as a ``trimesh.Trimesh`` in the wrist frame at ``q``."""
+        import trimesh
+
+        T = self.collision_link_poses(q)
+        out: list[tuple[str, object]] = []
+        for (name, v, f), T_wrist_link in zip(self._hulls, T):
+            out.append((name, trimesh.Trimesh(v @ T_wrist_link[:3, :3].T + T_wrist_link[:3, 3], f,
+                                              process=False)))
+        return out
+
+
+# --------------------------------------------------------------------------- loading
+
+
+@functools.lru_cache(maxsize=16)
+def _load_cached(path: str) -> Hand:
+    p = Path(path)
+    try:
+        description = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise RobotModelError(f"Expected a JSON hand description at {p}, got: {e}") from e
+    return Hand(description, p.parent, p)
+
+
+def load_hand(name_or_path) -> Hand:
+    """Load a hand by name (``"franka"``, ``"allegro"``) or from a description file.
+
+    Parameters
+    ----------
+    name_or_path : str or Path or Hand
+        A shipped hand's name, or the path to a JSON description (docs/hands.md).
+        A :class:`Hand` is returned as it is.
+
+    Returns
+    -------
+    Hand
+        Loaded once per path and shared; treat it as read-only.
+    """
+    if isinstance(name_or_path, Hand):
+        return name_or_path
+    s = str(name_or_path)
+    shipped = _HANDS_DIR / f"{s}.json"
+    if shipped.is_file():
+        return _load_cached(str(shipped))
+    p = Path(s).expanduser()
+    if p.suffix == ".json" and p.is_file():
+        return _load_cached(str(p.resolve()))
+    raise RobotModelError(
+        f"Expected a hand name among {available_hands()} or a path to a .json description, "
+        f"got {s!r}; see docs/hands.md for the file format"
+    )
