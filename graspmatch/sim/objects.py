@@ -34,6 +34,7 @@ __all__ = [
     "SimObject",
     "list_objects",
     "make_object",
+    "object_parameters",
     "part_mesh",
 ]
 
@@ -346,7 +347,8 @@ def _watering_can(p: dict) -> tuple[list, list]:
     # spout: a tapering tube from low on the +x side, leaning out by spout_angle_deg
     a = math.radians(p["spout_angle_deg"])
     L = p["spout_length"]
-    spout = mf.Manifold.cylinder(L, p["spout_radius"], 0.8 * p["spout_radius"], circular_segments=24)
+    r = p["spout_radius"]
+    spout = mf.Manifold.cylinder(L, r, 0.8 * r, circular_segments=24)
     z0 = p["spout_base"]
     T_spout = _translation(R - 2.0 * p["spout_radius"], 0.0, z0) @ _rot_y(a)
     adds.append((_affine(spout, T_spout), "spout"))
@@ -366,7 +368,8 @@ def _watering_can_check(p: dict) -> None:
 
 
 def _plate(p: dict) -> tuple[list, list]:
-    R, rb, t, h, tr = p["radius"], p["base_radius"], p["thickness"], p["rim_rise"], p["rim_thickness"]
+    R, rb, t = p["radius"], p["base_radius"], p["thickness"]
+    h, tr = p["rim_rise"], p["rim_thickness"]
     mf = _manifold()
     n = int(p["segments"])
     # profile in (r, z): a flat base out to rb, then a rim rising to height h at R

@@ -181,7 +181,8 @@ def _separated(a: np.ndarray, b: np.ndarray, gap: float) -> bool:
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
         pa = a @ normals.T
         pb = b @ normals.T
-        if np.any((pa.min(axis=0) - pb.max(axis=0) >= gap) | (pb.min(axis=0) - pa.max(axis=0) >= gap)):
+        apart = (pa.min(axis=0) - pb.max(axis=0) >= gap) | (pb.min(axis=0) - pa.max(axis=0) >= gap)
+        if np.any(apart):
             return True
     return False
 
