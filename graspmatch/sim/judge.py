@@ -1,0 +1,361 @@
+"""A deterministic grasp-success judge on ground-truth meshes.
+
+Rules, in order (each failure names its reason):
+
+1. **Preshape.** The hand at the wrist pose, fingers in the grasp type's
+   preshape, must not touch the target, the table or any other object.
+2. **Closing.** The fingers move from the preshape to the closed
+   configuration in ``close_steps`` equal steps. A joint stops as soon as a
+   link it moves would penetrate the target, the table or another object
+   (it keeps its last free value); the other joints go on, like a compliant
+   hand. Closing ends when every joint has stopped or reached its end.
+3. **Contacts.** A hand link within ``contact_tolerance`` of the target after
+   closing touches it over a patch: the points of the link's surface (a fixed
+   sample of its collision hull) within that tolerance of the target. Up to
+   ``contacts_per_link`` of them, spread by farthest-point selection, become
+   point contacts: the nearest point on the target, the target's outward face
+   normal there, and the part it lies on. (A flat pad on a concave wall
+   touches at both its edges; one nearest point per link would miss that.)
+   No contact on the target is a failure ("closed on nothing").
+4. **Force closure.** Soft-finger contacts with friction coefficient mu: each
+   contact contributes the edges of its friction cone (linearised with
+   ``cone_edges`` edges, unit normal force) and two torsional wrenches
+   (``torsion_radius`` * mu), torques about the centre of mass scaled by the
+   object's radius. The grasp wrench space is the convex hull of those
+   wrenches (an L1 bound on the normal forces). Force closure holds when the
+   hull contains the origin in its interior; the Ferrari-Canny epsilon is
+   the distance from the origin to the hull's nearest facet (0 if outside).
+5. **Weight.** With at most ``grip_force`` newtons per contact, the wrench
+   that holds the object's weight (at its centre of mass) must lie inside
+   the hull scaled by the total grip force.
+
+Success needs 1-5. Steps 4-5 are repeated for every mu of ``mu_sweep``
+(GraspNet-1Billion's 0.2 to 1.2); ``success`` is the verdict at ``mu``.
+No randomness: the same grasp gives the same verdict.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from graspmatch.exceptions import InputError
+from graspmatch.poses import as_transform
+
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class JudgeConfig:
+    """Settings of the judge (lengths in metres, forces in newtons).
+
+    mu : friction coefficient of the reported verdict (0.6, mid-sweep: rubber on ceramic/plastic).
+    mu_sweep : friction coefficients also judged (GraspNet-1Billion's 0.2 to 1.2).
+    close_steps : closing steps from preshape to closed (60: under 1 mm per step on both hands).
+    contact_tolerance : a link this close to the target after closing touches it (2 mm).
+    cone_edges : edges of each linearised friction cone (8).
+    torsion_radius : contact patch radius for soft-finger torsion (5 mm, a rubber pad).
+    grip_force : largest normal force per contact (20 N; the Franka hand holds 70 N continuous).
+    contacts_per_link : point contacts kept per touching link's patch (4).
+    """
+
+    mu: float = 0.6
+    mu_sweep: tuple = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
+    close_steps: int = 60
+    contact_tolerance: float = 0.002
+    cone_edges: int = 8
+    torsion_radius: float = 0.005
+    grip_force: float = 20.0
+    contacts_per_link: int = 4
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The judge's answer for one grasp.
+
+    ``success`` and ``epsilon`` are at ``JudgeConfig.mu``; ``success_by_mu`` and
+    ``epsilon_by_mu`` map each mu of the sweep. ``contact_points`` (k, 3) and
+    ``contact_normals`` (k, 3, outward target normals) are in the world frame.
+    """
+
+    success: bool
+    reason: str
+    epsilon: float
+    success_by_mu: dict = field(default_factory=dict)
+    epsilon_by_mu: dict = field(default_factory=dict)
+    contact_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    contact_normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    contact_links: tuple = ()
+    contact_parts: tuple = ()
+    q_final: np.ndarray | None = None
+    collided_link: str | None = None
+    collided_with: str | None = None
+
+    def __bool__(self):
+        return bool(self.success)
+
+    @property
+    def mean_success_over_mu(self) -> float:
+        """Share of the mu sweep at which the grasp succeeds."""
+        if not self.success_by_mu:
+            return 0.0
+        return float(np.mean([bool(v) for v in self.success_by_mu.values()]))
+
+
+def _bvh(vertices, faces):
+    import fcl
+
+    m = fcl.BVHModel()
+    m.beginModel(len(vertices), len(faces))
+    m.addSubModel(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int32))
+    m.endModel()
+    return m
+
+
+def _fcl_transform(T):
+    import fcl
+
+    return fcl.Transform(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
+
+
+class GraspJudge:
+    """Judges grasps of a hand in one scene; collision models are built once.
+
+    Parameters
+    ----------
+    scene : graspmatch.sim.scene.Scene
+    hand : graspmatch.hands.Hand or str
+    object_index : int, optional
+        The object to grasp (default the scene's target).
+    config : JudgeConfig
+    """
+
+    def __init__(self, scene, hand, object_index=None, config=JudgeConfig()):
+        import fcl
+
+        from graspmatch.hands import load_hand
+
+        self.scene = scene
+        self.hand = load_hand(hand)
+        self.config = config
+        self.object_index = scene.target_index if object_index is None else int(object_index)
+        self.target = scene.objects[self.object_index]
+        self.T_world_obj = np.asarray(scene.T_world_obj[self.object_index], dtype=np.float64)
+        self.mesh_world = scene.object_mesh_world(self.object_index)
+        self._obstacles = []  # (name, CollisionObject)
+        self._target = fcl.CollisionObject(_bvh(self.target.mesh.vertices, self.target.mesh.faces),
+                                           _fcl_transform(self.T_world_obj))
+        self._obstacles.append(("target", self._target))
+        self._obstacles.append(("table", fcl.CollisionObject(
+            _bvh(scene.table.vertices, scene.table.faces), _fcl_transform(np.eye(4)))))
+        for i, obj in enumerate(scene.objects):
+            if i != self.object_index:
+                self._obstacles.append((f"object:{obj.name}", fcl.CollisionObject(
+                    _bvh(obj.mesh.vertices, obj.mesh.faces), _fcl_transform(scene.T_world_obj[i]))))
+        self._links = [(name, _bvh(v, f)) for name, v, f in self.hand.collision_hulls()]
+        self._link_samples = [_surface_sample(v, f) for _, v, f in self.hand.collision_hulls()]
+        self._link_objs = [fcl.CollisionObject(g, _fcl_transform(np.eye(4))) for _, g in self._links]
+        self._moves = self._joint_link_influence()
+        com_world = self.T_world_obj[:3, :3] @ self.target.com_obj + self.T_world_obj[:3, 3]
+        self._com_world = com_world
+        self._radius = float(np.max(np.linalg.norm(self.mesh_world.vertices - com_world, axis=1)))
+        self._closest = None
+
+    def _closest_on_target(self, points):
+        """(closest points (k, 3), face indices (k,)) on the target mesh, world frame."""
+        import open3d as o3d
+
+        if self._closest is None:
+            rc = o3d.t.geometry.RaycastingScene()
+            rc.add_triangles(o3d.core.Tensor(np.asarray(self.mesh_world.vertices, np.float32)),
+                             o3d.core.Tensor(np.asarray(self.mesh_world.faces, np.uint32)))
+            self._closest = rc
+        ans = self._closest.compute_closest_points(o3d.core.Tensor(points.astype(np.float32)))
+        return ans["points"].numpy().astype(np.float64), ans["primitive_ids"].numpy().astype(np.int64)
+
+    # ----------------------------------------------------------- kinematics
+    def _joint_link_influence(self):
+        """moves[j, l]: joint j moves collision link l (found by a small joint motion)."""
+        hand = self.hand
+        q0 = 0.5 * (hand.lower + hand.upper)
+        T0 = np.asarray(hand.collision_link_poses(q0))
+        moves = np.zeros((len(q0), len(T0)), dtype=bool)
+        for j in range(len(q0)):
+            q1 = q0.copy()
+            q1[j] += 1e-3 * (hand.upper[j] - hand.lower[j])
+            T1 = np.asarray(hand.collision_link_poses(q1))
+            moves[j] = np.abs(T1 - T0).reshape(len(T0), -1).max(axis=1) > 1e-9
+        return moves
+
+    def _place_links(self, T_world_wrist, q):
+        T = T_world_wrist @ np.asarray(self.hand.collision_link_poses(q))
+        for obj, T_l in zip(self._link_objs, T):
+            obj.setTransform(_fcl_transform(T_l))
+
+    def _colliding(self, which=None):
+        """(link index, obstacle name) pairs in collision for the placed links."""
+        import fcl
+
+        hits = []
+        for li, lobj in enumerate(self._link_objs):
+            if which is not None and not which[li]:
+                continue
+            for name, oobj in self._obstacles:
+                if fcl.collide(lobj, oobj, fcl.CollisionRequest(), fcl.CollisionResult()) > 0:
+                    hits.append((li, name))
+        return hits
+
+    # ---------------------------------------------------------------- judge
+    def judge(self, T_world_wrist, grasp_type) -> Verdict:
+        """Judge the hand at ``T_world_wrist`` (4, 4) closing with ``grasp_type``."""
+        T_world_wrist = as_transform(T_world_wrist, "T_world_wrist")
+        hand, cfg = self.hand, self.config
+        if grasp_type not in hand.grasp_types:
+            raise InputError(f"{hand.name} offers grasp types {hand.grasp_types}, got {grasp_type!r}")
+        names = [n for n, _ in self._links]
+        q = hand.preshape(grasp_type).astype(np.float64)
+        q_end = hand.closed(grasp_type).astype(np.float64)
+        self._place_links(T_world_wrist, q)
+        hits = self._colliding()
+        if hits:
+            li, what = hits[0]
+            return Verdict(False, f"preshape collides: {names[li]} with {what}", 0.0,
+                           {m: False for m in cfg.mu_sweep}, {m: 0.0 for m in cfg.mu_sweep},
+                           q_final=q, collided_link=names[li], collided_with=what)
+        step = (q_end - q) / cfg.close_steps
+        active = np.abs(step) > 0
+        for _ in range(cfg.close_steps):
+            if not active.any():
+                break
+            q_try = q.copy()
+            q_try[active] += step[active]
+            # clamp at the closed end
+            over = (q_try - q_end) * np.sign(step) > 0
+            q_try[over] = q_end[over]
+            moving_links = self._moves[active].any(axis=0)
+            self._place_links(T_world_wrist, q_try)
+            hits = self._colliding(moving_links)
+            if hits:
+                blocked = np.zeros(len(names), dtype=bool)
+                for li, _ in hits:
+                    blocked[li] = True
+                stop = active & self._moves[:, blocked].any(axis=1)
+                q_try[stop] = q[stop]
+                active &= ~stop
+            q = q_try
+            active &= np.abs(q - q_end) > 1e-12
+        return self._contacts_and_closure(T_world_wrist, q, names)
+
+    def _contacts_and_closure(self, T_world_wrist, q, names) -> Verdict:
+        import fcl
+
+        cfg = self.config
+        self._place_links(T_world_wrist, q)
+        T_links = T_world_wrist @ np.asarray(self.hand.collision_link_poses(q))
+        pts, links = [], []
+        for li, lobj in enumerate(self._link_objs):
+            d = fcl.distance(lobj, self._target, fcl.DistanceRequest(), fcl.DistanceResult())
+            if d > cfg.contact_tolerance:
+                continue
+            sample = self._link_samples[li] @ T_links[li][:3, :3].T + T_links[li][:3, 3]
+            near, _ = self._closest_on_target(sample)
+            gap = np.linalg.norm(near - sample, axis=1)
+            patch = near[gap <= cfg.contact_tolerance]
+            if len(patch) == 0:  # the hull sample missed the nearest spot: keep FCL's point
+                res = fcl.DistanceResult()
+                fcl.distance(lobj, self._target, fcl.DistanceRequest(enable_nearest_points=True), res)
+                patch = np.asarray(res.nearest_points[1], dtype=np.float64)[None]
+            for p in _spread(patch, cfg.contacts_per_link):
+                pts.append(p)
+                links.append(names[li])
+        if not pts:
+            return Verdict(False, "closed on nothing: no link touches the object", 0.0,
+                           {m: False for m in cfg.mu_sweep}, {m: 0.0 for m in cfg.mu_sweep},
+                           q_final=q)
+        pts = np.array(pts)
+        closest, face = self._closest_on_target(pts)
+        normals = self.mesh_world.face_normals[face]
+        parts = tuple(self.target.part_names[int(self.target.face_parts[f])] for f in face)
+        eps_by_mu, ok_by_mu = {}, {}
+        for mu in sorted(set(cfg.mu_sweep) | {cfg.mu}):
+            eps, holds = self._closure(closest, -normals, mu)
+            eps_by_mu[mu], ok_by_mu[mu] = eps, bool(eps > 0 and holds)
+        ok = ok_by_mu[cfg.mu]
+        if ok:
+            reason = "ok"
+        elif eps_by_mu[cfg.mu] <= 0:
+            reason = f"no force closure with {len(pts)} contact(s) at mu={cfg.mu}"
+        else:
+            reason = f"cannot hold the object's weight ({self.target.mass:.2f} kg)"
+        return Verdict(ok, reason, eps_by_mu[cfg.mu],
+                       {m: ok_by_mu[m] for m in cfg.mu_sweep},
+                       {m: eps_by_mu[m] for m in cfg.mu_sweep}, closest, normals, tuple(links),
+                       parts, q_final=q)
+
+    def _closure(self, points, inward, mu):
+        """(epsilon, weight held) of soft-finger contacts (points, inward normals (k, 3))."""
+        from scipy.spatial import ConvexHull, QhullError
+
+        cfg = self.config
+        rho = max(self._radius, 1e-6)
+        wrenches = []
+        angles = 2 * np.pi * np.arange(cfg.cone_edges) / cfg.cone_edges
+        for c, n in zip(points, inward):
+            n = n / np.linalg.norm(n)
+            t1 = np.cross(n, [1.0, 0, 0])
+            if np.linalg.norm(t1) < 1e-6:
+                t1 = np.cross(n, [0, 1.0, 0])
+            t1 /= np.linalg.norm(t1)
+            t2 = np.cross(n, t1)
+            r = c - self._com_world
+            for a in angles:
+                f = n + mu * (np.cos(a) * t1 + np.sin(a) * t2)
+                wrenches.append(np.concatenate([f, np.cross(r, f) / rho]))
+            for s in (-1.0, 1.0):
+                tau = np.cross(r, n) + s * mu * cfg.torsion_radius * n
+                wrenches.append(np.concatenate([n, tau / rho]))
+        W = np.array(wrenches)
+        if np.linalg.matrix_rank(W, tol=1e-9) < 6:
+            return 0.0, False  # the wrenches span less than 6 dimensions
+        try:
+            hull = ConvexHull(W)
+        except QhullError:  # nearly flat input: joggled, Qhull always gives a hull
+            hull = ConvexHull(W, qhull_options="QJ")
+        offsets = hull.equations[:, -1]
+        if np.any(offsets >= 0):
+            return 0.0, False
+        eps = float(np.min(-offsets))
+        total = cfg.grip_force * len(points)
+        w_hold = np.array([0, 0, self.target.mass * GRAVITY, 0, 0, 0]) / total
+        holds = bool(np.all(hull.equations[:, :-1] @ w_hold + offsets <= 0))
+        return eps, holds
+
+
+def _surface_sample(vertices, faces, n=400):
+    """Hull vertices plus an even sample of its surface (link frame), deterministic."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    pts, _ = trimesh.sample.sample_surface_even(mesh, n, seed=0)
+    return np.vstack([np.asarray(vertices, dtype=np.float64), pts])
+
+
+def _spread(points, k):
+    """Up to k of the points, chosen by farthest-point selection from the first."""
+    if len(points) <= k:
+        return points
+    chosen = [0]
+    d = np.linalg.norm(points - points[0], axis=1)
+    for _ in range(k - 1):
+        i = int(np.argmax(d))
+        if d[i] < 1e-6:
+            break
+        chosen.append(i)
+        d = np.minimum(d, np.linalg.norm(points - points[i], axis=1))
+    return points[chosen]
+
+
+def judge_grasp(scene, hand, T_world_wrist, grasp_type, config=JudgeConfig()) -> Verdict:
+    """Judge one grasp of the scene's target (builds a :class:`GraspJudge` each call)."""
+    return GraspJudge(scene, hand, config=config).judge(T_world_wrist, grasp_type)

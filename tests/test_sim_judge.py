@@ -1,0 +1,97 @@
+"""The judge says yes to grasps a person accepts and no to those a person rejects."""
+
+import numpy as np
+import pytest
+
+from graspmatch.sim.judge import GraspJudge, JudgeConfig
+from graspmatch.sim.objects import make_object
+from graspmatch.sim.scene import make_scene
+
+TCP = 0.1034  # Franka hand: TCP along the wrist's +z
+
+
+def top_down(x_axis_obj, tcp_obj):
+    """T_obj_wrist of a top-down grasp: approach -z of the object, closing along x_axis_obj."""
+    z = np.array([0.0, 0.0, -1.0])
+    x = np.asarray(x_axis_obj, float)
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    T[:3, 3] = np.asarray(tcp_obj, float) - TCP * z
+    return T
+
+
+@pytest.fixture(scope="module")
+def box_scene():
+    return make_scene(make_object("box"), seed=3)
+
+
+@pytest.fixture(scope="module")
+def box_judge(box_scene):
+    return GraspJudge(box_scene, "franka")
+
+
+def world(scene, T_obj_wrist):
+    return scene.T_world_target @ T_obj_wrist
+
+
+def test_parallel_jaw_across_narrow_faces_succeeds(box_scene, box_judge):
+    h = box_scene.target.extents[2]
+    v = box_judge.judge(world(box_scene, top_down([1, 0, 0], [0, 0, h - 0.025])), "parallel")
+    assert v.success, v.reason
+    assert len(v.contact_points) >= 2 and v.epsilon > 0
+    assert set(v.contact_parts) == {"body"}
+    # contacts lie on the two narrow faces, on opposite sides
+    local = (v.contact_points - box_scene.T_world_target[:3, 3]) @ box_scene.T_world_target[:3, :3]
+    assert np.allclose(np.abs(local[:, 0]), box_scene.target.extents[0] / 2, atol=2e-3)
+    assert local[:, 0].min() < 0 < local[:, 0].max()
+    assert all(v.success_by_mu[m] for m in (0.6, 0.8, 1.0, 1.2))
+
+
+def test_jaw_too_narrow_for_the_object_fails(box_scene, box_judge):
+    h = box_scene.target.extents[2]
+    v = box_judge.judge(world(box_scene, top_down([0, 1, 0], [0, 0, h - 0.025])), "parallel")
+    assert not v.success
+    assert v.reason.startswith("preshape collides") and v.collided_with == "target"
+
+
+def test_fingers_in_the_air_fail(box_scene, box_judge):
+    v = box_judge.judge(world(box_scene, top_down([1, 0, 0], [0, 0, 0.4])), "parallel")
+    assert not v.success and v.reason.startswith("closed on nothing")
+
+
+def test_hand_through_the_table_fails(box_scene, box_judge):
+    T = world(box_scene, top_down([1, 0, 0], [0.2, 0.0, 0.0]))
+    T[2, 3] = box_scene.table_height + TCP - 0.03  # fingertips 3 cm under the table top
+    v = box_judge.judge(T, "parallel")
+    assert not v.success and v.collided_with == "table"
+
+
+def test_pinch_on_a_mug_rim_succeeds():
+    mug = make_object("mug-tall")
+    scene = make_scene(mug, seed=5)
+    r, wall, h = mug.params["radius"], mug.params["wall"], mug.params["height"]
+    # the rim point opposite the handle, closing radially
+    handle_faces = mug.mesh.faces[mug.face_parts == mug.part_names.index("handle")]
+    side = -np.sign(mug.mesh.vertices[np.unique(handle_faces), 0].mean())
+    tcp = [side * (r - wall / 2), 0.0, h - 0.008]
+    v = GraspJudge(scene, "franka").judge(world(scene, top_down([1, 0, 0], tcp)), "pinch")
+    assert v.success, v.reason
+    assert set(v.contact_parts) <= {"rim", "body"} and len(v.contact_parts) >= 2
+
+
+def test_judge_is_deterministic(box_scene, box_judge):
+    T = world(box_scene, top_down([1, 0, 0], [0.0, 0.01, 0.08]))
+    a, b = box_judge.judge(T, "parallel"), box_judge.judge(T, "parallel")
+    assert a.success == b.success and a.epsilon == b.epsilon
+    np.testing.assert_array_equal(a.contact_points, b.contact_points)
+
+
+def test_low_friction_loses_the_grasp(box_scene):
+    h = box_scene.target.extents[2]
+    judge = GraspJudge(box_scene, "franka", config=JudgeConfig(mu=0.2))
+    T = world(box_scene, top_down([1, 0, 0], [0, 0, h - 0.025]))
+    v = judge.judge(T, "parallel")
+    # epsilon grows with mu
+    eps = [v.epsilon_by_mu[m] for m in sorted(v.epsilon_by_mu)]
+    assert all(b >= a for a, b in zip(eps, eps[1:])) and eps[-1] > eps[0]
