@@ -32,6 +32,7 @@ import functools
 import glob
 import importlib.metadata
 import json
+import math
 import site
 import sys
 from dataclasses import dataclass
@@ -515,7 +516,7 @@ class Hand:
 
     def _check_q(self, q) -> np.ndarray:
         q = np.asarray(q, dtype=np.float64)
-        if q.shape != (len(self.joint_names),) or not np.all(np.isfinite(q)):
+        if q.shape != (len(self.joint_names),) or not math.isfinite(q.sum()):
             raise InputError(
                 f"Expected q of {self.name} with shape ({len(self.joint_names)},) and finite values, "
                 f"got shape {q.shape}; joints are {self.joint_names}"

@@ -1,0 +1,665 @@
+"""Collision of a hand (or an arm) with the environment, through python-fcl.
+
+The environment is what a depth sensor saw, plus what is known:
+
+- the scene point cloud, voxelised at a chosen resolution and held either as an
+  octomap occupancy octree (python-fcl's ``OcTree``, fed octomap's binary
+  stream, written here) or as a BVH of voxel boxes (runs of voxels merged into
+  boxes one voxel thick);
+- a support plane, given or fitted by RANSAC (Open3D), treated as a solid
+  half-space; the points on it leave the cloud;
+- optional extra meshes (trimesh), each a named obstacle.
+
+A link is a convex hull (``fcl.Convex``, solid). Before any fcl call, a link's
+world AABB is tested against a summed-volume table of the occupied voxels, so
+links far from the cloud cost a few array operations only.
+
+The closing-region rule
+-----------------------
+When the preshape is checked at a grasp pose, the target part sits between the
+fingers. Points of the target part (``ignore_points_world``) that lie inside
+the hand's closing region (:meth:`graspmatch.hands.Hand.closing_region`, placed
+at ``T_world_wrist``) are not obstacles: every occupied voxel that holds at
+least one such point is freed for that query. Target points outside the region
+(under the palm, beside the fingers) still collide, and so does every other
+point of the scene, the support plane and the meshes.
+
+Frames: ``T_a_b`` maps points of frame b into frame a; lengths in metres.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from graspmatch.exceptions import InputError
+from graspmatch.native._flags import JIT
+
+__all__ = [
+    "CollisionReport",
+    "Environment",
+    "check_arm",
+    "check_hand",
+    "check_links",
+    "encode_octomap",
+    "fit_support_plane",
+]
+
+_KEY_OFFSET = 32768  # octomap's key of the cell at the origin (tree depth 16)
+_MAX_GRID_CELLS = 1 << 25  # summed-volume table cap; coarser cells beyond it
+
+
+@dataclass(frozen=True)
+class CollisionReport:
+    """The answer of a collision query; ``bool(report)`` is ``collides``.
+
+    Attributes
+    ----------
+    collides : bool
+    link : str or None
+        The first link found in collision.
+    obstacle : str or None
+        ``"points"``, ``"support_plane"`` or ``"mesh:<name>"``.
+    depth : float
+        For the support plane: how far the link reaches below it (metres); else 0.
+    freed_voxels : int
+        Occupied voxels freed by the closing-region rule for this query.
+    exact_tests : int
+        Link-obstacle pairs that reached an fcl test (the rest were cleared by
+        bounding boxes).
+    """
+
+    collides: bool
+    link: str | None = None
+    obstacle: str | None = None
+    depth: float = 0.0
+    freed_voxels: int = 0
+    exact_tests: int = 0
+
+    def __bool__(self) -> bool:
+        return self.collides
+
+
+# --------------------------------------------------------------------------- voxels
+
+
+def _check_points(points, what: str = "points_world") -> np.ndarray:
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise InputError(f"Expected {what} with shape (N, 3), got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise InputError(f"Expected finite {what}, got NaN or inf; drop invalid depth pixels first")
+    return np.ascontiguousarray(p)
+
+
+def _check_T(T, what: str) -> np.ndarray:
+    T = np.ascontiguousarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not math.isfinite(T.sum()):
+        raise InputError(f"Expected {what} with shape (4, 4) and finite values, got shape {T.shape}")
+    return T
+
+
+def _voxel_keys(points: np.ndarray, resolution: float) -> np.ndarray:
+    if len(points) == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    return np.unique(np.floor(points / resolution).astype(np.int64), axis=0)
+
+
+def _linear(keys: np.ndarray) -> np.ndarray:
+    """One int64 per voxel key (21 bits per axis), for set operations."""
+    k = keys + (1 << 20)
+    return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
+
+
+def encode_octomap(keys) -> bytes:
+    """Octomap's binary tree data (``OcTree::writeBinaryData`` body) for occupied voxels.
+
+    Parameters
+    ----------
+    keys : array-like of int, shape (K, 3)
+        Voxel indices ``floor(p / resolution)``, each within [-32768, 32767].
+
+    Returns
+    -------
+    bytes
+        Two bytes per inner node, depth first, children in octomap's order
+        (child index = x + 2 y + 4 z of the key bit at that depth); leaves at
+        depth 16 are occupied. This is what ``fcl.OcTree(resolution, data)``
+        reads.
+    """
+    k = np.asarray(keys, dtype=np.int64).reshape(-1, 3) + _KEY_OFFSET
+    if len(k) == 0:
+        raise InputError("Expected at least one occupied voxel to encode, got none")
+    if k.min() < 0 or k.max() > 0xFFFF:
+        raise InputError(
+            "Expected voxel keys within [-32768, 32767] (octomap's depth-16 tree), got "
+            f"[{k.min() - _KEY_OFFSET}, {k.max() - _KEY_OFFSET}]; use a coarser resolution"
+        )
+    code = np.zeros(len(k), dtype=np.int64)
+    for level in range(16):
+        b = 15 - level
+        digit = ((k[:, 0] >> b) & 1) | (((k[:, 1] >> b) & 1) << 1) | (((k[:, 2] >> b) & 1) << 2)
+        code |= digit << (3 * (15 - level))
+    code = np.unique(code)
+    sort_keys, levels, words = [], [], []
+    for level in range(16):
+        children = np.unique(code >> (3 * (15 - level)))
+        parents, inverse = np.unique(children >> 3, return_inverse=True)
+        status = 2 if level == 15 else 3  # 01 = occupied leaf, 11 = inner node (bit pairs)
+        word = np.zeros(len(parents), dtype=np.int64)
+        np.bitwise_or.at(word, inverse, status << (2 * (children & 7)))
+        sort_keys.append(parents << (3 * (16 - level)))
+        levels.append(np.full(len(parents), level))
+        words.append(word)
+    order = np.lexsort((np.concatenate(levels), np.concatenate(sort_keys)))  # depth-first
+    w = np.concatenate(words)[order]
+    out = np.empty(2 * len(w), dtype=np.uint8)
+    out[0::2] = w & 0xFF
+    out[1::2] = (w >> 8) & 0xFF
+    return out.tobytes()
+
+
+def _octree_object(keys: np.ndarray, resolution: float):
+    import fcl
+
+    data = encode_octomap(keys)
+    # python-fcl converts to vector<char>: signed values.
+    tree = fcl.OcTree(float(resolution), np.frombuffer(data, dtype=np.int8).tolist())
+    return fcl.CollisionObject(tree)
+
+
+def _merge_runs(keys: np.ndarray) -> np.ndarray:
+    """Merge voxels into boxes: runs along x, then equal runs along y. Returns (B, 2, 3) key bounds."""
+    k = keys[np.lexsort((keys[:, 0], keys[:, 1], keys[:, 2]))]
+    brk = np.ones(len(k), dtype=bool)
+    brk[1:] = (np.diff(k[:, 0]) != 1) | (np.diff(k[:, 1]) != 0) | (np.diff(k[:, 2]) != 0)
+    start = np.flatnonzero(brk)
+    end = np.r_[start[1:], len(k)] - 1
+    runs = np.column_stack([k[start, 0], k[end, 0], k[start, 1], k[start, 2]])  # x0 x1 y z
+    runs = runs[np.lexsort((runs[:, 2], runs[:, 1], runs[:, 0], runs[:, 3]))]  # by z, x0, x1, y
+    brk = np.ones(len(runs), dtype=bool)
+    brk[1:] = ((runs[1:, 3] != runs[:-1, 3]) | (runs[1:, 0] != runs[:-1, 0])
+               | (runs[1:, 1] != runs[:-1, 1]) | (runs[1:, 2] != runs[:-1, 2] + 1))
+    start = np.flatnonzero(brk)
+    end = np.r_[start[1:], len(runs)] - 1
+    lo = np.column_stack([runs[start, 0], runs[start, 2], runs[start, 3]])
+    hi = np.column_stack([runs[start, 1], runs[end, 2], runs[start, 3]])
+    return np.stack([lo, hi + 1], axis=1)
+
+
+def _boxes_object(keys: np.ndarray, resolution: float):
+    import fcl
+
+    boxes = _merge_runs(keys) * resolution  # (B, 2, 3) metres
+    corners = np.array([[i, j, m] for i in (0, 1) for j in (0, 1) for m in (0, 1)])
+    V = np.where(corners[None, :, :] == 0, boxes[:, None, 0, :], boxes[:, None, 1, :]).reshape(-1, 3)
+    tri = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                    [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
+    F = (tri[None] + 8 * np.arange(len(boxes))[:, None, None]).reshape(-1, 3)
+    model = fcl.BVHModel()
+    model.beginModel(len(F), len(V))
+    model.addSubModel(V, [tuple(f) for f in F.tolist()])
+    model.endModel()
+    return fcl.CollisionObject(model), len(boxes)
+
+
+class _SummedVolume:
+    """Summed-volume table of the occupied voxels, for counts inside axis-aligned boxes."""
+
+    def __init__(self, keys: np.ndarray, resolution: float):
+        self.resolution = float(resolution)
+        if len(keys) == 0:  # a one-cell empty table: every count is 0
+            self.origin = np.zeros(3, dtype=np.int64)
+            self.factor = 1
+            self.shape = np.ones(3, dtype=np.int64)
+            self.table = np.zeros((2, 2, 2), dtype=np.int32)
+            return
+        self.origin = keys.min(axis=0)
+        span = keys.max(axis=0) - self.origin + 1
+        f = 1
+        while np.prod(-(-span // f)) > _MAX_GRID_CELLS:
+            f *= 2
+        self.factor = f
+        idx = (keys - self.origin) // f
+        shape = tuple(int(v) for v in -(-span // f))
+        counts = np.zeros(shape, dtype=np.int32)
+        np.add.at(counts, tuple(idx.T), 1)
+        table = np.zeros(tuple(v + 1 for v in shape), dtype=np.int32)
+        table[1:, 1:, 1:] = counts.cumsum(0).cumsum(1).cumsum(2)
+        self.table = table
+        self.shape = np.array(shape, dtype=np.int64)
+
+
+@numba.njit(**JIT)
+def _prefilter(T_world_wrist, T_wrist_links, center, half, table, origin, factor, shape, resolution,
+               vertices, vertex_link, plane, skip_plane, T_world_links, lo, hi, counts, plane_min):
+    """Place the links, bound them and count the occupied voxels their AABBs touch.
+
+    Trusts its inputs: T_world_wrist (4, 4); T_wrist_links (L, 4, 4); center, half
+    (L, 3) link-frame AABBs; table the summed-volume table with cell ``factor``
+    voxels, ``origin`` (3,) and ``shape`` (3,) in cells; vertices (Nv, 3) hull
+    vertices in their link frames with vertex_link (Nv,); plane (4,) = normal,
+    offset (offset NaN-free; all zeros when there is no plane); skip_plane (L,)
+    bool. Writes T_world_links (L, 4, 4), lo, hi (L, 3), counts (L,) and
+    plane_min (L,), the lowest signed distance of each link's hull to the plane;
+    returns how many links touch an occupied voxel.
+    """
+    L = T_wrist_links.shape[0]
+    touching = 0
+    for i in range(L):
+        for r in range(4):
+            for c in range(4):
+                acc = 0.0
+                for k in range(4):
+                    acc += T_world_wrist[r, k] * T_wrist_links[i, k, c]
+                T_world_links[i, r, c] = acc
+        for r in range(3):
+            cw = T_world_links[i, r, 3]
+            hw = 0.0
+            for k in range(3):
+                cw += T_world_links[i, r, k] * center[i, k]
+                hw += abs(T_world_links[i, r, k]) * half[i, k]
+            lo[i, r] = cw - hw
+            hi[i, r] = cw + hw
+        i0 = np.empty(3, dtype=np.int64)
+        i1 = np.empty(3, dtype=np.int64)
+        for r in range(3):
+            a = (np.int64(np.floor(lo[i, r] / resolution)) - origin[r]) // factor
+            b = (np.int64(np.floor(hi[i, r] / resolution)) - origin[r]) // factor + 1
+            a = min(max(a, 0), shape[r])
+            b = min(max(b, a), shape[r])
+            i0[r] = a
+            i1[r] = b
+        x0, y0, z0 = i0[0], i0[1], i0[2]
+        x1, y1, z1 = i1[0], i1[1], i1[2]
+        counts[i] = (table[x1, y1, z1] - table[x0, y1, z1] - table[x1, y0, z1] - table[x1, y1, z0]
+                     + table[x0, y0, z1] + table[x0, y1, z0] + table[x1, y0, z0] - table[x0, y0, z0])
+        if counts[i] > 0:
+            touching += 1
+        plane_min[i] = np.inf
+    if plane[0] == 0.0 and plane[1] == 0.0 and plane[2] == 0.0:
+        return touching
+    for v in range(vertices.shape[0]):
+        i = vertex_link[v]
+        if skip_plane[i]:
+            continue
+        dist = plane[3]
+        for r in range(3):
+            p = T_world_links[i, r, 3]
+            for k in range(3):
+                p += T_world_links[i, r, k] * vertices[v, k]
+            dist += plane[r] * p
+        if dist < plane_min[i]:
+            plane_min[i] = dist
+    return touching
+
+
+# --------------------------------------------------------------------------- plane
+
+
+def fit_support_plane(points_world, distance_threshold: float = 0.005, num_iterations: int = 500,
+                      seed: int = 0):
+    """Fit the dominant plane by RANSAC (Open3D) and orient it towards the free side.
+
+    Parameters
+    ----------
+    points_world : array-like, shape (N, 3)
+    distance_threshold : float
+        Inlier distance (metres).
+    num_iterations : int
+    seed : int
+        Seeds Open3D's generator, so the fit is repeatable.
+
+    Returns
+    -------
+    normal : ndarray, shape (3,)
+        Unit normal; the free side is where ``normal @ p + offset > 0``. It points
+        to the side holding most of the off-plane points (world +z when none).
+    offset : float
+    inliers : ndarray of int
+        Indices of the plane's points.
+    """
+    import open3d as o3d
+
+    p = _check_points(points_world)
+    if len(p) < 3:
+        raise InputError(f"Expected at least 3 points to fit a support plane, got {len(p)}")
+    o3d.utility.random.seed(int(seed))
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+    model, inliers = pcd.segment_plane(float(distance_threshold), 3, int(num_iterations))
+    model = np.asarray(model, dtype=np.float64)
+    scale = np.linalg.norm(model[:3])
+    normal, offset = model[:3] / scale, float(model[3] / scale)
+    inliers = np.asarray(inliers, dtype=np.int64)
+    rest = np.ones(len(p), dtype=bool)
+    rest[inliers] = False
+    side = np.median(p[rest] @ normal + offset) if rest.any() else normal[2]
+    if side < 0:
+        normal, offset = -normal, -offset
+    return normal, offset, inliers
+
+
+# --------------------------------------------------------------------------- links
+
+
+class _Links:
+    """Convex hulls of rigid links as fcl objects, with their local bounding boxes."""
+
+    def __init__(self, hulls):
+        import fcl
+
+        self.names = tuple(h[0] for h in hulls)
+        self.objects = []
+        for _, v, f in hulls:
+            faces = np.column_stack([np.full(len(f), 3), f]).ravel().tolist()
+            self.objects.append(fcl.CollisionObject(fcl.Convex(np.asarray(v, dtype=np.float64), len(f), faces)))
+        lo = np.array([v.min(axis=0) for _, v, _ in hulls])
+        hi = np.array([v.max(axis=0) for _, v, _ in hulls])
+        self.center = 0.5 * (lo + hi)  # (L, 3) link frame
+        self.half = 0.5 * (hi - lo)
+        self.vertices = np.vstack([v for _, v, _ in hulls])  # (Nv, 3) link frames
+        self.vertex_link = np.concatenate([np.full(len(v), i, dtype=np.int64) for i, (_, v, _) in enumerate(hulls)])
+        self.no_skip = np.zeros(len(hulls), dtype=bool)
+        L = len(hulls)
+        self._buffers = (np.empty((L, 4, 4)), np.empty((L, 3)), np.empty((L, 3)),
+                         np.empty(L, dtype=np.int64), np.empty(L))
+
+    def buffers(self):
+        """Work arrays of one query: T_world_links, lo, hi, counts, plane_min (reused)."""
+        return self._buffers
+
+    def place(self, i: int, T_world_link: np.ndarray) -> object:
+        o = self.objects[i]
+        o.setRotation(T_world_link[:3, :3])
+        o.setTranslation(T_world_link[:3, 3])
+        return o
+
+
+@functools.lru_cache(maxsize=16)
+def _hand_links(hand) -> _Links:
+    return _Links(hand.collision_hulls())
+
+
+# --------------------------------------------------------------------------- environment
+
+
+class Environment:
+    """Obstacles of a scene: voxelised points, a support plane and meshes (world frame).
+
+    Build it with :meth:`from_points`.
+
+    Attributes
+    ----------
+    resolution : float
+        Voxel edge (metres).
+    method : str
+        ``"octree"`` or ``"boxes"``.
+    points_world : ndarray, shape (N, 3)
+        The points that became voxels (support-plane points removed).
+    support_plane : tuple (normal (3,), offset) or None
+        Solid below: ``normal @ p + offset < 0``.
+    mesh_names : tuple of str
+    n_voxels : int
+    n_boxes : int
+        Merged boxes of the ``"boxes"`` method (0 for the octree).
+    """
+
+    def __init__(self):
+        raise TypeError("Use Environment.from_points(...)")
+
+    @classmethod
+    def from_points(cls, points_world, resolution: float = 0.01, support_plane=None, meshes=(),
+                    method: str = "octree", plane_tolerance: float | None = None,
+                    ransac_seed: int = 0) -> Environment:
+        """Build the obstacles.
+
+        Parameters
+        ----------
+        points_world : array-like, shape (N, 3)
+            Scene points in the world frame (metres); may be empty.
+        resolution : float
+            Voxel edge (metres), default 0.01: about a depth sensor's noise at 1 m.
+        support_plane : None, (normal (3,), offset), or "ransac"
+            ``normal @ p + offset = 0`` with the free side where it is positive;
+            ``"ransac"`` fits it with :func:`fit_support_plane`.
+        meshes : sequence of trimesh.Trimesh or (name, mesh) pairs, or dict name -> mesh
+            Extra obstacles, in the world frame.
+        method : {"octree", "boxes"}
+            How the voxels are held: an octomap octree, or a BVH of merged voxel boxes.
+        plane_tolerance : float, optional
+            Points this close to the support plane (metres) are the plane's and are
+            dropped from the cloud; default half the resolution (at least 5 mm for RANSAC).
+        ransac_seed : int
+            Seed of the RANSAC fit.
+        """
+        self = object.__new__(cls)
+        pts = _check_points(points_world)
+        resolution = float(resolution)
+        if not resolution > 0:
+            raise InputError(f"Expected a positive resolution in metres, got {resolution}")
+        if method not in ("octree", "boxes"):
+            raise InputError(f"Expected method 'octree' or 'boxes', got {method!r}")
+        self.resolution = resolution
+        self.method = method
+        self.support_plane = None
+        if isinstance(support_plane, str):
+            if support_plane != "ransac":
+                raise InputError(f"Expected support_plane None, (normal, offset) or 'ransac', got {support_plane!r}")
+            tol = max(0.5 * resolution, 0.005) if plane_tolerance is None else float(plane_tolerance)
+            n, d, _ = fit_support_plane(pts, distance_threshold=tol, seed=ransac_seed)
+            self.support_plane = (n, d)
+        elif support_plane is not None:
+            try:
+                n, d = support_plane
+                n = np.asarray(n, dtype=np.float64).reshape(3)
+                d = float(d)
+            except (TypeError, ValueError):
+                raise InputError(
+                    f"Expected support_plane as (normal (3,), offset), got {support_plane!r}"
+                ) from None
+            norm = np.linalg.norm(n)
+            if not norm > 0:
+                raise InputError("Expected a non-zero support-plane normal, got zeros")
+            self.support_plane = (n / norm, d / norm)
+            tol = 0.5 * resolution if plane_tolerance is None else float(plane_tolerance)
+        if self.support_plane is not None and len(pts):
+            n, d = self.support_plane
+            pts = pts[pts @ n + d > tol]
+        self.points_world = pts
+        self._keys = _voxel_keys(pts, resolution)
+        self._key_codes = np.sort(_linear(self._keys)) if len(self._keys) else np.zeros(0, np.int64)
+        self.n_voxels = len(self._keys)
+        self.n_boxes = 0
+        self._points_obj = None
+        if self.n_voxels:
+            if method == "octree":
+                self._points_obj = _octree_object(self._keys, resolution)
+            else:
+                self._points_obj, self.n_boxes = _boxes_object(self._keys, resolution)
+        import fcl
+
+        self._grid = _SummedVolume(self._keys, resolution)
+        self._plane = np.zeros(4)
+        if self.support_plane is not None:
+            self._plane[:3], self._plane[3] = self.support_plane
+        self._request = fcl.CollisionRequest()
+
+        import fcl
+
+        items = meshes.items() if isinstance(meshes, dict) else meshes
+        self._meshes = []
+        for i, item in enumerate(items):
+            name, mesh = (item if isinstance(item, tuple) else (f"mesh{i}", item))
+            v = np.asarray(mesh.vertices, dtype=np.float64)
+            f = np.asarray(mesh.faces, dtype=np.int64)
+            model = fcl.BVHModel()
+            model.beginModel(len(f), len(v))
+            model.addSubModel(v, [tuple(t) for t in f.tolist()])
+            model.endModel()
+            self._meshes.append((str(name), fcl.CollisionObject(model), v.min(axis=0), v.max(axis=0)))
+        self.mesh_names = tuple(m[0] for m in self._meshes)
+        return self
+
+    def __repr__(self) -> str:
+        return (f"Environment(method={self.method!r}, resolution={self.resolution}, voxels={self.n_voxels}, "
+                f"support_plane={self.support_plane is not None}, meshes={self.mesh_names})")
+
+    def occupied(self, points_world) -> np.ndarray:
+        """Mask of the points that fall in an occupied voxel, shape (N,)."""
+        p = _check_points(points_world)
+        if not self.n_voxels:
+            return np.zeros(len(p), dtype=bool)
+        codes = _linear(np.floor(p / self.resolution).astype(np.int64))
+        i = np.searchsorted(self._key_codes, codes).clip(0, len(self._key_codes) - 1)
+        return self._key_codes[i] == codes
+
+    def _local_points_object(self, lo: np.ndarray, hi: np.ndarray, freed_codes: np.ndarray):
+        """An octree of the occupied voxels touching [lo, hi], without the freed ones (or None)."""
+        r = self.resolution
+        k0, k1 = np.floor(lo / r).astype(np.int64), np.floor(hi / r).astype(np.int64)
+        m = np.all((self._keys >= k0) & (self._keys <= k1), axis=1)
+        keys = self._keys[m]
+        if len(keys) and len(freed_codes):
+            keys = keys[~np.isin(_linear(keys), freed_codes)]
+        if not len(keys):
+            return None
+        return _octree_object(keys, r)
+
+
+# --------------------------------------------------------------------------- queries
+
+
+def check_links(env: Environment, links: _Links, T_world_wrist: np.ndarray, T_wrist_links: np.ndarray,
+                freed_codes=None, plane_clearance: float = 0.0, skip_plane=None) -> CollisionReport:
+    """Check rigid links against the environment (the engine of :func:`check_hand`).
+
+    Parameters
+    ----------
+    env : Environment
+    links : _Links
+        The links' hulls (from a hand or an arm).
+    T_world_wrist : ndarray, shape (4, 4)
+        Pose of the frame the links are given in (the wrist, or an arm's base).
+    T_wrist_links : ndarray, shape (L, 4, 4)
+        The links in that frame.
+    freed_codes : ndarray of int64, optional
+        Linear codes of voxels freed for this query.
+    plane_clearance : float
+        A link nearer than this to the support plane (metres) collides with it.
+    skip_plane : ndarray of bool, shape (L,), optional
+        Links exempt from the support plane (an arm's base stands on it).
+    """
+    import fcl
+
+    T_world_links, lo, hi, counts, plane_min = links.buffers()
+    g = env._grid
+    touching = _prefilter(T_world_wrist, T_wrist_links, links.center, links.half, g.table, g.origin, g.factor,
+               g.shape, g.resolution, links.vertices, links.vertex_link, env._plane,
+               links.no_skip if skip_plane is None else skip_plane,
+               T_world_links, lo, hi, counts, plane_min)
+    n_freed = 0 if freed_codes is None else len(freed_codes)
+    # 1. support plane: the lowest hull vertex of each link
+    if env.support_plane is not None:
+        j = int(np.argmin(plane_min))
+        if plane_min[j] < plane_clearance:
+            return CollisionReport(True, links.names[j], "support_plane", depth=float(-plane_min[j]),
+                                   freed_voxels=n_freed)
+    tests = 0
+    request = env._request
+    # 2. points: only links whose AABB touches an occupied voxel reach fcl
+    if env._points_obj is not None and touching:
+        for i in np.flatnonzero(counts):
+            obj = links.place(i, T_world_links[i])
+            tests += 1
+            if not fcl.collide(obj, env._points_obj, request, fcl.CollisionResult()):
+                continue
+            if n_freed:
+                local = env._local_points_object(lo[i], hi[i], freed_codes)
+                if local is None or not fcl.collide(obj, local, request, fcl.CollisionResult()):
+                    continue
+            return CollisionReport(True, links.names[i], "points", freed_voxels=n_freed, exact_tests=tests)
+    # 3. meshes
+    for name, mobj, mlo, mhi in env._meshes:
+        overlap = np.all((lo <= mhi) & (hi >= mlo), axis=1)
+        for i in np.flatnonzero(overlap):
+            tests += 1
+            if fcl.collide(links.place(i, T_world_links[i]), mobj, request, fcl.CollisionResult()):
+                return CollisionReport(True, links.names[i], f"mesh:{name}", freed_voxels=n_freed,
+                                       exact_tests=tests)
+    return CollisionReport(False, freed_voxels=n_freed, exact_tests=tests)
+
+
+def check_hand(env: Environment, hand, T_world_wrist, q, ignore_points_world=None, grasp_type=None,
+               plane_clearance: float = 0.0) -> CollisionReport:
+    """Check a hand at a wrist pose and finger configuration against the environment.
+
+    Parameters
+    ----------
+    env : Environment
+    hand : Hand or str
+        A :class:`graspmatch.hands.Hand` or a name for :func:`graspmatch.hands.load_hand`.
+    T_world_wrist : array-like, shape (4, 4)
+        Wrist pose in the world frame.
+    q : array-like, shape (n,)
+        Finger configuration.
+    ignore_points_world : array-like, shape (M, 3), optional
+        Points of the target part. Those inside ``hand.closing_region(grasp_type)``
+        at ``T_world_wrist`` free their voxels for this query (the fingers close
+        there); needs ``grasp_type``.
+    grasp_type : str, optional
+        Which closing region applies.
+    plane_clearance : float
+        Minimum distance to the support plane (metres); 0 allows touching.
+
+    Returns
+    -------
+    CollisionReport
+        ``bool(report)`` is True when the hand collides; ``report.link`` and
+        ``report.obstacle`` say which link hit what.
+    """
+    from graspmatch.hands import load_hand
+
+    hand = load_hand(hand)
+    T_world_wrist = _check_T(T_world_wrist, "T_world_wrist")
+    T_wrist_links = hand.collision_link_poses(q)
+    freed = None
+    if ignore_points_world is not None:
+        if grasp_type is None:
+            raise InputError(
+                "Expected grasp_type with ignore_points_world (it picks the closing region), got None; "
+                f"pass one of {hand.grasp_types}"
+            )
+        pts = _check_points(ignore_points_world, "ignore_points_world")
+        region = hand.closing_region(grasp_type).transformed(T_world_wrist)
+        inside = pts[region.contains(pts)]
+        if len(inside):
+            freed = np.unique(_linear(np.floor(inside / env.resolution).astype(np.int64)))
+            if env.n_voxels:
+                freed = freed[np.isin(freed, env._key_codes)]
+    return check_links(env, _hand_links(hand), T_world_wrist, T_wrist_links, freed, plane_clearance)
+
+
+def check_arm(env: Environment, arm, q, hand_q=None, plane_clearance: float = 0.0,
+              skip_plane_links=("panda_link0",)) -> CollisionReport:
+    """Check an arm's links (and optionally its mounted hand) against the environment.
+
+    Parameters
+    ----------
+    env : Environment
+    arm : graspmatch.robot.Arm
+    q : array-like, shape (7,)
+        Arm configuration.
+    hand_q : array-like, optional
+        Finger configuration; when given, the hand's links are checked too.
+    plane_clearance : float
+        Minimum distance to the support plane (metres).
+    skip_plane_links : tuple of str
+        Links exempt from the support-plane test (the base stands on it).
+    """
+    links, T_world_base, T_base_links = arm._collision_links(q, hand_q)
+    skip = np.array([n in skip_plane_links for n in links.names])
+    return check_links(env, links, T_world_base, T_base_links, None, plane_clearance, skip)
