@@ -1,0 +1,530 @@
+"""Arm reachability: the Panda arm of example-robot-data with a hand at its flange.
+
+:func:`load_arm` reads the Panda URDF with Pinocchio (the finger joints are
+locked; see :mod:`graspmatch.hands` for why the URDFs are read directly) and
+mounts a :class:`~graspmatch.hands.Hand` at the flange (``panda_link8``) through
+the hand's mount transform ``T_flange_wrist`` (the Franka hand as in the URDF,
+the Allegro hand by a fixed adapter), or one that is passed in.
+
+:meth:`Arm.ik` is a damped least-squares solver (Levenberg-Marquardt steps on
+the 6-d pose error of the wrist frame) with joint-limit clamping, a cap on
+iterations, a residual tolerance and seeded random restarts. A target beyond
+the arm's reach is refused before any iteration, by a bound computed from the
+kinematic chain (the sum of the link offsets from the first joint). A failure
+is a result with its reason, not an exception.
+
+Frames: ``T_world_base`` places the arm's base; every pose the arm takes or
+returns is ``T_world_wrist``, the mounted hand's wrist frame in the world.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+
+from graspmatch.exceptions import InputError, RobotModelError
+from graspmatch.hands import Hand, _geometry_mesh, _inv, example_robot_data_dir, load_hand
+from graspmatch.native._flags import JIT
+
+__all__ = ["Arm", "IKResult", "grasp_waypoints", "load_arm"]
+
+_ARMS = {
+    "panda": {
+        "urdf": ("panda_description", "urdf", "panda.urdf"),
+        "joints": tuple(f"panda_joint{i}" for i in range(1, 8)),
+        "flange": "panda_link8",
+        "links": tuple(f"panda_link{i}" for i in range(8)),
+        "home": (0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398),
+    },
+}
+
+REASONS = ("ok", "out_of_workspace", "residual", "joint_limits", "collision")
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """The answer of an IK query; ``bool(result)`` is ``success``.
+
+    Attributes
+    ----------
+    success : bool
+    q : ndarray, shape (7,), or None
+        The joint solution (radians), None on failure.
+    residual : float
+        Norm of the final 6-d pose error: position (metres) and rotation
+        (radians, axis-angle) stacked; the best attempt's when it failed.
+    position_error : float
+        Metres.
+    rotation_error : float
+        Radians.
+    iterations : int
+        Iterations over all attempts.
+    attempts : int
+        Starts tried (the first seed plus random restarts).
+    reason : str
+        ``"ok"``, ``"out_of_workspace"`` (refused before iterating),
+        ``"residual"`` (did not converge), ``"joint_limits"`` (did not converge
+        with joints held at their limits) or ``"collision"`` (converged only
+        into configurations whose links hit the environment).
+    collision : CollisionReport or None
+        For ``"collision"``: what the arm hit.
+    """
+
+    success: bool
+    q: np.ndarray | None
+    residual: float
+    position_error: float
+    rotation_error: float
+    iterations: int
+    attempts: int
+    reason: str
+    collision: object = field(default=None, repr=False)
+
+    def __bool__(self) -> bool:
+        return self.success
+
+
+# --------------------------------------------------------------------------- the kernel
+
+
+@numba.njit(**JIT)
+def _cholesky_solve(A, b):
+    """Solve A x = b for a symmetric positive-definite A (6, 6); trusts its inputs."""
+    m = A.shape[0]
+    Lc = np.zeros((m, m))
+    for i in range(m):
+        for j in range(i + 1):
+            s = A[i, j]
+            for k in range(j):
+                s -= Lc[i, k] * Lc[j, k]
+            if i == j:
+                Lc[i, i] = math.sqrt(max(s, 1e-300))
+            else:
+                Lc[i, j] = s / Lc[j, j]
+    y = np.empty(m)
+    for i in range(m):
+        s = b[i]
+        for k in range(i):
+            s -= Lc[i, k] * y[k]
+        y[i] = s / Lc[i, i]
+    x = np.empty(m)
+    for i in range(m - 1, -1, -1):
+        s = y[i]
+        for k in range(i + 1, m):
+            s -= Lc[k, i] * x[k]
+        x[i] = s / Lc[i, i]
+    return x
+
+
+@numba.njit(**JIT)
+def _dls_step(J, R7, p7, R_jw, t_jw, R_des, p_des, q, lower, upper, damping, max_step, out):
+    """One damped least-squares step on the wrist pose error; updates q in place.
+
+    Trusts its inputs: J (6, n) the joint-7 Jacobian in LOCAL_WORLD_ALIGNED
+    (linear rows first, at the joint origin); R7 (3, 3), p7 (3,) the joint pose;
+    R_jw, t_jw the wrist in the joint frame; R_des, p_des the target; q, lower,
+    upper (n,); damping and max_step (radians) scalars. Writes out (3,) =
+    position error (m), rotation error (rad), number of joints the limits
+    stopped, and returns nothing. Errors are those before the step.
+    """
+    n = q.shape[0]
+    R = R7 @ R_jw
+    p = p7 + R7 @ t_jw
+    e = np.empty(6)
+    for i in range(3):
+        e[i] = p_des[i] - p[i]
+    # rotation error: log3(R_des R^T), world frame
+    E = R_des @ R.T
+    tr = E[0, 0] + E[1, 1] + E[2, 2]
+    c = min(1.0, max(-1.0, 0.5 * (tr - 1.0)))
+    theta = math.acos(c)
+    vx = E[2, 1] - E[1, 2]
+    vy = E[0, 2] - E[2, 0]
+    vz = E[1, 0] - E[0, 1]
+    if theta < 1e-6:
+        k = 0.5 + theta * theta / 12.0
+        e[3], e[4], e[5] = k * vx, k * vy, k * vz
+    elif theta > math.pi - 1e-4:
+        # near pi: the axis from the symmetric part, signed by the skew part
+        ax = math.sqrt(max(0.0, 0.5 * (E[0, 0] + 1.0)))
+        ay = math.sqrt(max(0.0, 0.5 * (E[1, 1] + 1.0)))
+        az = math.sqrt(max(0.0, 0.5 * (E[2, 2] + 1.0)))
+        if ax >= ay and ax >= az:
+            ay = math.copysign(ay, E[0, 1])
+            az = math.copysign(az, E[0, 2])
+        elif ay >= az:
+            ax = math.copysign(ax, E[0, 1])
+            az = math.copysign(az, E[1, 2])
+        else:
+            ax = math.copysign(ax, E[0, 2])
+            ay = math.copysign(ay, E[1, 2])
+        norm = math.sqrt(ax * ax + ay * ay + az * az)
+        e[3], e[4], e[5] = theta * ax / norm, theta * ay / norm, theta * az / norm
+    else:
+        k = theta / (2.0 * math.sin(theta))
+        e[3], e[4], e[5] = k * vx, k * vy, k * vz
+    out[0] = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    out[1] = math.sqrt(e[3] * e[3] + e[4] * e[4] + e[5] * e[5])
+    # Jacobian of the wrist point: v_w = v_7 + w x (p - p7)
+    r = p - p7
+    Jw = np.empty((6, n))
+    for j in range(n):
+        wx, wy, wz = J[3, j], J[4, j], J[5, j]
+        Jw[0, j] = J[0, j] + wy * r[2] - wz * r[1]
+        Jw[1, j] = J[1, j] + wz * r[0] - wx * r[2]
+        Jw[2, j] = J[2, j] + wx * r[1] - wy * r[0]
+        Jw[3, j], Jw[4, j], Jw[5, j] = wx, wy, wz
+    # Clamp-and-resolve: solve (J J^T + lambda I) x = e, dq = J^T x over the free
+    # joints; a joint the step would carry past a limit is put at the limit, its
+    # motion taken out of e, and the step solved again without it.
+    free = np.ones(n, dtype=np.bool_)
+    dq = np.zeros(n)
+    stopped = 0
+    for _ in range(n + 1):
+        A = np.zeros((6, 6))
+        for i in range(6):
+            for k in range(6):
+                acc = 0.0
+                for j in range(n):
+                    if free[j]:
+                        acc += Jw[i, j] * Jw[k, j]
+                A[i, k] = acc
+            A[i, i] += damping
+        x = _cholesky_solve(A, e)
+        big = 0.0
+        for j in range(n):
+            if free[j]:
+                acc = 0.0
+                for i in range(6):
+                    acc += Jw[i, j] * x[i]
+                dq[j] = acc
+                big = max(big, abs(acc))
+        scale = 1.0 if big <= max_step else max_step / big
+        hit = False
+        for j in range(n):
+            if free[j]:
+                v = q[j] + scale * dq[j]
+                if v < lower[j] or v > upper[j]:
+                    lim = lower[j] if v < lower[j] else upper[j]
+                    for i in range(6):
+                        e[i] -= Jw[i, j] * (lim - q[j])
+                    q[j] = lim
+                    free[j] = False
+                    stopped += 1
+                    hit = True
+        if not hit:
+            for j in range(n):
+                if free[j]:
+                    q[j] += scale * dq[j]
+            break
+    out[2] = stopped
+
+
+# --------------------------------------------------------------------------- the arm
+
+
+class Arm:
+    """A serial arm with a hand at its flange. Build it with :func:`load_arm`.
+
+    Attributes
+    ----------
+    name : str
+    hand : Hand
+    T_world_base : ndarray, shape (4, 4)
+    T_flange_wrist : ndarray, shape (4, 4)
+        The hand's wrist frame in the flange frame (the mount).
+    joint_names : tuple of str
+    lower, upper : ndarray, shape (7,)
+        Joint limits (radians).
+    home : ndarray, shape (7,)
+        The default first seed of :meth:`ik`.
+    reach : float
+        Upper bound (metres) on the distance from the first joint's origin to
+        the last joint's origin; targets beyond it are refused at once.
+    """
+
+    def __init__(self, name: str, hand: Hand, T_world_base, T_flange_wrist=None):
+        import pinocchio as pin
+
+        spec = _ARMS[name]
+        self._pin = pin
+        self.name = name
+        self.hand = hand
+        urdf = example_robot_data_dir().joinpath(*spec["urdf"])
+        full = pin.buildModelFromUrdf(str(urdf))
+        geom = pin.buildGeomFromUrdf(full, str(urdf), pin.GeometryType.COLLISION,
+                                     package_dirs=[str(example_robot_data_dir().parent.parent)])
+        lock = [i for i in range(1, full.njoints) if full.names[i] not in spec["joints"]]
+        model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
+        if model.nq != len(spec["joints"]):
+            raise RobotModelError(f"Expected {len(spec['joints'])} arm joints in {urdf.name}, got {model.nq}")
+        self._model = model
+        self._data = model.createData()
+        self.joint_names = tuple(spec["joints"])
+        self._jid = model.getJointId(self.joint_names[-1])
+        self.lower = model.lowerPositionLimit.copy()
+        self.upper = model.upperPositionLimit.copy()
+        self.home = np.clip(np.array(spec["home"], dtype=np.float64), self.lower, self.upper)
+        self.T_world_base = np.array(T_world_base, dtype=np.float64)
+        self.T_flange_wrist = np.array(hand.T_flange_wrist if T_flange_wrist is None else T_flange_wrist,
+                                       dtype=np.float64)
+        for what, T in (("T_world_base", self.T_world_base), ("T_flange_wrist", self.T_flange_wrist)):
+            if T.shape != (4, 4) or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6):
+                raise InputError(f"Expected {what} as a (4, 4) rigid transform, got shape {T.shape}")
+        self._T_base_world = _inv(self.T_world_base)
+        flange = model.frames[model.getFrameId(spec["flange"])]
+        if flange.parentJoint != self._jid:
+            raise RobotModelError(f"Expected the flange {spec['flange']!r} on the last arm joint")
+        T_joint_wrist = flange.placement.homogeneous @ self.T_flange_wrist
+        self._R_jw = np.ascontiguousarray(T_joint_wrist[:3, :3])
+        self._t_jw = np.ascontiguousarray(T_joint_wrist[:3, 3])
+        self._T_joint_wrist = T_joint_wrist
+        # Reach: the chain's link offsets summed from the first joint to the last.
+        self._shoulder = model.jointPlacements[1].translation.copy()
+        self.reach = float(sum(np.linalg.norm(model.jointPlacements[j].translation)
+                               for j in range(2, self._jid + 1)))
+        # Arm link hulls, in link frames (for collision checks).
+        per_link: dict[str, list[np.ndarray]] = {}
+        for go in geom.geometryObjects:
+            link = full.frames[go.parentFrame].name
+            if link not in spec["links"]:
+                continue
+            m = _geometry_mesh(go)
+            T_link_geom = _inv(full.frames[go.parentFrame].placement.homogeneous) @ go.placement.homogeneous
+            per_link.setdefault(link, []).append(m.vertices @ T_link_geom[:3, :3].T + T_link_geom[:3, 3])
+        import trimesh
+
+        self._hulls = []
+        for link in spec["links"]:
+            if link in per_link:
+                hull = trimesh.Trimesh(np.vstack(per_link[link])).convex_hull
+                self._hulls.append((link, np.asarray(hull.vertices, dtype=np.float64),
+                                    np.asarray(hull.faces, dtype=np.int64)))
+        self.link_names = tuple(h[0] for h in self._hulls)
+        self._link_fids = [model.getFrameId(n) for n in self.link_names]
+        self._links_cache: dict[bool, object] = {}
+
+    def __repr__(self) -> str:
+        return f"Arm({self.name!r}, hand={self.hand.name!r}, reach={self.reach:.3f} m)"
+
+    # ------------------------------------------------------------------ kinematics
+
+    def _check_q(self, q) -> np.ndarray:
+        q = np.array(q, dtype=np.float64)
+        if q.shape != (len(self.joint_names),) or not math.isfinite(q.sum()):
+            raise InputError(f"Expected arm q with shape ({len(self.joint_names)},) and finite values, got {q.shape}")
+        return q
+
+    def fk(self, q) -> np.ndarray:
+        """Wrist pose of the mounted hand, ``T_world_wrist`` (4, 4), at arm configuration ``q`` (7,)."""
+        q = self._check_q(q)
+        self._pin.forwardKinematics(self._model, self._data, q)
+        return self.T_world_base @ self._data.oMi[self._jid].homogeneous @ self._T_joint_wrist
+
+    def link_poses(self, q) -> dict[str, np.ndarray]:
+        """``T_world_link`` of the arm's links with collision geometry at ``q``."""
+        q = self._check_q(q)
+        self._pin.framesForwardKinematics(self._model, self._data, q)
+        return {n: self.T_world_base @ self._data.oMf[f].homogeneous
+                for n, f in zip(self.link_names, self._link_fids)}
+
+    def collision_meshes(self, q, hand_q=None) -> list[tuple[str, object]]:
+        """Per link, its convex hull (trimesh) in the world frame at ``q`` (and the hand's at ``hand_q``)."""
+        import trimesh
+
+        links, T_world_base, T_base_links = self._collision_links(q, hand_q)
+        hulls = list(self._hulls) + (list(self.hand.collision_hulls()) if hand_q is not None else [])
+        out = []
+        for (name, v, f), T in zip(hulls, T_world_base @ T_base_links):
+            out.append((name, trimesh.Trimesh(v @ T[:3, :3].T + T[:3, 3], f, process=False)))
+        return out
+
+    def _collision_links(self, q, hand_q=None):
+        """(_Links, T_world_base, T_base_links (L, 4, 4)) of the arm (and hand) at q."""
+        from graspmatch.collision import _Links
+
+        with_hand = hand_q is not None
+        links = self._links_cache.get(with_hand)
+        if links is None:
+            hulls = list(self._hulls) + (list(self.hand.collision_hulls()) if with_hand else [])
+            links = _Links(hulls)
+            self._links_cache[with_hand] = links
+        q = self._check_q(q)
+        self._pin.framesForwardKinematics(self._model, self._data, q)
+        T = [self._data.oMf[f].homogeneous for f in self._link_fids]
+        if with_hand:
+            T_base_wrist = self._data.oMi[self._jid].homogeneous @ self._T_joint_wrist
+            T.extend(T_base_wrist @ self.hand.collision_link_poses(hand_q))
+        return links, self.T_world_base, np.ascontiguousarray(np.stack(T))
+
+    # ------------------------------------------------------------------ inverse kinematics
+
+    def ik(self, T_world_wrist, q0=None, seed: int | None = 0, max_iters: int = 60, tol: float = 1e-4,
+           restarts: int = 6, damping: float = 1e-4, max_step: float = 0.5, env=None,
+           hand_q=None) -> IKResult:
+        """Joint configuration that puts the hand's wrist at ``T_world_wrist``.
+
+        Parameters
+        ----------
+        T_world_wrist : array-like, shape (4, 4)
+            Target wrist pose in the world frame.
+        q0 : array-like, shape (7,), optional
+            First seed (default :attr:`home`); warm starts pass the previous solution.
+        seed : int or None
+            Seeds the random restarts (uniform within the limits).
+        max_iters : int
+            Iterations per attempt. Each attempt also stops when the error has
+            not fallen by 1 % in 8 iterations.
+        tol : float
+            Success when the 6-d error norm (metres and radians) is below it.
+        restarts : int
+            Random restarts after the first attempt.
+        damping : float
+            Levenberg-Marquardt damping added to ``J J^T`` (m^2).
+        max_step : float
+            Largest joint change per iteration (radians).
+        env : Environment, optional
+            When given, a solution whose arm links hit it is rejected (and the
+            next restart tried); ``hand_q`` adds the hand's links to that check.
+
+        Returns
+        -------
+        IKResult
+        """
+        T = np.asarray(T_world_wrist, dtype=np.float64)
+        if T.shape != (4, 4) or not math.isfinite(T.sum()):
+            raise InputError(f"Expected T_world_wrist with shape (4, 4) and finite values, got {T.shape}")
+        if max_iters < 1 or restarts < 0 or not tol > 0:
+            raise InputError(f"Expected max_iters >= 1, restarts >= 0, tol > 0, got {max_iters}, {restarts}, {tol}")
+        T_base_wrist = self._T_base_world @ T
+        R_des = np.ascontiguousarray(T_base_wrist[:3, :3])
+        p_des = np.ascontiguousarray(T_base_wrist[:3, 3])
+        # Where the last joint's origin must be, and whether the chain reaches it.
+        p7 = p_des - R_des @ self._R_jw.T @ self._t_jw
+        dist = float(np.linalg.norm(p7 - self._shoulder))
+        if dist > self.reach:
+            return IKResult(False, None, float("inf"), dist - self.reach, float("nan"), 0, 0, "out_of_workspace")
+        rng = np.random.default_rng(seed)
+        first = self.home if q0 is None else self._check_q(q0)
+        pin = self._pin
+        model, data, jid = self._model, self._data, self._jid
+        LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        out = np.empty(3)
+        total = 0
+        best = (np.inf, np.inf, np.inf, 0)  # residual, pos, rot, stopped
+        collision = None
+        attempts = 0
+        for attempt in range(restarts + 1):
+            attempts += 1
+            q = np.clip(first, self.lower, self.upper) if attempt == 0 else rng.uniform(self.lower, self.upper)
+            q = np.ascontiguousarray(q)
+            best_here, stall = np.inf, 0
+            converged = False
+            for _ in range(max_iters + 1):
+                total += 1
+                pin.computeJointJacobians(model, data, q)
+                M = data.oMi[jid]
+                J = pin.getJointJacobian(model, data, jid, LWA)
+                q_before = q.copy()
+                _dls_step(J, M.rotation, M.translation, self._R_jw, self._t_jw, R_des, p_des, q,
+                          self.lower, self.upper, damping, max_step, out)
+                res = math.hypot(out[0], out[1])
+                if res < tol:
+                    q = q_before  # the errors are those of q_before
+                    converged = True
+                    break
+                if res < best[0]:
+                    best = (res, out[0], out[1], out[2])
+                if res < 0.99 * best_here:
+                    best_here, stall = res, 0
+                else:
+                    stall += 1
+                    if stall >= 8:
+                        break
+            if converged:
+                if env is not None:
+                    from graspmatch.collision import check_arm
+
+                    report = check_arm(env, self, q, hand_q=hand_q)
+                    if report:
+                        collision = report
+                        continue
+                return IKResult(True, q, res, out[0], out[1], total, attempts, "ok")
+        if collision is not None:
+            return IKResult(False, None, best[0], best[1], best[2], total, attempts, "collision", collision)
+        reason = "joint_limits" if best[3] > 0 else "residual"
+        return IKResult(False, None, best[0], best[1], best[2], total, attempts, reason)
+
+    def check_sequence(self, poses_world_wrist, seed: int | None = 0, q0=None, **ik_options) -> list[IKResult]:
+        """IK for a sequence of wrist poses, each warm-started from the previous solution.
+
+        Parameters
+        ----------
+        poses_world_wrist : sequence of array-like (4, 4), or array (N, 4, 4)
+            E.g. pre-grasp, grasp, retreat (see :func:`grasp_waypoints`).
+        seed : int or None
+            Seeds each pose's restarts (pose k uses ``seed + k``).
+        q0 : array-like, shape (7,), optional
+            Seed of the first pose.
+        **ik_options
+            Passed to :meth:`ik`.
+
+        Returns
+        -------
+        list of IKResult
+            One per pose; a failed pose leaves the warm start at the last solution.
+        """
+        results = []
+        q_prev = q0
+        for k, T in enumerate(poses_world_wrist):
+            r = self.ik(T, q0=q_prev, seed=None if seed is None else seed + k, **ik_options)
+            results.append(r)
+            if r.success:
+                q_prev = r.q
+        return results
+
+
+def grasp_waypoints(T_world_wrist, pregrasp_distance: float = 0.10, retreat_height: float = 0.10,
+                    up_world=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Pre-grasp, grasp and retreat wrist poses around a grasp, shape (3, 4, 4).
+
+    The pre-grasp backs off along the approach axis (wrist -z) by
+    ``pregrasp_distance`` metres; the retreat lifts the grasp pose by
+    ``retreat_height`` metres along ``up_world``.
+    """
+    T = np.asarray(T_world_wrist, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise InputError(f"Expected T_world_wrist with shape (4, 4), got {T.shape}")
+    pre = T.copy()
+    pre[:3, 3] -= pregrasp_distance * T[:3, 2]
+    up = np.asarray(up_world, dtype=np.float64)
+    post = T.copy()
+    post[:3, 3] += retreat_height * up / np.linalg.norm(up)
+    return np.stack([pre, T, post])
+
+
+def load_arm(name: str = "panda", hand: Hand | str = "franka", T_world_base=np.eye(4),
+             T_flange_wrist=None) -> Arm:
+    """Load an arm with a hand at its flange.
+
+    Parameters
+    ----------
+    name : str
+        ``"panda"`` (example-robot-data's Franka Emika Panda).
+    hand : Hand or str
+        The mounted hand, or a name/description path for :func:`~graspmatch.hands.load_hand`.
+    T_world_base : array-like, shape (4, 4)
+        Pose of the arm's base (``panda_link0``) in the world.
+    T_flange_wrist : array-like, shape (4, 4), optional
+        The hand's wrist in the flange frame; default the hand description's mount.
+
+    Returns
+    -------
+    Arm
+    """
+    if name not in _ARMS:
+        raise RobotModelError(f"Expected an arm among {tuple(_ARMS)}, got {name!r}")
+    return Arm(name, load_hand(hand), T_world_base, T_flange_wrist)

@@ -1,0 +1,156 @@
+"""Arm reachability: forward kinematics, the mounts, IK round trips and failures with reasons."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from graspmatch.collision import Environment, check_arm
+from graspmatch.exceptions import InputError, RobotModelError
+from graspmatch.hands import example_robot_data_dir
+from graspmatch.robot import REASONS, grasp_waypoints, load_arm
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return load_arm("panda", hand="franka")
+
+
+@pytest.fixture(scope="module")
+def panda_allegro():
+    return load_arm("panda", hand="allegro")
+
+
+def _random_q(arm, rng, n, margin=0.15):
+    return rng.uniform(arm.lower + margin, arm.upper - margin, (n, 7))
+
+
+def _rot_angle(R):
+    return np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))
+
+
+def test_franka_mount_is_the_urdf_hand_frame_turned_to_x_closing(panda, rng):
+    """The arm's wrist = panda_hand of the full URDF, turned +90 deg about z (x along the jaw)."""
+    urdf = example_robot_data_dir() / "panda_description" / "urdf" / "panda.urdf"
+    full = pin.buildModelFromUrdf(str(urdf))
+    data = full.createData()
+    Rz = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    for q in _random_q(panda, rng, 5):
+        pin.framesForwardKinematics(full, data, np.r_[q, 0.0, 0.0])
+        T_base_hand = data.oMf[full.getFrameId("panda_hand")].homogeneous
+        T = panda.fk(q)
+        np.testing.assert_allclose(T[:3, 3], T_base_hand[:3, 3], atol=1e-12)
+        np.testing.assert_allclose(T[:3, :3], T_base_hand[:3, :3] @ Rz, atol=1e-12)
+        # the TCP sits 0.1034 m along the approach axis
+        tcp = data.oMf[full.getFrameId("panda_hand_tcp")].translation
+        np.testing.assert_allclose(T[:3, 3] + 0.1034 * T[:3, 2], tcp, atol=1e-12)
+
+
+def test_allegro_adapter_and_base_pose(panda, panda_allegro, rng):
+    q = _random_q(panda, rng, 1)[0]
+    T_flange = panda.fk(q) @ np.linalg.inv(panda.T_flange_wrist)
+    np.testing.assert_allclose(panda_allegro.fk(q), T_flange @ panda_allegro.T_flange_wrist, atol=1e-12)
+    # the Allegro approaches sideways: its wrist z is the flange's x
+    np.testing.assert_allclose(panda_allegro.T_flange_wrist[:3, 2], [1, 0, 0], atol=1e-12)
+    T_world_base = np.eye(4)
+    T_world_base[:3, :3] = pin.rpy.rpyToMatrix(0.0, 0.0, 0.7)
+    T_world_base[:3, 3] = [0.4, -0.2, 0.75]
+    moved = load_arm("panda", "franka", T_world_base=T_world_base)
+    np.testing.assert_allclose(moved.fk(q), T_world_base @ panda.fk(q), atol=1e-12)
+    r = moved.ik(T_world_base @ panda.fk(q))
+    assert r.success
+    np.testing.assert_allclose(moved.fk(r.q), T_world_base @ panda.fk(q), atol=1e-4)
+
+
+@pytest.mark.parametrize("arm_name", ["panda", "panda_allegro"])
+def test_ik_reaches_poses_from_forward_kinematics(arm_name, request, rng):
+    arm = request.getfixturevalue(arm_name)
+    Q = _random_q(arm, rng, 25)
+    solved = 0
+    for i, q in enumerate(Q):
+        target = arm.fk(q)
+        r = arm.ik(target, seed=i)
+        if not r:
+            assert r.reason in REASONS and r.q is None
+            continue
+        solved += 1
+        assert r.reason == "ok" and r.residual < 1e-4
+        assert np.all(r.q >= arm.lower) and np.all(r.q <= arm.upper)
+        T = arm.fk(r.q)
+        assert np.linalg.norm(T[:3, 3] - target[:3, 3]) < 1e-4
+        assert _rot_angle(T[:3, :3].T @ target[:3, :3]) < 1e-4
+    assert solved >= 24
+
+
+def test_far_pose_is_refused_before_iterating(panda, rng):
+    for d in rng.normal(size=(10, 3)):
+        T = np.eye(4)
+        T[:3, 3] = 1.5 * d / np.linalg.norm(d)
+        r = panda.ik(T)
+        assert not r and r.reason == "out_of_workspace" and r.iterations == 0 and r.q is None
+        assert r.position_error > 0.2  # how far beyond the reach bound
+    # relative to a moved base, 1.5 m from the base is still refused
+    T_world_base = np.eye(4)
+    T_world_base[:3, 3] = [2.0, 0.0, 0.0]
+    moved = load_arm("panda", "franka", T_world_base=T_world_base)
+    target = np.eye(4)
+    target[:3, 3] = [3.5, 0.0, 0.333]
+    assert moved.ik(target).reason == "out_of_workspace"
+
+
+def test_unreachable_within_the_bound_fails_with_a_reason(panda):
+    # the last joint 0.85 m from the first: inside the chain's bound (0.879 m), beyond the
+    # Panda's true reach (0.807 m: the elbow cannot straighten fully)
+    T = np.eye(4)
+    p7 = np.array([0.0, 0.0, 0.333]) + 0.85 * np.array([0.6, 0.0, 0.8])
+    T[:3, 3] = p7 + panda._R_jw.T @ panda._t_jw
+    r = panda.ik(T, restarts=2)
+    assert not r and r.reason in ("residual", "joint_limits") and r.residual > 1e-3
+    assert 0 < r.iterations <= 3 * 61 and r.attempts == 3
+
+
+def test_warm_started_sequence(panda, rng):
+    q = np.array([0.1, 0.3, -0.1, -2.0, 0.1, 2.2, 0.6])
+    waypoints = grasp_waypoints(panda.fk(q), pregrasp_distance=0.1, retreat_height=0.1)
+    np.testing.assert_allclose(waypoints[0][:3, 3], waypoints[1][:3, 3] - 0.1 * waypoints[1][:3, 2])
+    np.testing.assert_allclose(waypoints[2][:3, 3], waypoints[1][:3, 3] + [0, 0, 0.1])
+    results = panda.check_sequence(waypoints)
+    assert all(results) and len(results) == 3
+    for r, T in zip(results, waypoints):
+        np.testing.assert_allclose(panda.fk(r.q), T, atol=1e-4)
+    # a repeated pose is solved at once from the previous solution
+    again = panda.check_sequence([waypoints[1], waypoints[1]])
+    assert again[1].iterations == 1 and np.allclose(again[1].q, again[0].q)
+
+
+def test_arm_links_against_the_environment(panda):
+    q = panda.home
+    free = Environment.from_points(np.zeros((0, 3)), 0.01, support_plane=([0, 0, 1.0], 0.0))
+    assert not check_arm(free, panda, q)  # the base stands on the plane: exempt
+    assert check_arm(free, panda, q, skip_plane_links=()).link == "panda_link0"
+    # a column of points around the first links: every solution collides
+    ang = np.linspace(0, 2 * np.pi, 60, endpoint=False)
+    z = np.arange(0.15, 0.3, 0.01)
+    ring = np.array([[0.07 * np.cos(a), 0.07 * np.sin(a), h] for a in ang for h in z])
+    env = Environment.from_points(ring, 0.01)
+    report = check_arm(env, panda, q)
+    assert report.collides and report.link in ("panda_link0", "panda_link1") and report.obstacle == "points"
+    target = panda.fk(q)
+    r = panda.ik(target, env=env, restarts=1)
+    assert not r and r.reason == "collision" and r.collision.link in ("panda_link0", "panda_link1")
+    assert panda.ik(target, env=free).success
+    # the hand's links join the check with hand_q
+    wall = np.array([[x, y, z] for x in (0.30, 0.31) for y in np.arange(-0.15, 0.15, 0.01)
+                     for z in np.arange(0.4, 0.6, 0.01)])
+    env_wall = Environment.from_points(wall, 0.01)
+    T = panda.fk(q)
+    hand_hits = check_arm(env_wall, panda, q, hand_q=panda.hand.preshape("parallel"))
+    assert hand_hits.collides and hand_hits.link.startswith("panda_") and T[0, 3] > 0.25
+
+
+def test_bad_inputs(panda):
+    with pytest.raises(RobotModelError, match="arm"):
+        load_arm("ur5")
+    with pytest.raises(InputError, match=r"\(7,\)"):
+        panda.fk(np.zeros(6))
+    with pytest.raises(InputError, match=r"\(4, 4\)"):
+        panda.ik(np.eye(3))
