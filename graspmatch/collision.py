@@ -38,6 +38,7 @@ import numpy as np
 
 from graspmatch.exceptions import InputError
 from graspmatch.native._flags import JIT
+from graspmatch.native.obb import moved_box_intersects
 
 __all__ = [
     "CollisionReport",
@@ -298,6 +299,65 @@ def _prefilter(T_world_wrist, T_wrist_links, center, half, table, origin, factor
     return touching
 
 
+@numba.njit(**JIT)
+def _free_in_region(points, point_voxel, center, R, half, keep):
+    """Mark the target voxels that hold a point inside an oriented box; returns how many.
+
+    Trusts its inputs: points (N, 3); point_voxel (N,) the index of each point's
+    voxel in ``keep`` (-1: none); the box's center (3,), R (3, 3) (columns are
+    its axes) and half extents (3,); keep (T,) bool, written (False = freed).
+    """
+    keep[:] = True
+    freed = 0
+    for n in range(points.shape[0]):
+        j = point_voxel[n]
+        if j < 0 or not keep[j]:
+            continue
+        inside = True
+        for a in range(3):
+            d = ((points[n, 0] - center[0]) * R[0, a] + (points[n, 1] - center[1]) * R[1, a]
+                 + (points[n, 2] - center[2]) * R[2, a])
+            if abs(d) > half[a]:
+                inside = False
+                break
+        if inside:
+            keep[j] = False
+            freed += 1
+    return freed
+
+
+@numba.njit(**JIT)
+def _voxel_pairs(T_world_links, center, half, lo, hi, keys, keep, resolution, pairs):
+    """(link, voxel) pairs whose boxes meet: the link's box in its own frame against a voxel.
+
+    Trusts its inputs: T_world_links (L, 4, 4); center, half (L, 3) link-frame
+    AABBs; lo, hi (L, 3) the links' world AABBs; keys (T, 3) voxel keys; keep (T,)
+    bool (False: skip); pairs (L * T, 2) written. Returns the number of pairs.
+    """
+    eye = np.eye(3)
+    hv = np.full(3, 0.5 * resolution)
+    cv = np.empty(3)
+    m = 0
+    for i in range(T_world_links.shape[0]):
+        for j in range(keys.shape[0]):
+            if not keep[j]:
+                continue
+            apart = False
+            for a in range(3):
+                v0 = keys[j, a] * resolution
+                if v0 > hi[i, a] or v0 + resolution < lo[i, a]:
+                    apart = True
+                    break
+                cv[a] = v0 + 0.5 * resolution
+            if apart:
+                continue
+            if moved_box_intersects(center[i], eye, half[i], T_world_links[i], cv, eye, hv):
+                pairs[m, 0] = i
+                pairs[m, 1] = j
+                m += 1
+    return m
+
+
 # --------------------------------------------------------------------------- plane
 
 
@@ -387,6 +447,24 @@ def _hand_links(hand) -> _Links:
 # --------------------------------------------------------------------------- environment
 
 
+class _Voxels:
+    """Occupied voxels as one fcl object (octree or box BVH) and a summed-volume table."""
+
+    def __init__(self, keys: np.ndarray, resolution: float, method: str):
+        self.keys = keys
+        self.n = len(keys)
+        self.obj = None
+        self.n_boxes = 0
+        if self.n:
+            if method == "octree":
+                self.obj = _octree_object(keys, resolution)
+            else:
+                self.obj, self.n_boxes = _boxes_object(keys, resolution)
+        self.grid = _SummedVolume(keys, resolution)
+
+
+
+
 class Environment:
     """Obstacles of a scene: voxelised points, a support plane and meshes (world frame).
 
@@ -473,20 +551,16 @@ class Environment:
         self._keys = _voxel_keys(pts, resolution)
         self._key_codes = np.sort(_linear(self._keys)) if len(self._keys) else np.zeros(0, np.int64)
         self.n_voxels = len(self._keys)
-        self.n_boxes = 0
-        self._points_obj = None
-        if self.n_voxels:
-            if method == "octree":
-                self._points_obj = _octree_object(self._keys, resolution)
-            else:
-                self._points_obj, self.n_boxes = _boxes_object(self._keys, resolution)
+        self._voxels = _Voxels(self._keys, resolution, method)
+        self.n_boxes = self._voxels.n_boxes
+        self._split_cache: dict = {}
         import fcl
 
-        self._grid = _SummedVolume(self._keys, resolution)
         self._plane = np.zeros(4)
         if self.support_plane is not None:
             self._plane[:3], self._plane[3] = self.support_plane
         self._request = fcl.CollisionRequest()
+        self._voxel_probe = fcl.CollisionObject(fcl.Box(resolution, resolution, resolution))
 
         import fcl
 
@@ -517,24 +591,44 @@ class Environment:
         i = np.searchsorted(self._key_codes, codes).clip(0, len(self._key_codes) - 1)
         return self._key_codes[i] == codes
 
-    def _local_points_object(self, lo: np.ndarray, hi: np.ndarray, freed_codes: np.ndarray):
-        """An octree of the occupied voxels touching [lo, hi], without the freed ones (or None)."""
-        r = self.resolution
-        k0, k1 = np.floor(lo / r).astype(np.int64), np.floor(hi / r).astype(np.int64)
-        m = np.all((self._keys >= k0) & (self._keys <= k1), axis=1)
-        keys = self._keys[m]
-        if len(keys) and len(freed_codes):
-            keys = keys[~np.isin(_linear(keys), freed_codes)]
-        if not len(keys):
-            return None
-        return _octree_object(keys, r)
+    def _split(self, target_points: np.ndarray):
+        """The voxels without the target's; the target's voxel keys, codes, and each point's voxel.
+
+        Cached for the last few targets (by the array's identity, shape, sum and
+        end rows): the candidates of one part are checked one after another
+        with the same ``ignore_points_world``.
+        """
+        p = target_points
+        key = (id(p), p.shape, float(p.sum()), p[:1].tobytes(), p[-1:].tobytes())
+        hit = self._split_cache.get(key)
+        if hit is not None:
+            return hit
+        point_codes = _linear(np.floor(p / self.resolution).astype(np.int64))
+        codes = np.unique(point_codes)
+        codes = codes[np.isin(codes, self._key_codes)] if self.n_voxels else codes[:0]
+        all_codes = _linear(self._keys) if self.n_voxels else np.zeros(0, np.int64)
+        is_target = np.isin(all_codes, codes)
+        order = np.argsort(all_codes[is_target])
+        target_keys = np.ascontiguousarray(self._keys[is_target][order])  # aligned with the sorted codes
+        if len(codes):
+            idx = np.searchsorted(codes, point_codes).clip(0, len(codes) - 1)
+            point_voxel = np.where(codes[idx] == point_codes, idx, -1)
+        else:
+            point_voxel = np.full(len(p), -1)
+        rest = _Voxels(self._keys[~is_target], self.resolution, self.method)
+        out = (rest, target_keys, codes, np.ascontiguousarray(point_voxel, dtype=np.int64))
+        if len(self._split_cache) >= 4:
+            self._split_cache.pop(next(iter(self._split_cache)))
+        self._split_cache[key] = out
+        return out
 
 
 # --------------------------------------------------------------------------- queries
 
 
 def check_links(env: Environment, links: _Links, T_world_wrist: np.ndarray, T_wrist_links: np.ndarray,
-                freed_codes=None, plane_clearance: float = 0.0, skip_plane=None) -> CollisionReport:
+                plane_clearance: float = 0.0, skip_plane=None, voxels: _Voxels | None = None,
+                extra_keys=None, extra_keep=None, freed_voxels: int = 0) -> CollisionReport:
     """Check rigid links against the environment (the engine of :func:`check_hand`).
 
     Parameters
@@ -546,51 +640,65 @@ def check_links(env: Environment, links: _Links, T_world_wrist: np.ndarray, T_wr
         Pose of the frame the links are given in (the wrist, or an arm's base).
     T_wrist_links : ndarray, shape (L, 4, 4)
         The links in that frame.
-    freed_codes : ndarray of int64, optional
-        Linear codes of voxels freed for this query.
     plane_clearance : float
         A link nearer than this to the support plane (metres) collides with it.
     skip_plane : ndarray of bool, shape (L,), optional
         Links exempt from the support plane (an arm's base stands on it).
+    voxels : _Voxels, optional
+        The point obstacles to use (default all of the environment's).
+    extra_keys : ndarray of int64, shape (R, 3), optional
+        More occupied voxels, tested one by one (a target's voxels).
+    extra_keep : ndarray of bool, shape (R,), optional
+        Which of ``extra_keys`` count (False: freed by the closing-region rule).
+    freed_voxels : int
+        Reported back as the number of voxels the closing-region rule freed.
     """
     import fcl
 
     T_world_links, lo, hi, counts, plane_min = links.buffers()
-    g = env._grid
+    vox = env._voxels if voxels is None else voxels
+    g = vox.grid
     touching = _prefilter(T_world_wrist, T_wrist_links, links.center, links.half, g.table, g.origin, g.factor,
-               g.shape, g.resolution, links.vertices, links.vertex_link, env._plane,
-               links.no_skip if skip_plane is None else skip_plane,
-               T_world_links, lo, hi, counts, plane_min)
-    n_freed = 0 if freed_codes is None else len(freed_codes)
+                          g.shape, g.resolution, links.vertices, links.vertex_link, env._plane,
+                          links.no_skip if skip_plane is None else skip_plane,
+                          T_world_links, lo, hi, counts, plane_min)
     # 1. support plane: the lowest hull vertex of each link
     if env.support_plane is not None:
         j = int(np.argmin(plane_min))
         if plane_min[j] < plane_clearance:
             return CollisionReport(True, links.names[j], "support_plane", depth=float(-plane_min[j]),
-                                   freed_voxels=n_freed)
+                                   freed_voxels=freed_voxels)
     tests = 0
     request = env._request
     # 2. points: only links whose AABB touches an occupied voxel reach fcl
-    if env._points_obj is not None and touching:
+    if vox.obj is not None and touching:
         for i in np.flatnonzero(counts):
-            obj = links.place(i, T_world_links[i])
             tests += 1
-            if not fcl.collide(obj, env._points_obj, request, fcl.CollisionResult()):
-                continue
-            if n_freed:
-                local = env._local_points_object(lo[i], hi[i], freed_codes)
-                if local is None or not fcl.collide(obj, local, request, fcl.CollisionResult()):
-                    continue
-            return CollisionReport(True, links.names[i], "points", freed_voxels=n_freed, exact_tests=tests)
+            if fcl.collide(links.place(i, T_world_links[i]), vox.obj, request, fcl.CollisionResult()):
+                return CollisionReport(True, links.names[i], "points", freed_voxels=freed_voxels,
+                                       exact_tests=tests)
+    if extra_keys is not None and len(extra_keys):
+        keep = np.ones(len(extra_keys), dtype=bool) if extra_keep is None else extra_keep
+        pairs = np.empty((len(links.names) * len(extra_keys), 2), dtype=np.int64)
+        m = _voxel_pairs(T_world_links, links.center, links.half, lo, hi, extra_keys, keep, env.resolution,
+                         pairs)
+        probe = env._voxel_probe
+        r = env.resolution
+        for i, j in pairs[:m].tolist():
+            tests += 1
+            probe.setTranslation((extra_keys[j] + 0.5) * r)
+            if fcl.collide(links.place(i, T_world_links[i]), probe, request, fcl.CollisionResult()):
+                return CollisionReport(True, links.names[i], "points", freed_voxels=freed_voxels,
+                                       exact_tests=tests)
     # 3. meshes
     for name, mobj, mlo, mhi in env._meshes:
         overlap = np.all((lo <= mhi) & (hi >= mlo), axis=1)
         for i in np.flatnonzero(overlap):
             tests += 1
             if fcl.collide(links.place(i, T_world_links[i]), mobj, request, fcl.CollisionResult()):
-                return CollisionReport(True, links.names[i], f"mesh:{name}", freed_voxels=n_freed,
+                return CollisionReport(True, links.names[i], f"mesh:{name}", freed_voxels=freed_voxels,
                                        exact_tests=tests)
-    return CollisionReport(False, freed_voxels=n_freed, exact_tests=tests)
+    return CollisionReport(False, freed_voxels=freed_voxels, exact_tests=tests)
 
 
 def check_hand(env: Environment, hand, T_world_wrist, q, ignore_points_world=None, grasp_type=None,
@@ -626,21 +734,21 @@ def check_hand(env: Environment, hand, T_world_wrist, q, ignore_points_world=Non
     hand = load_hand(hand)
     T_world_wrist = _check_T(T_world_wrist, "T_world_wrist")
     T_wrist_links = hand.collision_link_poses(q)
-    freed = None
-    if ignore_points_world is not None:
-        if grasp_type is None:
-            raise InputError(
-                "Expected grasp_type with ignore_points_world (it picks the closing region), got None; "
-                f"pass one of {hand.grasp_types}"
-            )
-        pts = _check_points(ignore_points_world, "ignore_points_world")
-        region = hand.closing_region(grasp_type).transformed(T_world_wrist)
-        inside = pts[region.contains(pts)]
-        if len(inside):
-            freed = np.unique(_linear(np.floor(inside / env.resolution).astype(np.int64)))
-            if env.n_voxels:
-                freed = freed[np.isin(freed, env._key_codes)]
-    return check_links(env, _hand_links(hand), T_world_wrist, T_wrist_links, freed, plane_clearance)
+    links = _hand_links(hand)
+    if ignore_points_world is None:
+        return check_links(env, links, T_world_wrist, T_wrist_links, plane_clearance)
+    if grasp_type is None:
+        raise InputError(
+            "Expected grasp_type with ignore_points_world (it picks the closing region), got None; "
+            f"pass one of {hand.grasp_types}"
+        )
+    pts = _check_points(ignore_points_world, "ignore_points_world")
+    rest, target_keys, target_codes, point_voxel = env._split(pts)
+    c, R, e = hand.closing_region(grasp_type).transformed(T_world_wrist)
+    keep = np.empty(len(target_codes), dtype=bool)
+    freed = _free_in_region(pts, point_voxel, c, np.ascontiguousarray(R), 0.5 * e, keep)
+    return check_links(env, links, T_world_wrist, T_wrist_links, plane_clearance, voxels=rest,
+                       extra_keys=target_keys, extra_keep=keep, freed_voxels=int(freed))
 
 
 def check_arm(env: Environment, arm, q, hand_q=None, plane_clearance: float = 0.0,
@@ -662,4 +770,4 @@ def check_arm(env: Environment, arm, q, hand_q=None, plane_clearance: float = 0.
     """
     links, T_world_base, T_base_links = arm._collision_links(q, hand_q)
     skip = np.array([n in skip_plane_links for n in links.names])
-    return check_links(env, links, T_world_base, T_base_links, None, plane_clearance, skip)
+    return check_links(env, links, T_world_base, T_base_links, plane_clearance, skip)

@@ -45,7 +45,7 @@ def test_voxels_are_where_the_points_are(rng, method):
     hits = 0
     for k in keys:
         probe.setTranslation((k + [0.5, 0.5, 0.0]) * res)
-        hits += fcl.collide(probe, env._points_obj)
+        hits += fcl.collide(probe, env._voxels.obj)
     assert hits == len(keys)
     occupied = set(map(tuple, keys))
     small = fcl.CollisionObject(fcl.Box(res / 4, res / 4, res / 4))
@@ -53,7 +53,7 @@ def test_voxels_are_where_the_points_are(rng, method):
         if tuple(k) in occupied or any(tuple(k + d) in occupied for d in np.eye(3, dtype=int)):
             continue
         small.setTranslation((k + 0.5) * res)
-        assert not fcl.collide(small, env._points_obj)
+        assert not fcl.collide(small, env._voxels.obj)
 
 
 def test_octree_leaves_are_solid(rng):
@@ -61,9 +61,9 @@ def test_octree_leaves_are_solid(rng):
     env = Environment.from_points(np.array([[0.015, 0.025, -0.035]]), 0.01, method="octree")
     probe = fcl.CollisionObject(fcl.Box(0.002, 0.002, 0.002))
     probe.setTranslation(np.array([0.015, 0.025, -0.035]))
-    assert fcl.collide(probe, env._points_obj)
+    assert fcl.collide(probe, env._voxels.obj)
     probe.setTranslation(np.array([0.025, 0.025, -0.035]))
-    assert not fcl.collide(probe, env._points_obj)
+    assert not fcl.collide(probe, env._voxels.obj)
 
 
 def test_encode_octomap_rejects_out_of_range_keys():
@@ -187,7 +187,7 @@ def test_prefilter_kernel_matches_numpy(rng, franka):
         R *= np.sign(np.linalg.det(R))
         T = _T(rng.uniform(-0.15, 0.15, 3), R)
         out = (np.empty((L, 4, 4)), np.empty((L, 3)), np.empty((L, 3)), np.empty(L, np.int64), np.empty(L))
-        g = env._grid
+        g = env._voxels.grid
         touching = _prefilter(T, T_wrist_links, links.center, links.half, g.table, g.origin, g.factor,
                               g.shape, g.resolution, links.vertices, links.vertex_link, env._plane,
                               links.no_skip, *out)
