@@ -11,8 +11,10 @@
 
 The peer of (a) is the same collision answer without the compiled bounding-box
 prefilter: every link placed and passed to fcl.collide, in this process.
-Success and collision counts are printed beside the times. Compilation (or
-loading numba's cache) and model loading are timed apart.
+Success and collision counts are printed beside the times; the collision
+variants take turns over five rounds and the best round counts, since load
+drifts on a shared machine. Compilation (or loading numba's cache) and model
+loading are timed apart.
 
     python benchmarks/filters.py [--json-out out/bench_filters.json] [--quick]
 """
@@ -55,7 +57,8 @@ def table_scene(n, rng):
         else:  # cylinder side
             r, h = rng.uniform(0.025, 0.05), rng.uniform(0.08, 0.2)
             a = rng.uniform(0, 2 * np.pi, cnt)
-            p = np.column_stack([c[0] + r * np.cos(a), c[1] + r * np.sin(a), rng.uniform(0, h, cnt)])
+            p = np.column_stack([c[0] + r * np.cos(a), c[1] + r * np.sin(a),
+                                 rng.uniform(0, h, cnt)])
         parts.append(p)
         objects.append(p)
     return np.vstack([table, *parts]), objects
@@ -65,8 +68,10 @@ def random_wrist_poses(n, rng, z_range=(0.05, 0.35)):
     """Wrist poses over the table, approach (wrist z) downwards within 45 deg, random yaw."""
     out = np.empty((n, 4, 4))
     for i in range(n):
-        yaw, tilt, tilt_dir = rng.uniform(0, 2 * np.pi), rng.uniform(0, np.pi / 4), rng.uniform(0, 2 * np.pi)
-        z = -np.array([np.sin(tilt) * np.cos(tilt_dir), np.sin(tilt) * np.sin(tilt_dir), np.cos(tilt)])
+        yaw, tilt_dir = rng.uniform(0, 2 * np.pi, 2)
+        tilt = rng.uniform(0, np.pi / 4)
+        z = -np.array([np.sin(tilt) * np.cos(tilt_dir), np.sin(tilt) * np.sin(tilt_dir),
+                       np.cos(tilt)])
         x0 = np.array([np.cos(yaw), np.sin(yaw), 0.0])
         x = x0 - (x0 @ z) * z
         x /= np.linalg.norm(x)
@@ -84,7 +89,8 @@ def naive_check(env, hand, T, q):
     links = _hand_links(hand)
     T_links = T @ hand.collision_link_poses(q)
     for i in range(len(links.names)):
-        if fcl.collide(links.place(i, T_links[i]), env._voxels.obj, env._request, fcl.CollisionResult()):
+        obj = links.place(i, T_links[i])
+        if fcl.collide(obj, env._voxels.obj, env._request, fcl.CollisionResult()):
             return True
     return False
 
@@ -97,6 +103,19 @@ def time_per_call(fn, items, repeats=3):
         out = [fn(x) for x in items]
         best = min(best, time.perf_counter() - t)
     return best / len(items), out
+
+
+def interleaved(configs, items, rounds=5):
+    """Best time per call of each config; the configs take turns (load drifts on shared CPUs)."""
+    best = {k: (np.inf, None) for k in configs}
+    for _ in range(rounds):
+        for k, fn in configs.items():
+            t = time.perf_counter()
+            out = [fn(x) for x in items]
+            dt = (time.perf_counter() - t) / len(items)
+            if dt < best[k][0]:
+                best[k] = (dt, out)
+    return best
 
 
 def bench_collision(n_points, n_queries, rng):
@@ -121,18 +140,23 @@ def bench_collision(n_points, n_queries, rng):
         q = hand.preshape(gt)
         check_hand(envs["octree"], hand, poses[0], q)  # compile or load the kernel
         warm = time.perf_counter() - t
-        answers = {}
-        for label, env in (("octree", envs["octree"]), ("boxes", envs["boxes"]),
-                           ("octree+plane", env_plane)):
-            dt, out = time_per_call(lambda T, env=env: check_hand(env, hand, T, q), poses)
-            answers[label] = [bool(r) for r in out]
-            results.append({"hand": hand_name, "env": label, "us_per_query": dt * 1e6,
-                            "collisions": int(sum(answers[label])), "queries": len(poses),
-                            "fcl_tests_per_query": float(np.mean([r.exact_tests for r in out]))})
-        dt_peer, peer = time_per_call(lambda T: naive_check(envs["octree"], hand, T, q), poses)
-        results.append({"hand": hand_name, "env": "octree, peer (no prefilter)", "us_per_query": dt_peer * 1e6,
-                        "collisions": int(sum(peer)), "queries": len(poses),
-                        "agrees_with_octree": int(sum(a == b for a, b in zip(peer, answers["octree"])))})
+        configs = {
+            "octree": lambda T: check_hand(envs["octree"], hand, T, q),
+            "boxes": lambda T: check_hand(envs["boxes"], hand, T, q),
+            "octree+plane": lambda T: check_hand(env_plane, hand, T, q),
+            "octree, peer (no prefilter)": lambda T: naive_check(envs["octree"], hand, T, q),
+        }
+        timed = interleaved(configs, poses)
+        answers = {k: [bool(r) for r in out] for k, (_, out) in timed.items()}
+        for label, (dt, out) in timed.items():
+            row = {"hand": hand_name, "env": label, "us_per_query": dt * 1e6,
+                   "collisions": int(sum(answers[label])), "queries": len(poses)}
+            if label.endswith("peer (no prefilter)"):
+                same = [a == b for a, b in zip(answers[label], answers["octree"])]
+                row["agrees_with_octree"] = int(sum(same))
+            else:
+                row["fcl_tests_per_query"] = float(np.mean([r.exact_tests for r in out]))
+            results.append(row)
         # closing-region rule: the hand centred on an object, that object's points ignored
         target = objects[0]
         c = target.mean(axis=0)
@@ -141,13 +165,16 @@ def bench_collision(n_points, n_queries, rng):
             T = T.copy()
             T[:3, 3] = c - (hand.T_wrist_tcp[2, 3]) * T[:3, 2]
             grasp_poses.append(T)
+        def at_grasp(T, hand=hand, q=q, gt=gt, target=target):
+            return check_hand(envs["octree"], hand, T, q, ignore_points_world=target, grasp_type=gt)
+
         t = time.perf_counter()
-        check_hand(envs["octree"], hand, grasp_poses[0], q, ignore_points_world=target, grasp_type=gt)
+        at_grasp(grasp_poses[0])
         rows.append({"what": f"{hand_name}: split the target's voxels off (once per target)",
                      "seconds": time.perf_counter() - t})
-        dt, out = time_per_call(lambda T: check_hand(envs["octree"], hand, T, q, ignore_points_world=target,
-                                                     grasp_type=gt), grasp_poses)
-        results.append({"hand": hand_name, "env": "octree, at grasp poses, target ignored in region",
+        dt, out = time_per_call(at_grasp, grasp_poses)
+        results.append({"hand": hand_name,
+                        "env": "octree, at grasp poses, target ignored in region",
                         "us_per_query": dt * 1e6, "collisions": int(sum(map(bool, out))),
                         "queries": len(grasp_poses),
                         "freed_voxels_mean": float(np.mean([r.freed_voxels for r in out]))})
@@ -161,7 +188,8 @@ def bench_ik(n_targets, rng):
         t = time.perf_counter()
         arm = load_arm("panda", hand=hand_name)
         arm.ik(arm.fk(arm.home))  # compile or load the kernel
-        rows.append({"what": f"load panda+{hand_name} + first IK", "seconds": time.perf_counter() - t})
+        rows.append({"what": f"load panda+{hand_name} + first IK",
+                     "seconds": time.perf_counter() - t})
         Q = rng.uniform(arm.lower + 0.05, arm.upper - 0.05, (n_targets, 7))
         reachable = [arm.fk(q) for q in Q]
         seeds = iter(range(10**9))
@@ -182,9 +210,11 @@ def bench_ik(n_targets, rng):
             T[:3, 3] = p7 + arm._R_jw.T @ arm._t_jw
             far.append(T)
         dt, out = time_per_call(lambda T: arm.ik(T, seed=1), far, repeats=1)
-        results.append({"arm": f"panda+{hand_name}", "targets": "unreachable inside the reach bound",
-                        "ms_per_solve": dt * 1e3, "success": int(sum(map(bool, out))), "n": len(out),
-                        "reasons": sorted({r.reason for r in out})})
+        results.append({"arm": f"panda+{hand_name}",
+                        "targets": "unreachable inside the reach bound",
+
+                        "ms_per_solve": dt * 1e3, "success": int(sum(map(bool, out))),
+                        "n": len(out), "reasons": sorted({r.reason for r in out})})
         away = []
         for d in rng.normal(size=(max(20, n_targets // 5), 3)):
             T = np.eye(4)
@@ -192,11 +222,12 @@ def bench_ik(n_targets, rng):
             away.append(T)
         dt, out = time_per_call(lambda T: arm.ik(T), away)
         results.append({"arm": f"panda+{hand_name}", "targets": "1.5 m from the base",
-                        "ms_per_solve": dt * 1e3, "success": int(sum(map(bool, out))), "n": len(out),
-                        "reasons": sorted({r.reason for r in out})})
+                        "ms_per_solve": dt * 1e3, "success": int(sum(map(bool, out))),
+                        "n": len(out), "reasons": sorted({r.reason for r in out})})
         seqs = [grasp_waypoints(T) for T in reachable[: max(20, n_targets // 5)]]
         dt, out = time_per_call(lambda s: arm.check_sequence(s), seqs, repeats=1)
-        results.append({"arm": f"panda+{hand_name}", "targets": "pre-grasp/grasp/retreat, warm-started",
+        results.append({"arm": f"panda+{hand_name}",
+                        "targets": "pre-grasp/grasp/retreat, warm-started",
                         "ms_per_sequence": dt * 1e3, "all_three_ok": int(sum(all(x) for x in out)),
                         "n": len(out)})
     return rows, results
@@ -217,12 +248,15 @@ def main(argv=None):
     print(f"hand collision, {args.points} scene points, 1 cm voxels")
     print(f"{'hand':8} {'environment':50} {'us/query':>9} {'collide':>8} {'of':>6}")
     for r in coll:
-        print(f"{r['hand']:8} {r['env']:50} {r['us_per_query']:9.1f} {r['collisions']:8d} {r['queries']:6d}")
+        print(f"{r['hand']:8} {r['env']:50} {r['us_per_query']:9.1f} {r['collisions']:8d} "
+              f"{r['queries']:6d}")
     for hand in ("franka", "allegro"):
         a = next(r for r in coll if r["hand"] == hand and r["env"] == "octree")
         b = next(r for r in coll if r["hand"] == hand and r["env"].startswith("octree, peer"))
-        print(f"  {hand}: prefiltered octree query is {b['us_per_query'] / a['us_per_query']:.1f}x faster "
-              f"than the peer; answers agree on {b['agrees_with_octree']}/{b['queries']}")
+        ratio = b["us_per_query"] / a["us_per_query"]
+        print(f"  {hand}: the prefiltered octree query takes 1/{ratio:.1f} of the peer's time; "
+              f"answers agree on {b['agrees_with_octree']}/{b['queries']}")
+
     print("\nPanda IK (damped least squares)")
     print(f"{'arm':16} {'targets':42} {'ms':>8} {'ok':>5} {'of':>5}")
     for r in ik:

@@ -100,7 +100,9 @@ def _check_points(points, what: str = "points_world") -> np.ndarray:
 def _check_T(T, what: str) -> np.ndarray:
     T = np.ascontiguousarray(T, dtype=np.float64)
     if T.shape != (4, 4) or not math.isfinite(T.sum()):
-        raise InputError(f"Expected {what} with shape (4, 4) and finite values, got shape {T.shape}")
+        raise InputError(
+            f"Expected {what} with shape (4, 4) and finite values, got shape {T.shape}"
+        )
     return T
 
 
@@ -174,7 +176,7 @@ def _octree_object(keys: np.ndarray, resolution: float):
 
 
 def _merge_runs(keys: np.ndarray) -> np.ndarray:
-    """Merge voxels into boxes: runs along x, then equal runs along y. Returns (B, 2, 3) key bounds."""
+    """Merge voxels into boxes: runs along x, then equal runs along y; (B, 2, 3) key bounds."""
     k = keys[np.lexsort((keys[:, 0], keys[:, 1], keys[:, 2]))]
     brk = np.ones(len(k), dtype=bool)
     brk[1:] = (np.diff(k[:, 0]) != 1) | (np.diff(k[:, 1]) != 0) | (np.diff(k[:, 2]) != 0)
@@ -197,7 +199,7 @@ def _boxes_object(keys: np.ndarray, resolution: float):
 
     boxes = _merge_runs(keys) * resolution  # (B, 2, 3) metres
     corners = np.array([[i, j, m] for i in (0, 1) for j in (0, 1) for m in (0, 1)])
-    V = np.where(corners[None, :, :] == 0, boxes[:, None, 0, :], boxes[:, None, 1, :]).reshape(-1, 3)
+    V = np.where(corners[None] == 0, boxes[:, None, 0, :], boxes[:, None, 1, :]).reshape(-1, 3)
     tri = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
                     [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
     F = (tri[None] + 8 * np.arange(len(boxes))[:, None, None]).reshape(-1, 3)
@@ -277,8 +279,9 @@ def _prefilter(T_world_wrist, T_wrist_links, center, half, table, origin, factor
             i1[r] = b
         x0, y0, z0 = i0[0], i0[1], i0[2]
         x1, y1, z1 = i1[0], i1[1], i1[2]
-        counts[i] = (table[x1, y1, z1] - table[x0, y1, z1] - table[x1, y0, z1] - table[x1, y1, z0]
-                     + table[x0, y0, z1] + table[x0, y1, z0] + table[x1, y0, z0] - table[x0, y0, z0])
+        counts[i] = (table[x1, y1, z1] - table[x0, y1, z1] - table[x1, y0, z1]
+                     - table[x1, y1, z0] + table[x0, y0, z1] + table[x0, y1, z0]
+                     + table[x1, y0, z0] - table[x0, y0, z0])
         if counts[i] > 0:
             touching += 1
         plane_min[i] = np.inf
@@ -362,7 +365,7 @@ def _voxel_pairs(T_world_links, center, half, lo, hi, keys, keep, resolution, pa
 
 
 def fit_support_plane(points_world, distance_threshold: float = 0.005, num_iterations: int = 500,
-                      seed: int = 0):
+                      seed: int = 0, max_points: int = 10_000):
     """Fit the dominant plane by RANSAC (Open3D) and orient it towards the free side.
 
     Parameters
@@ -372,7 +375,10 @@ def fit_support_plane(points_world, distance_threshold: float = 0.005, num_itera
         Inlier distance (metres).
     num_iterations : int
     seed : int
-        Seeds Open3D's generator, so the fit is repeatable.
+        Seeds the subsample and Open3D's generator, so the fit is repeatable.
+    max_points : int
+        RANSAC runs on at most this many points (a seeded subsample); the
+        inliers are then taken from all points.
 
     Returns
     -------
@@ -381,26 +387,27 @@ def fit_support_plane(points_world, distance_threshold: float = 0.005, num_itera
         to the side holding most of the off-plane points (world +z when none).
     offset : float
     inliers : ndarray of int
-        Indices of the plane's points.
+        Indices of the points within ``distance_threshold`` of the plane.
     """
     import open3d as o3d
 
     p = _check_points(points_world)
     if len(p) < 3:
         raise InputError(f"Expected at least 3 points to fit a support plane, got {len(p)}")
+    rng = np.random.default_rng(seed)
+    sample = p if len(p) <= max_points else p[rng.choice(len(p), max_points, replace=False)]
     o3d.utility.random.seed(int(seed))
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
-    model, inliers = pcd.segment_plane(float(distance_threshold), 3, int(num_iterations))
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sample))
+    model, _ = pcd.segment_plane(float(distance_threshold), 3, int(num_iterations))
     model = np.asarray(model, dtype=np.float64)
     scale = np.linalg.norm(model[:3])
     normal, offset = model[:3] / scale, float(model[3] / scale)
-    inliers = np.asarray(inliers, dtype=np.int64)
-    rest = np.ones(len(p), dtype=bool)
-    rest[inliers] = False
-    side = np.median(p[rest] @ normal + offset) if rest.any() else normal[2]
+    dist = p @ normal + offset
+    on_plane = np.abs(dist) <= distance_threshold
+    side = np.median(dist[~on_plane]) if (~on_plane).any() else normal[2]
     if side < 0:
         normal, offset = -normal, -offset
-    return normal, offset, inliers
+    return normal, offset, np.flatnonzero(on_plane)
 
 
 # --------------------------------------------------------------------------- links
@@ -416,13 +423,15 @@ class _Links:
         self.objects = []
         for _, v, f in hulls:
             faces = np.column_stack([np.full(len(f), 3), f]).ravel().tolist()
-            self.objects.append(fcl.CollisionObject(fcl.Convex(np.asarray(v, dtype=np.float64), len(f), faces)))
+            convex = fcl.Convex(np.asarray(v, dtype=np.float64), len(f), faces)
+            self.objects.append(fcl.CollisionObject(convex))
         lo = np.array([v.min(axis=0) for _, v, _ in hulls])
         hi = np.array([v.max(axis=0) for _, v, _ in hulls])
         self.center = 0.5 * (lo + hi)  # (L, 3) link frame
         self.half = 0.5 * (hi - lo)
         self.vertices = np.vstack([v for _, v, _ in hulls])  # (Nv, 3) link frames
-        self.vertex_link = np.concatenate([np.full(len(v), i, dtype=np.int64) for i, (_, v, _) in enumerate(hulls)])
+        self.vertex_link = np.concatenate([np.full(len(v), i, dtype=np.int64)
+                                           for i, (_, v, _) in enumerate(hulls)])
         self.no_skip = np.zeros(len(hulls), dtype=bool)
         L = len(hulls)
         self._buffers = (np.empty((L, 4, 4)), np.empty((L, 3)), np.empty((L, 3)),
@@ -461,8 +470,6 @@ class _Voxels:
             else:
                 self.obj, self.n_boxes = _boxes_object(keys, resolution)
         self.grid = _SummedVolume(keys, resolution)
-
-
 
 
 class Environment:
@@ -526,8 +533,11 @@ class Environment:
         self.support_plane = None
         if isinstance(support_plane, str):
             if support_plane != "ransac":
-                raise InputError(f"Expected support_plane None, (normal, offset) or 'ransac', got {support_plane!r}")
-            tol = max(0.5 * resolution, 0.005) if plane_tolerance is None else float(plane_tolerance)
+                raise InputError(
+                    "Expected support_plane None, (normal, offset) or 'ransac', "
+                    f"got {support_plane!r}"
+                )
+            tol = max(0.5 * resolution, 0.005) if plane_tolerance is None else plane_tolerance
             n, d, _ = fit_support_plane(pts, distance_threshold=tol, seed=ransac_seed)
             self.support_plane = (n, d)
         elif support_plane is not None:
@@ -574,12 +584,14 @@ class Environment:
             model.beginModel(len(f), len(v))
             model.addSubModel(v, [tuple(t) for t in f.tolist()])
             model.endModel()
-            self._meshes.append((str(name), fcl.CollisionObject(model), v.min(axis=0), v.max(axis=0)))
+            self._meshes.append((str(name), fcl.CollisionObject(model),
+                                 v.min(axis=0), v.max(axis=0)))
         self.mesh_names = tuple(m[0] for m in self._meshes)
         return self
 
     def __repr__(self) -> str:
-        return (f"Environment(method={self.method!r}, resolution={self.resolution}, voxels={self.n_voxels}, "
+        return (f"Environment(method={self.method!r}, resolution={self.resolution}, "
+                f"voxels={self.n_voxels}, "
                 f"support_plane={self.support_plane is not None}, meshes={self.mesh_names})")
 
     def occupied(self, points_world) -> np.ndarray:
@@ -609,7 +621,8 @@ class Environment:
         all_codes = _linear(self._keys) if self.n_voxels else np.zeros(0, np.int64)
         is_target = np.isin(all_codes, codes)
         order = np.argsort(all_codes[is_target])
-        target_keys = np.ascontiguousarray(self._keys[is_target][order])  # aligned with the sorted codes
+        # aligned with the sorted codes
+        target_keys = np.ascontiguousarray(self._keys[is_target][order])
         if len(codes):
             idx = np.searchsorted(codes, point_codes).clip(0, len(codes) - 1)
             point_voxel = np.where(codes[idx] == point_codes, idx, -1)
@@ -626,7 +639,8 @@ class Environment:
 # --------------------------------------------------------------------------- queries
 
 
-def check_links(env: Environment, links: _Links, T_world_wrist: np.ndarray, T_wrist_links: np.ndarray,
+def check_links(env: Environment, links: _Links, T_world_wrist: np.ndarray,
+                T_wrist_links: np.ndarray,
                 plane_clearance: float = 0.0, skip_plane=None, voxels: _Voxels | None = None,
                 extra_keys=None, extra_keep=None, freed_voxels: int = 0) -> CollisionReport:
     """Check rigid links against the environment (the engine of :func:`check_hand`).
@@ -658,30 +672,32 @@ def check_links(env: Environment, links: _Links, T_world_wrist: np.ndarray, T_wr
     T_world_links, lo, hi, counts, plane_min = links.buffers()
     vox = env._voxels if voxels is None else voxels
     g = vox.grid
-    touching = _prefilter(T_world_wrist, T_wrist_links, links.center, links.half, g.table, g.origin, g.factor,
-                          g.shape, g.resolution, links.vertices, links.vertex_link, env._plane,
+    touching = _prefilter(T_world_wrist, T_wrist_links, links.center, links.half, g.table,
+                          g.origin, g.factor, g.shape, g.resolution, links.vertices,
+                          links.vertex_link, env._plane,
                           links.no_skip if skip_plane is None else skip_plane,
                           T_world_links, lo, hi, counts, plane_min)
     # 1. support plane: the lowest hull vertex of each link
     if env.support_plane is not None:
         j = int(np.argmin(plane_min))
         if plane_min[j] < plane_clearance:
-            return CollisionReport(True, links.names[j], "support_plane", depth=float(-plane_min[j]),
-                                   freed_voxels=freed_voxels)
+            return CollisionReport(True, links.names[j], "support_plane",
+                                   depth=float(-plane_min[j]), freed_voxels=freed_voxels)
     tests = 0
     request = env._request
     # 2. points: only links whose AABB touches an occupied voxel reach fcl
     if vox.obj is not None and touching:
         for i in np.flatnonzero(counts):
             tests += 1
-            if fcl.collide(links.place(i, T_world_links[i]), vox.obj, request, fcl.CollisionResult()):
+            obj = links.place(i, T_world_links[i])
+            if fcl.collide(obj, vox.obj, request, fcl.CollisionResult()):
                 return CollisionReport(True, links.names[i], "points", freed_voxels=freed_voxels,
                                        exact_tests=tests)
     if extra_keys is not None and len(extra_keys):
         keep = np.ones(len(extra_keys), dtype=bool) if extra_keep is None else extra_keep
         pairs = np.empty((len(links.names) * len(extra_keys), 2), dtype=np.int64)
-        m = _voxel_pairs(T_world_links, links.center, links.half, lo, hi, extra_keys, keep, env.resolution,
-                         pairs)
+        m = _voxel_pairs(T_world_links, links.center, links.half, lo, hi, extra_keys, keep,
+                         env.resolution, pairs)
         probe = env._voxel_probe
         r = env.resolution
         for i, j in pairs[:m].tolist():
@@ -696,8 +712,9 @@ def check_links(env: Environment, links: _Links, T_world_wrist: np.ndarray, T_wr
         for i in np.flatnonzero(overlap):
             tests += 1
             if fcl.collide(links.place(i, T_world_links[i]), mobj, request, fcl.CollisionResult()):
-                return CollisionReport(True, links.names[i], f"mesh:{name}", freed_voxels=freed_voxels,
-                                       exact_tests=tests)
+                return CollisionReport(True, links.names[i], f"mesh:{name}",
+                                       freed_voxels=freed_voxels, exact_tests=tests)
+
     return CollisionReport(False, freed_voxels=freed_voxels, exact_tests=tests)
 
 

@@ -141,7 +141,9 @@ def _resolve(path: str, base: Path, package_dirs: list[str]) -> Path:
     if not p.is_absolute():
         p = base / p
     if not p.is_file():
-        raise RobotModelError(f"Expected a URDF file at {p}, found none; fix the description's \"urdf\"")
+        raise RobotModelError(
+            f"Expected a URDF file at {p}, found none; fix the description's \"urdf\""
+        )
     return p
 
 
@@ -244,10 +246,11 @@ def _rotation_from_spec(spec: dict, what: str) -> np.ndarray:
     if "x_axis" in spec and "z_axis" in spec:
         x = np.asarray(spec["x_axis"], dtype=np.float64)
         z = np.asarray(spec["z_axis"], dtype=np.float64)
-        if abs(np.linalg.norm(x) - 1) > 1e-6 or abs(np.linalg.norm(z) - 1) > 1e-6 or abs(x @ z) > 1e-6:
+        unit = abs(np.linalg.norm(x) - 1) <= 1e-6 and abs(np.linalg.norm(z) - 1) <= 1e-6
+        if not unit or abs(x @ z) > 1e-6:
             raise RobotModelError(
-                f"Expected {what} x_axis and z_axis to be orthonormal, got x={x.tolist()}, z={z.tolist()}; "
-                "give two perpendicular unit vectors"
+                f"Expected {what} x_axis and z_axis to be orthonormal, got x={x.tolist()}, "
+                f"z={z.tolist()}; give two perpendicular unit vectors"
             )
         return np.column_stack([x, np.cross(z, x), z])
     return np.eye(3)
@@ -344,8 +347,8 @@ class Hand:
             wrist_spec = d.get("wrist", {})
         except KeyError as e:
             raise RobotModelError(
-                f"Expected key {e.args[0]!r} in the hand description {description_path}, found none; "
-                "see docs/hands.md for the format"
+                f"Expected key {e.args[0]!r} in the hand description {description_path}, "
+                "found none; see docs/hands.md for the format"
             ) from None
         pkg = _package_dirs(base_dir, d.get("package_dirs", ()))
         urdf_path = _resolve(urdf, base_dir, pkg)
@@ -383,10 +386,14 @@ class Hand:
         # Finger joints: 1-dof, inside the subtree; all other joints are locked.
         for j in joint_names:
             if not full.existJointName(j):
-                raise RobotModelError(f"Expected finger joint {j!r} in {urdf_path.name}, found none")
+                raise RobotModelError(
+                    f"Expected finger joint {j!r} in {urdf_path.name}, found none"
+                )
             jm = full.joints[full.getJointId(j)]
             if jm.nq != 1:
-                raise RobotModelError(f"Expected finger joint {j!r} to have one degree of freedom, got {jm.nq}")
+                raise RobotModelError(
+                    f"Expected finger joint {j!r} to have one degree of freedom, got {jm.nq}"
+                )
         lock = [i for i in range(1, full.njoints) if full.names[i] not in joint_names]
         q_ref = pin.neutral(full)
         model = pin.buildReducedModel(full, lock, q_ref) if lock else full
@@ -394,18 +401,23 @@ class Hand:
         self._data = model.createData()
         self._q_index = np.array([model.joints[model.getJointId(j)].idx_q for j in joint_names])
         self.joint_names = joint_names
-        self.lower = np.array([model.lowerPositionLimit[i] for i in self._q_index], dtype=np.float64)
-        self.upper = np.array([model.upperPositionLimit[i] for i in self._q_index], dtype=np.float64)
+        self.lower = np.array([model.lowerPositionLimit[i] for i in self._q_index], np.float64)
+        self.upper = np.array([model.upperPositionLimit[i] for i in self._q_index], np.float64)
         for j in joint_names:  # a finger joint outside the subtree would move links we do not track
             jid = full.getJointId(j)
-            child = [f.name for f in full.frames if f.parentJoint == jid and f.type == pin.FrameType.BODY]
+            child = [f.name for f in full.frames
+                     if f.parentJoint == jid and f.type == pin.FrameType.BODY]
             if not any(c in subtree for c in child):
-                raise RobotModelError(f"Expected finger joint {j!r} below root_link {root_link!r}, it is not")
+                raise RobotModelError(
+                    f"Expected finger joint {j!r} below root_link {root_link!r}, it is not"
+                )
 
         # Wrist frame: a fixed offset from a link rigidly attached to the root.
         wrist_link = str(wrist_spec.get("link", root_link))
         if wrist_link not in subtree:
-            raise RobotModelError(f"Expected wrist link {wrist_link!r} below root_link {root_link!r}")
+            raise RobotModelError(
+                f"Expected wrist link {wrist_link!r} below root_link {root_link!r}"
+            )
         self.wrist_link = wrist_link
         self.root_link = root_link
         self.T_link_wrist = _transform_from_spec(wrist_spec, "wrist")
@@ -445,7 +457,9 @@ class Hand:
                 self._hulls.append((link, np.asarray(hull.vertices, dtype=np.float64),
                                     np.asarray(hull.faces, dtype=np.int64)))
         if not self._hulls:
-            raise RobotModelError(f"Expected collision geometry below {root_link!r} in {urdf_path.name}, found none")
+            raise RobotModelError(
+                f"Expected collision geometry below {root_link!r} in {urdf_path.name}, found none"
+            )
         self.link_names = tuple(h[0] for h in self._hulls)
         self._hull_fids = np.array([self._frame_ids[n] for n in self.link_names])
         self._pose_cache: dict[bytes, np.ndarray] = {}
@@ -456,13 +470,16 @@ class Hand:
             if link not in self._frame_ids:
                 raise RobotModelError(f"Expected pad link {link!r} below root_link {root_link!r}")
             n = np.asarray(spec["normal"], dtype=np.float64)
-            self._pads[link] = Pad(link, np.asarray(spec["point"], dtype=np.float64), n / np.linalg.norm(n))
+            point = np.asarray(spec["point"], dtype=np.float64)
+            self._pads[link] = Pad(link, point, n / np.linalg.norm(n))
 
         # Grasp-type presets.
         self._presets: dict[str, _Preset] = {}
         for gt, spec in presets.items():
             if gt not in GRASP_TYPES:
-                raise RobotModelError(f"Expected grasp types among {GRASP_TYPES}, got {gt!r} in {self.name}")
+                raise RobotModelError(
+                    f"Expected grasp types among {GRASP_TYPES}, got {gt!r} in {self.name}"
+                )
             pre = self._vector(spec["preshape"], f"{gt} preshape")
             clo = self._vector(spec["closed"], f"{gt} closed")
             opp = tuple(spec["opposition"])
@@ -474,7 +491,8 @@ class Hand:
                     raise RobotModelError(
                         f"Expected a pad for contact link {link!r} of {gt} in \"pads\", found none"
                     )
-            margin = np.broadcast_to(np.asarray(spec.get("region_margin", 0.01), dtype=np.float64), (2,))
+            margin = np.asarray(spec.get("region_margin", 0.01), dtype=np.float64)
+            margin = np.broadcast_to(margin, (2,))
             self._presets[gt] = _Preset(pre, clo, opp, contacts, margin.copy())
         if not self._presets:
             raise RobotModelError(f"Expected at least one grasp type in {self.name}, found none")
@@ -484,18 +502,22 @@ class Hand:
     # ------------------------------------------------------------------ internals
 
     def __repr__(self) -> str:
-        return (f"Hand({self.name!r}, joints={len(self.joint_names)}, links={len(self.link_names)}, "
-                f"grasp_types={self.grasp_types})")
+        return (f"Hand({self.name!r}, joints={len(self.joint_names)}, "
+                f"links={len(self.link_names)}, grasp_types={self.grasp_types})")
 
     def _vector(self, values, what: str) -> np.ndarray:
         v = np.asarray(values, dtype=np.float64)
         if v.shape != (len(self.joint_names),):
             raise RobotModelError(
-                f"Expected {what} of {self.name} with shape ({len(self.joint_names)},), got {v.shape}"
+                f"Expected {what} of {self.name} with shape ({len(self.joint_names)},), "
+                f"got {v.shape}"
             )
-        if np.any(v < self.lower - 1e-9) or np.any(v > self.upper + 1e-9):
-            bad = [self.joint_names[i] for i in np.flatnonzero((v < self.lower - 1e-9) | (v > self.upper + 1e-9))]
-            raise RobotModelError(f"Expected {what} of {self.name} inside the joint limits, {bad} are not")
+        outside = (v < self.lower - 1e-9) | (v > self.upper + 1e-9)
+        if outside.any():
+            bad = [self.joint_names[i] for i in np.flatnonzero(outside)]
+            raise RobotModelError(
+                f"Expected {what} of {self.name} inside the joint limits, {bad} are not"
+            )
         return v
 
     def _full_q(self, q) -> np.ndarray:
@@ -510,16 +532,16 @@ class Hand:
              @ self._data.oMf[self._wrist_fid].homogeneous @ self.T_link_wrist)
         if not np.allclose(T, T_root_wrist, atol=1e-9):
             raise RobotModelError(
-                f"Expected the wrist link {self.wrist_link!r} to be rigidly attached to the root link, "
-                "but finger joints move it; put the wrist on the palm link"
+                f"Expected the wrist link {self.wrist_link!r} to be rigidly attached to the "
+                "root link, but finger joints move it; put the wrist on the palm link"
             )
 
     def _check_q(self, q) -> np.ndarray:
         q = np.asarray(q, dtype=np.float64)
         if q.shape != (len(self.joint_names),) or not math.isfinite(q.sum()):
             raise InputError(
-                f"Expected q of {self.name} with shape ({len(self.joint_names)},) and finite values, "
-                f"got shape {q.shape}; joints are {self.joint_names}"
+                f"Expected q of {self.name} with shape ({len(self.joint_names)},) and finite "
+                f"values, got shape {q.shape}; joints are {self.joint_names}"
             )
         return q
 
@@ -542,7 +564,9 @@ class Hand:
         pts_pre, _ = self.contact_pads(p.preshape, gt, links=p.opposition)
         axis = pts_pre[1] - pts_pre[0]
         if np.linalg.norm(axis) < 1e-6:
-            raise RobotModelError(f"Expected the {gt} preshape of {self.name} to open its opposition pads")
+            raise RobotModelError(
+                f"Expected the {gt} preshape of {self.name} to open its opposition pads"
+            )
         x = axis / np.linalg.norm(axis)
         z = np.array([0.0, 0.0, 1.0]) - x[2] * x
         if np.linalg.norm(z) < 1e-6:  # closing along the approach axis: pick any perpendicular
@@ -659,7 +683,8 @@ class Hand:
         return [(n, v.copy(), f.copy()) for n, v, f in self._hulls]
 
     def collision_meshes(self, q) -> list[tuple[str, object]]:
-        """Per link, its convex collision hull as a ``trimesh.Trimesh`` in the wrist frame at ``q``."""
+        """Per link, its convex collision hull (``trimesh.Trimesh``) in the wrist frame at ``q``."""
+
         import trimesh
 
         T = self.collision_link_poses(q)

@@ -260,7 +260,9 @@ class Arm:
         lock = [i for i in range(1, full.njoints) if full.names[i] not in spec["joints"]]
         model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
         if model.nq != len(spec["joints"]):
-            raise RobotModelError(f"Expected {len(spec['joints'])} arm joints in {urdf.name}, got {model.nq}")
+            raise RobotModelError(
+                f"Expected {len(spec['joints'])} arm joints in {urdf.name}, got {model.nq}"
+            )
         self._model = model
         self._data = model.createData()
         self.joint_names = tuple(spec["joints"])
@@ -269,11 +271,14 @@ class Arm:
         self.upper = model.upperPositionLimit.copy()
         self.home = np.clip(np.array(spec["home"], dtype=np.float64), self.lower, self.upper)
         self.T_world_base = np.array(T_world_base, dtype=np.float64)
-        self.T_flange_wrist = np.array(hand.T_flange_wrist if T_flange_wrist is None else T_flange_wrist,
-                                       dtype=np.float64)
-        for what, T in (("T_world_base", self.T_world_base), ("T_flange_wrist", self.T_flange_wrist)):
+        mount = hand.T_flange_wrist if T_flange_wrist is None else T_flange_wrist
+        self.T_flange_wrist = np.array(mount, dtype=np.float64)
+        for what, T in (("T_world_base", self.T_world_base),
+                        ("T_flange_wrist", self.T_flange_wrist)):
             if T.shape != (4, 4) or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6):
-                raise InputError(f"Expected {what} as a (4, 4) rigid transform, got shape {T.shape}")
+                raise InputError(
+                    f"Expected {what} as a (4, 4) rigid transform, got shape {T.shape}"
+                )
         self._T_base_world = _inv(self.T_world_base)
         flange = model.frames[model.getFrameId(spec["flange"])]
         if flange.parentJoint != self._jid:
@@ -293,8 +298,10 @@ class Arm:
             if link not in spec["links"]:
                 continue
             m = _geometry_mesh(go)
-            T_link_geom = _inv(full.frames[go.parentFrame].placement.homogeneous) @ go.placement.homogeneous
-            per_link.setdefault(link, []).append(m.vertices @ T_link_geom[:3, :3].T + T_link_geom[:3, 3])
+            T_joint_link = full.frames[go.parentFrame].placement.homogeneous
+            T_link_geom = _inv(T_joint_link) @ go.placement.homogeneous
+            v = m.vertices @ T_link_geom[:3, :3].T + T_link_geom[:3, 3]
+            per_link.setdefault(link, []).append(v)
         import trimesh
 
         self._hulls = []
@@ -315,11 +322,14 @@ class Arm:
     def _check_q(self, q) -> np.ndarray:
         q = np.array(q, dtype=np.float64)
         if q.shape != (len(self.joint_names),) or not math.isfinite(q.sum()):
-            raise InputError(f"Expected arm q with shape ({len(self.joint_names)},) and finite values, got {q.shape}")
+            raise InputError(
+                f"Expected arm q with shape ({len(self.joint_names)},) and finite values, "
+                f"got {q.shape}"
+            )
         return q
 
     def fk(self, q) -> np.ndarray:
-        """Wrist pose of the mounted hand, ``T_world_wrist`` (4, 4), at arm configuration ``q`` (7,)."""
+        """The mounted hand's wrist pose ``T_world_wrist`` (4, 4) at arm joints ``q`` (7,)."""
         q = self._check_q(q)
         self._pin.forwardKinematics(self._model, self._data, q)
         return self.T_world_base @ self._data.oMi[self._jid].homogeneous @ self._T_joint_wrist
@@ -332,11 +342,15 @@ class Arm:
                 for n, f in zip(self.link_names, self._link_fids)}
 
     def collision_meshes(self, q, hand_q=None) -> list[tuple[str, object]]:
-        """Per link, its convex hull (trimesh) in the world frame at ``q`` (and the hand's at ``hand_q``)."""
+        """Per link, its convex hull (trimesh) in the world at ``q`` (the hand's at ``hand_q``)."""
+
+
         import trimesh
 
         links, T_world_base, T_base_links = self._collision_links(q, hand_q)
-        hulls = list(self._hulls) + (list(self.hand.collision_hulls()) if hand_q is not None else [])
+        hulls = list(self._hulls)
+        if hand_q is not None:
+            hulls += self.hand.collision_hulls()
         out = []
         for (name, v, f), T in zip(hulls, T_world_base @ T_base_links):
             out.append((name, trimesh.Trimesh(v @ T[:3, :3].T + T[:3, 3], f, process=False)))
@@ -362,9 +376,9 @@ class Arm:
 
     # ------------------------------------------------------------------ inverse kinematics
 
-    def ik(self, T_world_wrist, q0=None, seed: int | None = 0, max_iters: int = 60, tol: float = 1e-4,
-           restarts: int = 6, damping: float = 1e-4, max_step: float = 0.5, env=None,
-           hand_q=None) -> IKResult:
+    def ik(self, T_world_wrist, q0=None, seed: int | None = 0, max_iters: int = 60,
+           tol: float = 1e-4, restarts: int = 6, damping: float = 1e-4, max_step: float = 0.5,
+           env=None, hand_q=None) -> IKResult:
         """Joint configuration that puts the hand's wrist at ``T_world_wrist``.
 
         Parameters
@@ -396,9 +410,14 @@ class Arm:
         """
         T = np.asarray(T_world_wrist, dtype=np.float64)
         if T.shape != (4, 4) or not math.isfinite(T.sum()):
-            raise InputError(f"Expected T_world_wrist with shape (4, 4) and finite values, got {T.shape}")
+            raise InputError(
+                f"Expected T_world_wrist with shape (4, 4) and finite values, got {T.shape}"
+            )
         if max_iters < 1 or restarts < 0 or not tol > 0:
-            raise InputError(f"Expected max_iters >= 1, restarts >= 0, tol > 0, got {max_iters}, {restarts}, {tol}")
+            raise InputError(
+                "Expected max_iters >= 1, restarts >= 0, tol > 0, "
+                f"got {max_iters}, {restarts}, {tol}"
+            )
         T_base_wrist = self._T_base_world @ T
         R_des = np.ascontiguousarray(T_base_wrist[:3, :3])
         p_des = np.ascontiguousarray(T_base_wrist[:3, 3])
@@ -406,7 +425,8 @@ class Arm:
         p7 = p_des - R_des @ self._R_jw.T @ self._t_jw
         dist = float(np.linalg.norm(p7 - self._shoulder))
         if dist > self.reach:
-            return IKResult(False, None, float("inf"), dist - self.reach, float("nan"), 0, 0, "out_of_workspace")
+            return IKResult(False, None, float("inf"), dist - self.reach, float("nan"), 0, 0,
+                            "out_of_workspace")
         rng = np.random.default_rng(seed)
         first = self.home if q0 is None else self._check_q(q0)
         pin = self._pin
@@ -419,8 +439,10 @@ class Arm:
         attempts = 0
         for attempt in range(restarts + 1):
             attempts += 1
-            q = np.clip(first, self.lower, self.upper) if attempt == 0 else rng.uniform(self.lower, self.upper)
-            q = np.ascontiguousarray(q)
+            if attempt == 0:
+                q = np.ascontiguousarray(np.clip(first, self.lower, self.upper))
+            else:
+                q = rng.uniform(self.lower, self.upper)
             best_here, stall = np.inf, 0
             converged = False
             for _ in range(max_iters + 1):
@@ -454,11 +476,14 @@ class Arm:
                         continue
                 return IKResult(True, q, res, out[0], out[1], total, attempts, "ok")
         if collision is not None:
-            return IKResult(False, None, best[0], best[1], best[2], total, attempts, "collision", collision)
+            return IKResult(False, None, best[0], best[1], best[2], total, attempts, "collision",
+                            collision)
         reason = "joint_limits" if best[3] > 0 else "residual"
         return IKResult(False, None, best[0], best[1], best[2], total, attempts, reason)
 
-    def check_sequence(self, poses_world_wrist, seed: int | None = 0, q0=None, **ik_options) -> list[IKResult]:
+    def check_sequence(self, poses_world_wrist, seed: int | None = 0, q0=None,
+                       **ik_options) -> list[IKResult]:
+
         """IK for a sequence of wrist poses, each warm-started from the previous solution.
 
         Parameters

@@ -186,19 +186,27 @@ def test_prefilter_kernel_matches_numpy(rng, franka):
         R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
         R *= np.sign(np.linalg.det(R))
         T = _T(rng.uniform(-0.15, 0.15, 3), R)
-        out = (np.empty((L, 4, 4)), np.empty((L, 3)), np.empty((L, 3)), np.empty(L, np.int64), np.empty(L))
+        out = (np.empty((L, 4, 4)), np.empty((L, 3)), np.empty((L, 3)), np.empty(L, np.int64),
+               np.empty(L))
         g = env._voxels.grid
-        touching = _prefilter(T, T_wrist_links, links.center, links.half, g.table, g.origin, g.factor,
-                              g.shape, g.resolution, links.vertices, links.vertex_link, env._plane,
-                              links.no_skip, *out)
+        touching = _prefilter(T, T_wrist_links, links.center, links.half, g.table, g.origin,
+                              g.factor, g.shape, g.resolution, links.vertices, links.vertex_link,
+                              env._plane, links.no_skip, *out)
         Tw, lo, hi, counts, plane_min = out
         np.testing.assert_allclose(Tw, T @ T_wrist_links, atol=1e-12)
         n, d = env.support_plane
         for i in range(L):
             v = links.vertices[links.vertex_link == i]
             vw = v @ Tw[i, :3, :3].T + Tw[i, :3, 3]
-            np.testing.assert_allclose(lo[i], vw.min(axis=0) - 0.0, atol=0.2)  # AABB of a rotated AABB
-            assert np.all(lo[i] <= vw.min(axis=0) + 1e-12) and np.all(hi[i] >= vw.max(axis=0) - 1e-12)
+            # the bound is the AABB of the rotated local AABB: it holds every hull vertex
+            assert np.all(lo[i] <= vw.min(axis=0) + 1e-12)
+            assert np.all(hi[i] >= vw.max(axis=0) - 1e-12)
+            c_local = links.center[i]
+            c_world = Tw[i, :3, :3] @ c_local + Tw[i, :3, 3]
+            half_world = np.abs(Tw[i, :3, :3]) @ links.half[i]
+            np.testing.assert_allclose(lo[i], c_world - half_world, atol=1e-12)
+            np.testing.assert_allclose(hi[i], c_world + half_world, atol=1e-12)
+
             assert plane_min[i] == pytest.approx((vw @ n + d).min(), abs=1e-12)
             k0, k1 = np.floor(lo[i] / 0.01), np.floor(hi[i] / 0.01)
             assert counts[i] == np.all((keys >= k0) & (keys <= k1), axis=1).sum()

@@ -86,7 +86,8 @@ def test_presets_put_opposition_pads_facing_each_other(hand_name):
         assert nrm[0] @ u > cos_limit, (gt, nrm[0] @ u)
         assert nrm[1] @ -u > cos_limit, (gt, nrm[1] @ -u)
         closed_pts, _ = hand.contact_pads(hand.closed(gt), gt, links=(a, b))
-        assert np.linalg.norm(closed_pts[1] - closed_pts[0]) < np.linalg.norm(pts[1] - pts[0]) - 0.02
+        gap_closed = np.linalg.norm(closed_pts[1] - closed_pts[0])
+        assert gap_closed < np.linalg.norm(pts[1] - pts[0]) - 0.02
         assert np.all(pre >= hand.lower) and np.all(pre <= hand.upper)
 
 
@@ -106,8 +107,8 @@ def test_collision_meshes_follow_the_fingers(franka, allegro):
     assert set(open_) == {"panda_hand", "panda_leftfinger", "panda_rightfinger"}
     for m in open_.values():
         assert m.is_watertight and m.is_convex
-    np.testing.assert_allclose(open_["panda_leftfinger"].vertices - shut["panda_leftfinger"].vertices,
-                               np.tile([0.04, 0, 0], (len(shut["panda_leftfinger"].vertices), 1)), atol=1e-12)
+    shift = open_["panda_leftfinger"].vertices - shut["panda_leftfinger"].vertices
+    np.testing.assert_allclose(shift, np.tile([0.04, 0, 0], (len(shift), 1)), atol=1e-12)
     np.testing.assert_allclose(open_["panda_hand"].vertices, shut["panda_hand"].vertices)
     assert len(allegro.collision_meshes(allegro.preshape("spherical"))) == 21
     # the fingertip hull circumscribes the URDF's 12 mm sphere
@@ -130,7 +131,7 @@ def test_closing_region_lies_between_the_pads_not_in_the_fingers(hand_name):
         assert np.all(region.contains(pts, margin=1e-9))  # the opposition pads bound it
         assert not np.any(region.contains(pts, margin=-1e-6))
         for name, mesh in hand.collision_meshes(pre):
-            if name in (a, b):  # the opposition fingers' bodies stay outside (their pads on the boundary)
+            if name in (a, b):  # the opposition fingers stay outside (their pads on the boundary)
                 inside = region.contains(mesh.vertices, margin=-2e-3)
                 assert not inside.any(), (gt, name)
     box = load_hand("franka").closing_region("parallel")
@@ -149,13 +150,18 @@ def test_bad_inputs(franka):
 
 _GRIPPER_URDF = """<?xml version="1.0"?>
 <robot name="box_gripper">
-  <link name="base"><collision><origin xyz="0 0 0.01"/><geometry><box size="0.12 0.04 0.02"/></geometry></collision></link>
-  <link name="jaw_a"><collision><origin xyz="0 0 0.03"/><geometry><box size="0.01 0.03 0.06"/></geometry></collision></link>
-  <link name="jaw_b"><collision><origin xyz="0 0 0.03"/><geometry><box size="0.01 0.03 0.06"/></geometry></collision></link>
+  <link name="base"><collision><origin xyz="0 0 0.01"/>
+    <geometry><box size="0.12 0.04 0.02"/></geometry></collision></link>
+  <link name="jaw_a"><collision><origin xyz="0 0 0.03"/>
+    <geometry><box size="0.01 0.03 0.06"/></geometry></collision></link>
+  <link name="jaw_b"><collision><origin xyz="0 0 0.03"/>
+    <geometry><box size="0.01 0.03 0.06"/></geometry></collision></link>
   <joint name="slide_a" type="prismatic"><parent link="base"/><child link="jaw_a"/>
-    <origin xyz="-0.005 0 0.02"/><axis xyz="-1 0 0"/><limit lower="0" upper="0.05" effort="1" velocity="1"/></joint>
+    <origin xyz="-0.005 0 0.02"/><axis xyz="-1 0 0"/>
+    <limit lower="0" upper="0.05" effort="1" velocity="1"/></joint>
   <joint name="slide_b" type="prismatic"><parent link="base"/><child link="jaw_b"/>
-    <origin xyz="0.005 0 0.02"/><axis xyz="1 0 0"/><limit lower="0" upper="0.05" effort="1" velocity="1"/></joint>
+    <origin xyz="0.005 0 0.02"/><axis xyz="1 0 0"/>
+    <limit lower="0" upper="0.05" effort="1" velocity="1"/></joint>
 </robot>
 """
 
@@ -190,7 +196,9 @@ def test_a_third_hand_from_a_urdf_and_a_description(tmp_path):
     box = hand.closing_region("parallel")
     np.testing.assert_allclose(box.extents, [0.08, 0.03, 0.03], atol=1e-12)
     meshes = dict(hand.collision_meshes([0.0, 0.0]))
-    np.testing.assert_allclose(meshes["jaw_b"].bounds, [[0.0, -0.015, 0.02], [0.01, 0.015, 0.08]], atol=1e-12)
+    np.testing.assert_allclose(meshes["jaw_b"].bounds, [[0.0, -0.015, 0.02], [0.01, 0.015, 0.08]],
+                               atol=1e-12)
+
 
 
 def test_description_errors_name_the_problem(tmp_path):

@@ -48,7 +48,8 @@ def test_franka_mount_is_the_urdf_hand_frame_turned_to_x_closing(panda, rng):
 def test_allegro_adapter_and_base_pose(panda, panda_allegro, rng):
     q = _random_q(panda, rng, 1)[0]
     T_flange = panda.fk(q) @ np.linalg.inv(panda.T_flange_wrist)
-    np.testing.assert_allclose(panda_allegro.fk(q), T_flange @ panda_allegro.T_flange_wrist, atol=1e-12)
+    np.testing.assert_allclose(panda_allegro.fk(q), T_flange @ panda_allegro.T_flange_wrist,
+                               atol=1e-12)
     # the Allegro approaches sideways: its wrist z is the flange's x
     np.testing.assert_allclose(panda_allegro.T_flange_wrist[:3, 2], [1, 0, 0], atol=1e-12)
     T_world_base = np.eye(4)
@@ -133,7 +134,9 @@ def test_arm_links_against_the_environment(panda):
     ring = np.array([[0.07 * np.cos(a), 0.07 * np.sin(a), h] for a in ang for h in z])
     env = Environment.from_points(ring, 0.01)
     report = check_arm(env, panda, q)
-    assert report.collides and report.link in ("panda_link0", "panda_link1") and report.obstacle == "points"
+    assert report.collides and report.obstacle == "points"
+    assert report.link in ("panda_link0", "panda_link1")
+
     target = panda.fk(q)
     r = panda.ik(target, env=env, restarts=1)
     assert not r and r.reason == "collision" and r.collision.link in ("panda_link0", "panda_link1")
