@@ -3,3 +3,10 @@
 from __future__ import annotations
 
 from graspmatch.cli import verb
+
+
+@verb("align", "find the pose of a model in a scene (the counterpart of nuklei pe)")
+def _align(parser):
+    from graspmatch.cmd_align import add_arguments
+
+    return add_arguments(parser)
