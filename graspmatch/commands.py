@@ -10,3 +10,10 @@ def _align(parser):
     from graspmatch.cmd_align import add_arguments
 
     return add_arguments(parser)
+
+
+@verb("library", "build, generate, list and show grasp-template libraries")
+def _library(parser):
+    from graspmatch.cmd_library import add_arguments
+
+    return add_arguments(parser)
