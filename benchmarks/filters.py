@@ -87,7 +87,7 @@ def naive_check(env, hand, T, q):
     import fcl
 
     links = _hand_links(hand)
-    T_links = T @ hand.collision_link_poses(q)
+    T_links = T @ hand.collision_piece_poses(q)
     for i in range(len(links.names)):
         obj = links.place(i, T_links[i])
         if fcl.collide(obj, env._voxels.obj, env._request, fcl.CollisionResult()):

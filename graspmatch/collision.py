@@ -211,7 +211,11 @@ def _boxes_object(keys: np.ndarray, resolution: float):
 
 
 class _SummedVolume:
-    """Summed-volume table of the occupied voxels, for counts inside axis-aligned boxes."""
+    """Summed-volume table of the occupied voxels, for counts inside axis-aligned boxes.
+
+    Cells are single voxels unless the scene's box would exceed ``_MAX_GRID_CELLS``
+    cells; then cells of ``factor``^3 voxels, and no dense ``occupancy``.
+    """
 
     def __init__(self, keys: np.ndarray, resolution: float):
         self.resolution = float(resolution)
@@ -220,6 +224,7 @@ class _SummedVolume:
             self.factor = 1
             self.shape = np.ones(3, dtype=np.int64)
             self.table = np.zeros((2, 2, 2), dtype=np.int32)
+            self.occupancy = np.zeros((1, 1, 1), dtype=np.uint8)
             return
         self.origin = keys.min(axis=0)
         span = keys.max(axis=0) - self.origin + 1
@@ -235,24 +240,70 @@ class _SummedVolume:
         table[1:, 1:, 1:] = counts.cumsum(0).cumsum(1).cumsum(2)
         self.table = table
         self.shape = np.array(shape, dtype=np.int64)
+        # one cell per voxel: the cells can be tested against a link's oriented box
+        self.occupancy = (counts > 0).astype(np.uint8) if f == 1 else np.zeros((1, 1, 1), np.uint8)
+
+
+#: added to |R_ij| in the voxel-box test so near-parallel edges never separate
+_SAT_EPS = 1e-9
+#: the largest AABB (in cells) whose occupied cells are tested one by one
+_MAX_SCAN_CELLS = 1 << 14
+
+
+@numba.njit(inline="always", **JIT)
+def _voxel_meets_box(T, c, hb, hw, cx, cy, cz, hv):
+    """Does the axis-aligned cube (centre cx, cy, cz, half edge hv) meet an oriented box?
+
+    The box: axes the columns of T[:3, :3], centre c (3,), half extents hb (3,),
+    world half extents hw (3,). Separating axes: the world axes, the box's axes
+    and their 9 cross products. Touching counts as meeting.
+    """
+    t0, t1, t2 = c[0] - cx, c[1] - cy, c[2] - cz
+    if abs(t0) > hv + hw[0] or abs(t1) > hv + hw[1] or abs(t2) > hv + hw[2]:
+        return False
+    for j in range(3):
+        a0 = abs(T[0, j]) + _SAT_EPS
+        a1 = abs(T[1, j]) + _SAT_EPS
+        a2 = abs(T[2, j]) + _SAT_EPS
+        if abs(t0 * T[0, j] + t1 * T[1, j] + t2 * T[2, j]) > hv * (a0 + a1 + a2) + hb[j]:
+            return False
+    t = (t0, t1, t2)
+    for i in range(3):
+        i1 = (i + 1) % 3
+        i2 = (i + 2) % 3
+        for j in range(3):
+            j1 = (j + 1) % 3
+            j2 = (j + 2) % 3
+            ra = hv * (abs(T[i2, j]) + abs(T[i1, j]) + 2 * _SAT_EPS)
+            rb = (hb[j1] * (abs(T[i, j2]) + _SAT_EPS) + hb[j2] * (abs(T[i, j1]) + _SAT_EPS))
+            if abs(t[i2] * T[i1, j] - t[i1] * T[i2, j]) > ra + rb:
+                return False
+    return True
 
 
 @numba.njit(**JIT)
-def _prefilter(T_world_wrist, T_wrist_links, center, half, table, origin, factor, shape, resolution,
-               vertices, vertex_link, plane, skip_plane, T_world_links, lo, hi, counts, plane_min):
-    """Place the links, bound them and count the occupied voxels their AABBs touch.
+def _prefilter(T_world_wrist, T_wrist_links, center, half, table, occupancy, origin, factor, shape,
+               resolution, vertices, vertex_link, plane, skip_plane, is_box, T_world_links, lo, hi,
+               counts, exact, plane_min):
+    """Place the links, bound them and find those near an occupied voxel.
 
     Trusts its inputs: T_world_wrist (4, 4); T_wrist_links (L, 4, 4); center, half
     (L, 3) link-frame AABBs; table the summed-volume table with cell ``factor``
-    voxels, ``origin`` (3,) and ``shape`` (3,) in cells; vertices (Nv, 3) hull
-    vertices in their link frames with vertex_link (Nv,); plane (4,) = normal,
-    offset (offset NaN-free; all zeros when there is no plane); skip_plane (L,)
-    bool. Writes T_world_links (L, 4, 4), lo, hi (L, 3), counts (L,) and
-    plane_min (L,), the lowest signed distance of each link's hull to the plane;
-    returns how many links touch an occupied voxel.
+    voxels, ``origin`` (3,) and ``shape`` (3,) in cells; occupancy the dense
+    cell grid when factor is 1; vertices (Nv, 3) hull vertices in their link
+    frames with vertex_link (Nv,); plane (4,) = normal, offset (all zeros when
+    there is no plane); skip_plane, is_box (L,) bool (is_box: the hull is its
+    link-frame AABB). Writes T_world_links (L, 4, 4), lo, hi (L, 3); counts (L,):
+    occupied voxels in the link's AABB, or, when the cells were scanned, 1 if
+    one meets the link's oriented box and 0 if none does; exact (L,): the scan
+    found a voxel meeting a link that is its box, a collision; plane_min (L,),
+    the lowest signed distance of each link's hull to the plane. Returns how
+    many links have counts > 0.
     """
     L = T_wrist_links.shape[0]
     touching = 0
+    cw = np.empty(3)
+    hw = np.empty(3)
     for i in range(L):
         for r in range(4):
             for c in range(4):
@@ -261,13 +312,13 @@ def _prefilter(T_world_wrist, T_wrist_links, center, half, table, origin, factor
                     acc += T_world_wrist[r, k] * T_wrist_links[i, k, c]
                 T_world_links[i, r, c] = acc
         for r in range(3):
-            cw = T_world_links[i, r, 3]
-            hw = 0.0
+            cw[r] = T_world_links[i, r, 3]
+            hw[r] = 0.0
             for k in range(3):
-                cw += T_world_links[i, r, k] * center[i, k]
-                hw += abs(T_world_links[i, r, k]) * half[i, k]
-            lo[i, r] = cw - hw
-            hi[i, r] = cw + hw
+                cw[r] += T_world_links[i, r, k] * center[i, k]
+                hw[r] += abs(T_world_links[i, r, k]) * half[i, k]
+            lo[i, r] = cw[r] - hw[r]
+            hi[i, r] = cw[r] + hw[r]
         i0 = np.empty(3, dtype=np.int64)
         i1 = np.empty(3, dtype=np.int64)
         for r in range(3):
@@ -282,6 +333,27 @@ def _prefilter(T_world_wrist, T_wrist_links, center, half, table, origin, factor
         counts[i] = (table[x1, y1, z1] - table[x0, y1, z1] - table[x1, y0, z1]
                      - table[x1, y1, z0] + table[x0, y0, z1] + table[x0, y1, z0]
                      + table[x1, y0, z0] - table[x0, y0, z0])
+        exact[i] = False
+        if (counts[i] > 0 and factor == 1
+                and (x1 - x0) * (y1 - y0) * (z1 - z0) <= _MAX_SCAN_CELLS):
+            met = False
+            hv = 0.5 * resolution
+            for x in range(x0, x1):
+                for y in range(y0, y1):
+                    for z in range(z0, z1):
+                        if occupancy[x, y, z] and _voxel_meets_box(
+                                T_world_links[i], cw, half[i], hw,
+                                (origin[0] + x + 0.5) * resolution,
+                                (origin[1] + y + 0.5) * resolution,
+                                (origin[2] + z + 0.5) * resolution, hv):
+                            met = True
+                            break
+                    if met:
+                        break
+                if met:
+                    break
+            counts[i] = 1 if met else 0
+            exact[i] = met and is_box[i]
         if counts[i] > 0:
             touching += 1
         plane_min[i] = np.inf
@@ -413,6 +485,12 @@ def fit_support_plane(points_world, distance_threshold: float = 0.005, num_itera
 # --------------------------------------------------------------------------- links
 
 
+def trimesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Volume enclosed by a closed, outward-oriented triangle mesh (m^3)."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
 class _Links:
     """Convex hulls of rigid links as fcl objects, with their local bounding boxes."""
 
@@ -433,12 +511,15 @@ class _Links:
         self.vertex_link = np.concatenate([np.full(len(v), i, dtype=np.int64)
                                            for i, (_, v, _) in enumerate(hulls)])
         self.no_skip = np.zeros(len(hulls), dtype=bool)
+        # a hull that is its own link-frame AABB: the oriented-box test is exact for it
+        self.is_box = np.array([len(v) == 8 and abs(trimesh_volume(v, f) - np.prod(2 * h)) < 1e-12
+                                for (_, v, f), h in zip(hulls, self.half)])
         L = len(hulls)
         self._buffers = (np.empty((L, 4, 4)), np.empty((L, 3)), np.empty((L, 3)),
-                         np.empty(L, dtype=np.int64), np.empty(L))
+                         np.empty(L, dtype=np.int64), np.empty(L, dtype=bool), np.empty(L))
 
     def buffers(self):
-        """Work arrays of one query: T_world_links, lo, hi, counts, plane_min (reused)."""
+        """Work arrays of one query: T_world_links, lo, hi, counts, exact, plane_min (reused)."""
         return self._buffers
 
     def place(self, i: int, T_world_link: np.ndarray) -> object:
@@ -450,7 +531,7 @@ class _Links:
 
 @functools.lru_cache(maxsize=16)
 def _hand_links(hand) -> _Links:
-    return _Links(hand.collision_hulls())
+    return _Links(hand.collision_pieces())
 
 
 # --------------------------------------------------------------------------- environment
@@ -669,14 +750,14 @@ def check_links(env: Environment, links: _Links, T_world_wrist: np.ndarray,
     """
     import fcl
 
-    T_world_links, lo, hi, counts, plane_min = links.buffers()
+    T_world_links, lo, hi, counts, exact, plane_min = links.buffers()
     vox = env._voxels if voxels is None else voxels
     g = vox.grid
     touching = _prefilter(T_world_wrist, T_wrist_links, links.center, links.half, g.table,
-                          g.origin, g.factor, g.shape, g.resolution, links.vertices,
+                          g.occupancy, g.origin, g.factor, g.shape, g.resolution, links.vertices,
                           links.vertex_link, env._plane,
-                          links.no_skip if skip_plane is None else skip_plane,
-                          T_world_links, lo, hi, counts, plane_min)
+                          links.no_skip if skip_plane is None else skip_plane, links.is_box,
+                          T_world_links, lo, hi, counts, exact, plane_min)
     # 1. support plane: the lowest hull vertex of each link
     if env.support_plane is not None:
         j = int(np.argmin(plane_min))
@@ -688,6 +769,9 @@ def check_links(env: Environment, links: _Links, T_world_wrist: np.ndarray,
     # 2. points: only links whose AABB touches an occupied voxel reach fcl
     if vox.obj is not None and touching:
         for i in np.flatnonzero(counts):
+            if exact[i]:  # a box link meets an occupied voxel: no fcl call needed
+                return CollisionReport(True, links.names[i], "points", freed_voxels=freed_voxels,
+                                       exact_tests=tests)
             tests += 1
             obj = links.place(i, T_world_links[i])
             if fcl.collide(obj, vox.obj, request, fcl.CollisionResult()):
@@ -750,7 +834,7 @@ def check_hand(env: Environment, hand, T_world_wrist, q, ignore_points_world=Non
 
     hand = load_hand(hand)
     T_world_wrist = _check_T(T_world_wrist, "T_world_wrist")
-    T_wrist_links = hand.collision_link_poses(q)
+    T_wrist_links = hand.collision_piece_poses(q)
     links = _hand_links(hand)
     if ignore_points_world is None:
         return check_links(env, links, T_world_wrist, T_wrist_links, plane_clearance)

@@ -451,18 +451,27 @@ class Hand:
             T_link_geom = _inv(T_joint_link) @ go.placement.homogeneous
             v = m.vertices @ T_link_geom[:3, :3].T + T_link_geom[:3, 3]
             per_link.setdefault(link, []).append(v)
+        # and one convex piece per URDF collision element (tighter: the Franka
+        # fingers are four boxes each), which the collision checks use
+        self._pieces: list[tuple[str, np.ndarray, np.ndarray]] = []
         for link in subtree:  # frame order: parents before children
             if link in per_link:
                 hull = trimesh.Trimesh(np.vstack(per_link[link])).convex_hull
                 self._hulls.append((link, np.asarray(hull.vertices, dtype=np.float64),
                                     np.asarray(hull.faces, dtype=np.int64)))
+                for v in per_link[link]:
+                    piece = trimesh.Trimesh(v).convex_hull
+                    self._pieces.append((link, np.asarray(piece.vertices, dtype=np.float64),
+                                         np.asarray(piece.faces, dtype=np.int64)))
         if not self._hulls:
             raise RobotModelError(
                 f"Expected collision geometry below {root_link!r} in {urdf_path.name}, found none"
             )
         self.link_names = tuple(h[0] for h in self._hulls)
         self._hull_fids = np.array([self._frame_ids[n] for n in self.link_names])
+        self._piece_link = np.array([self.link_names.index(p[0]) for p in self._pieces])
         self._pose_cache: dict[bytes, np.ndarray] = {}
+        self._piece_cache: dict[bytes, np.ndarray] = {}
 
         # Pads.
         self._pads: dict[str, Pad] = {}
@@ -654,6 +663,19 @@ class Hand:
             self._pose_cache[key] = T
         return T
 
+    def collision_piece_poses(self, q) -> np.ndarray:
+        """``T_wrist_link`` of each piece of :meth:`collision_pieces`, (P, 4, 4), read-only."""
+        q = self._check_q(q)
+        key = q.tobytes()
+        T = self._piece_cache.get(key)
+        if T is None:
+            T = np.ascontiguousarray(self.collision_link_poses(q)[self._piece_link])
+            T.setflags(write=False)
+            if len(self._piece_cache) >= 64:
+                self._piece_cache.pop(next(iter(self._piece_cache)))
+            self._piece_cache[key] = T
+        return T
+
     def contact_pads(self, q, grasp_type: str, links=None) -> tuple[np.ndarray, np.ndarray]:
         """Pad points and normals of the contact links at ``q``, in the wrist frame.
 
@@ -681,6 +703,11 @@ class Hand:
     def collision_hulls(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
         """Per link: (name, vertices (V, 3) in the link frame, triangle faces (F, 3))."""
         return [(n, v.copy(), f.copy()) for n, v, f in self._hulls]
+
+    def collision_pieces(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """One convex piece per URDF collision element: (link, vertices (V, 3) in the link
+        frame, faces (F, 3)); a link may have several. The collision checks use these."""
+        return [(n, v.copy(), f.copy()) for n, v, f in self._pieces]
 
     def collision_meshes(self, q) -> list[tuple[str, object]]:
         """Per link, its convex collision hull (``trimesh.Trimesh``) in the wrist frame at ``q``."""

@@ -342,7 +342,7 @@ class Arm:
                 for n, f in zip(self.link_names, self._link_fids)}
 
     def collision_meshes(self, q, hand_q=None) -> list[tuple[str, object]]:
-        """Per link, its convex hull (trimesh) in the world at ``q`` (the hand's at ``hand_q``)."""
+        """Per convex piece: (link, trimesh) in the world at ``q`` (the hand's at ``hand_q``)."""
 
 
         import trimesh
@@ -350,7 +350,7 @@ class Arm:
         links, T_world_base, T_base_links = self._collision_links(q, hand_q)
         hulls = list(self._hulls)
         if hand_q is not None:
-            hulls += self.hand.collision_hulls()
+            hulls += self.hand.collision_pieces()
         out = []
         for (name, v, f), T in zip(hulls, T_world_base @ T_base_links):
             out.append((name, trimesh.Trimesh(v @ T[:3, :3].T + T[:3, 3], f, process=False)))
@@ -363,7 +363,7 @@ class Arm:
         with_hand = hand_q is not None
         links = self._links_cache.get(with_hand)
         if links is None:
-            hulls = list(self._hulls) + (list(self.hand.collision_hulls()) if with_hand else [])
+            hulls = list(self._hulls) + (self.hand.collision_pieces() if with_hand else [])
             links = _Links(hulls)
             self._links_cache[with_hand] = links
         q = self._check_q(q)
@@ -371,7 +371,7 @@ class Arm:
         T = [self._data.oMf[f].homogeneous for f in self._link_fids]
         if with_hand:
             T_base_wrist = self._data.oMi[self._jid].homogeneous @ self._T_joint_wrist
-            T.extend(T_base_wrist @ self.hand.collision_link_poses(hand_q))
+            T.extend(T_base_wrist @ self.hand.collision_piece_poses(hand_q))
         return links, self.T_world_base, np.ascontiguousarray(np.stack(T))
 
     # ------------------------------------------------------------------ inverse kinematics

@@ -174,25 +174,43 @@ def test_octree_and_boxes_agree(rng, franka):
     assert agree == 150 and 20 < hits < 130
 
 
-def test_prefilter_kernel_matches_numpy(rng, franka):
-    """The prefilter kernel against a direct numpy computation."""
-    pts = rng.uniform(-0.15, 0.15, (2000, 3))
+def _boxes_meet_naive(T_link, c_local, h_local, voxel_lo, res):
+    """Separating-axis test on the corners of both boxes, for the kernel's twin."""
+    signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
+    a = (c_local + signs * h_local) @ T_link[:3, :3].T + T_link[:3, 3]
+    b = voxel_lo + (signs + 1) / 2 * res
+    axes = [T_link[:3, j] for j in range(3)] + list(np.eye(3))
+    axes += [np.cross(T_link[:3, i], e) for i in range(3) for e in np.eye(3)]
+    for ax in axes:
+        if np.linalg.norm(ax) < 1e-9:
+            continue
+        pa, pb = a @ ax, b @ ax
+        if pa.max() < pb.min() - 1e-12 or pb.max() < pa.min() - 1e-12:
+            return False
+    return True
+
+
+def test_prefilter_kernel_matches_numpy(rng):
+    """The prefilter kernel against a direct numpy computation (its twin)."""
+    allegro = load_hand("allegro")
+    pts = rng.uniform(-0.12, 0.12, (1500, 3))
     env = Environment.from_points(pts, 0.01, support_plane=([0.1, 0.2, 1.0], 0.05))
-    links = _hand_links(franka)
-    T_wrist_links = np.ascontiguousarray(franka.collision_link_poses(franka.preshape("pinch")))
+    links = _hand_links(allegro)
+    T_wrist_links = np.ascontiguousarray(allegro.collision_piece_poses(allegro.preshape("pinch")))
     L = len(links.names)
     keys = env._keys
-    for _ in range(20):
+    assert links.is_box.sum() == 17  # the Allegro's links are boxes, its 4 fingertips are not
+    for _ in range(6):
         R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
         R *= np.sign(np.linalg.det(R))
-        T = _T(rng.uniform(-0.15, 0.15, 3), R)
+        T = _T(rng.uniform(-0.1, 0.1, 3) + [0, 0, -0.08], R)
         out = (np.empty((L, 4, 4)), np.empty((L, 3)), np.empty((L, 3)), np.empty(L, np.int64),
-               np.empty(L))
+               np.empty(L, bool), np.empty(L))
         g = env._voxels.grid
-        touching = _prefilter(T, T_wrist_links, links.center, links.half, g.table, g.origin,
-                              g.factor, g.shape, g.resolution, links.vertices, links.vertex_link,
-                              env._plane, links.no_skip, *out)
-        Tw, lo, hi, counts, plane_min = out
+        touching = _prefilter(T, T_wrist_links, links.center, links.half, g.table, g.occupancy,
+                              g.origin, g.factor, g.shape, g.resolution, links.vertices,
+                              links.vertex_link, env._plane, links.no_skip, links.is_box, *out)
+        Tw, lo, hi, counts, exact, plane_min = out
         np.testing.assert_allclose(Tw, T @ T_wrist_links, atol=1e-12)
         n, d = env.support_plane
         for i in range(L):
@@ -201,16 +219,41 @@ def test_prefilter_kernel_matches_numpy(rng, franka):
             # the bound is the AABB of the rotated local AABB: it holds every hull vertex
             assert np.all(lo[i] <= vw.min(axis=0) + 1e-12)
             assert np.all(hi[i] >= vw.max(axis=0) - 1e-12)
-            c_local = links.center[i]
-            c_world = Tw[i, :3, :3] @ c_local + Tw[i, :3, 3]
+            c_world = Tw[i, :3, :3] @ links.center[i] + Tw[i, :3, 3]
             half_world = np.abs(Tw[i, :3, :3]) @ links.half[i]
             np.testing.assert_allclose(lo[i], c_world - half_world, atol=1e-12)
             np.testing.assert_allclose(hi[i], c_world + half_world, atol=1e-12)
-
             assert plane_min[i] == pytest.approx((vw @ n + d).min(), abs=1e-12)
             k0, k1 = np.floor(lo[i] / 0.01), np.floor(hi[i] / 0.01)
-            assert counts[i] == np.all((keys >= k0) & (keys <= k1), axis=1).sum()
+            near = keys[np.all((keys >= k0) & (keys <= k1), axis=1)]
+            meets = any(_boxes_meet_naive(Tw[i], links.center[i], links.half[i], k * 0.01, 0.01)
+                        for k in near)
+            assert counts[i] == int(meets), links.names[i]
+            assert exact[i] == (meets and links.is_box[i])
         assert touching == np.count_nonzero(counts)
+
+
+def test_compiled_answers_match_fcl_on_every_link(rng):
+    """The prefiltered (and, for box links, fcl-free) answer equals fcl on all links."""
+    allegro = load_hand("allegro")
+    pts = np.vstack([np.c_[rng.uniform(-0.2, 0.2, (4000, 2)), rng.normal(0, 0.002, 4000)],
+                     rng.normal([0.0, 0.0, 0.05], 0.03, (2000, 3))])
+    env = Environment.from_points(pts, 0.01)
+    links = _hand_links(allegro)
+    q = allegro.preshape("spherical")
+    T_wrist_links = allegro.collision_piece_poses(q)
+    hits = 0
+    for _ in range(120):
+        T = _T(rng.uniform([-0.15, -0.15, 0.02], [0.15, 0.15, 0.25]), DOWN)
+        r = check_hand(env, allegro, T, q)
+        T_links = T @ T_wrist_links
+        by_fcl = [fcl.collide(links.place(i, T_links[i]), env._voxels.obj)
+                  for i in range(len(links.names))]
+        assert r.collides == any(by_fcl)
+        if r.collides:
+            assert by_fcl[links.names.index(r.link)]
+        hits += r.collides
+    assert 20 < hits < 110
 
 
 def test_bad_inputs(franka):

@@ -111,6 +111,18 @@ def test_collision_meshes_follow_the_fingers(franka, allegro):
     np.testing.assert_allclose(shift, np.tile([0.04, 0, 0], (len(shift), 1)), atol=1e-12)
     np.testing.assert_allclose(open_["panda_hand"].vertices, shut["panda_hand"].vertices)
     assert len(allegro.collision_meshes(allegro.preshape("spherical"))) == 21
+    # the collision checks use one convex piece per URDF element: four boxes per Franka finger
+    pieces = franka.collision_pieces()
+    finger = [v for n, v, _ in pieces if n == "panda_leftfinger"]
+    assert len(finger) == 4 and all(len(v) == 8 for v in finger)
+    hull = dict((n, v) for n, v, _ in franka.collision_hulls())["panda_leftfinger"]
+    for v in finger:  # each piece lies inside its link's hull
+        assert np.all(v.min(axis=0) >= hull.min(axis=0) - 1e-12)
+        assert np.all(v.max(axis=0) <= hull.max(axis=0) + 1e-12)
+    T_pieces = franka.collision_piece_poses([0.04, 0.04])
+    assert T_pieces.shape == (len(pieces), 4, 4)
+    np.testing.assert_allclose(T_pieces[[n for n, _, _ in pieces].index("panda_leftfinger")][:3, 3],
+                               [0.04, 0, 0.0584], atol=1e-12)
     # the fingertip hull circumscribes the URDF's 12 mm sphere
     tip = dict(allegro.collision_meshes(allegro.preshape("pinch")))["link_3.0_tip"]
     centre = allegro.link_poses(allegro.preshape("pinch"))["link_3.0_tip"][:3, 3]
