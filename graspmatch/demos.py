@@ -731,6 +731,9 @@ class HeuristicConfig:
 
     Attributes
     ----------
+    judge : graspmatch.sim.judge.JudgeConfig, optional
+        Settings of the judge (default ``JudgeConfig()``; a shorter
+        ``mu_sweep`` judges faster, since each mu costs one hull).
     n_spin : int
         Spins sampled about the opposition axis per centre, axis and sign (8:
         every 45 degrees). Spin 0 approaches as straight down as the axis
@@ -764,6 +767,7 @@ class HeuristicConfig:
         them touches the palm.
     """
 
+    judge: object = None
     n_spin: int = 8
     spin_jitter: float = 0.1
     box_method: str = "tight"
@@ -923,7 +927,7 @@ def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
     from graspmatch.hands import load_hand
     from graspmatch.obb import OrientedBox
     from graspmatch.poses import rotation_to_align
-    from graspmatch.sim.judge import GraspJudge
+    from graspmatch.sim.judge import GraspJudge, JudgeConfig
     from graspmatch.sim.objects import SimObject, make_object, part_mesh
     from graspmatch.sim.scene import make_scene
 
@@ -939,7 +943,7 @@ def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
     rng = np.random.default_rng(seed)
     scene = make_scene(obj, seed=seed)
     T_world_obj = scene.T_world_target
-    judge = GraspJudge(scene, hand)
+    judge = GraspJudge(scene, hand, config=config.judge or JudgeConfig())
     if observation == "mesh":
         observation = Observation.from_sim_object(obj)
     elif observation == "view":

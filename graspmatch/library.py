@@ -942,14 +942,14 @@ class TemplateLibrary:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         old = None
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=parent))
-            os.rmdir(old)
-            os.rename(target, old)
         try:
+            if target.exists():
+                old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=parent))
+                os.rmdir(old)
+                os.rename(target, old)
             os.rename(tmp, target)
         except BaseException:
-            if old is not None:
+            if old is not None and old.exists() and not target.exists():
                 os.rename(old, target)
             shutil.rmtree(tmp, ignore_errors=True)
             raise
