@@ -10,9 +10,14 @@ The environment is what a depth sensor saw, plus what is known:
   half-space; the points on it leave the cloud;
 - optional extra meshes (trimesh), each a named obstacle.
 
-A link is a convex hull (``fcl.Convex``, solid). Before any fcl call, a link's
-world AABB is tested against a summed-volume table of the occupied voxels, so
-links far from the cloud cost a few array operations only.
+A hand or arm is a set of convex pieces (``fcl.Convex``, solid), one per URDF
+collision element, each named by its link. Before any fcl call a compiled
+prefilter counts the occupied voxels in each piece's world AABB (a
+summed-volume table) and tests those voxels against the piece's oriented box:
+a piece with none is clear, a box-shaped piece that meets one collides, and
+only the others reach fcl. The octree is the default: in
+``benchmarks/filters.py`` it answered faster than the voxel-box BVH and builds
+in less time. Queries share work arrays: use one thread per Hand/Environment.
 
 The closing-region rule
 -----------------------
