@@ -11,7 +11,9 @@
 
 The peer of (a) is the same collision answer without the compiled bounding-box
 prefilter: every link placed and passed to fcl.collide, in this process.
-Success and collision counts are printed beside the times; the collision
+Wall and CPU time per call are printed (the CPU time of this process is less
+disturbed by other work on shared cores). Success and collision counts are
+printed beside the times; the collision
 variants take turns over five rounds and the best round counts, since load
 drifts on a shared machine. Compilation (or loading numba's cache) and model
 loading are timed apart.
@@ -96,25 +98,30 @@ def naive_check(env, hand, T, q):
 
 
 def time_per_call(fn, items, repeats=3):
-    best = np.inf
+    """(best wall seconds per call, results, best CPU seconds per call) over a few runs."""
+    best, best_cpu = np.inf, np.inf
     out = None
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = [fn(x) for x in items]
         best = min(best, time.perf_counter() - t)
-    return best / len(items), out
+        best_cpu = min(best_cpu, time.process_time() - c)
+    return best / len(items), out, best_cpu / len(items)
 
 
 def interleaved(configs, items, rounds=5):
     """Best time per call of each config; the configs take turns (load drifts on shared CPUs)."""
-    best = {k: (np.inf, None) for k in configs}
+    best = {k: (np.inf, None, np.inf) for k in configs}
     for _ in range(rounds):
         for k, fn in configs.items():
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             out = [fn(x) for x in items]
             dt = (time.perf_counter() - t) / len(items)
+            dc = (time.process_time() - c) / len(items)
             if dt < best[k][0]:
-                best[k] = (dt, out)
+                best[k] = (dt, out, min(dc, best[k][2]))
+            else:
+                best[k] = (best[k][0], best[k][1], min(dc, best[k][2]))
     return best
 
 
@@ -147,10 +154,11 @@ def bench_collision(n_points, n_queries, rng):
             "octree, peer (no prefilter)": lambda T: naive_check(envs["octree"], hand, T, q),
         }
         timed = interleaved(configs, poses)
-        answers = {k: [bool(r) for r in out] for k, (_, out) in timed.items()}
-        for label, (dt, out) in timed.items():
+        answers = {k: [bool(r) for r in out] for k, (_, out, _) in timed.items()}
+        for label, (dt, out, dc) in timed.items():
             row = {"hand": hand_name, "env": label, "us_per_query": dt * 1e6,
-                   "collisions": int(sum(answers[label])), "queries": len(poses)}
+                   "cpu_us_per_query": dc * 1e6, "collisions": int(sum(answers[label])),
+                   "queries": len(poses)}
             if label.endswith("peer (no prefilter)"):
                 same = [a == b for a, b in zip(answers[label], answers["octree"])]
                 row["agrees_with_octree"] = int(sum(same))
@@ -165,6 +173,7 @@ def bench_collision(n_points, n_queries, rng):
             T = T.copy()
             T[:3, 3] = c - (hand.T_wrist_tcp[2, 3]) * T[:3, 2]
             grasp_poses.append(T)
+
         def at_grasp(T, hand=hand, q=q, gt=gt, target=target):
             return check_hand(envs["octree"], hand, T, q, ignore_points_world=target, grasp_type=gt)
 
@@ -172,10 +181,11 @@ def bench_collision(n_points, n_queries, rng):
         at_grasp(grasp_poses[0])
         rows.append({"what": f"{hand_name}: split the target's voxels off (once per target)",
                      "seconds": time.perf_counter() - t})
-        dt, out = time_per_call(at_grasp, grasp_poses)
+        dt, out, dc = time_per_call(at_grasp, grasp_poses)
         results.append({"hand": hand_name,
                         "env": "octree, at grasp poses, target ignored in region",
-                        "us_per_query": dt * 1e6, "collisions": int(sum(map(bool, out))),
+                        "us_per_query": dt * 1e6, "cpu_us_per_query": dc * 1e6,
+                        "collisions": int(sum(map(bool, out))),
                         "queries": len(grasp_poses),
                         "freed_voxels_mean": float(np.mean([r.freed_voxels for r in out]))})
         rows.append({"what": f"load {hand_name} + first query", "seconds": warm})
@@ -193,10 +203,11 @@ def bench_ik(n_targets, rng):
         Q = rng.uniform(arm.lower + 0.05, arm.upper - 0.05, (n_targets, 7))
         reachable = [arm.fk(q) for q in Q]
         seeds = iter(range(10**9))
-        dt, out = time_per_call(lambda T: arm.ik(T, seed=next(seeds)), reachable, repeats=1)
+        dt, out, dc = time_per_call(lambda T: arm.ik(T, seed=next(seeds)), reachable, repeats=1)
         ok = [r for r in out if r]
         results.append({"arm": f"panda+{hand_name}", "targets": "reachable (FK of random joints)",
-                        "ms_per_solve": dt * 1e3, "success": len(ok), "n": len(out),
+                        "ms_per_solve": dt * 1e3, "cpu_ms_per_solve": dc * 1e3,
+                        "success": len(ok), "n": len(out),
                         "iterations_mean": float(np.mean([r.iterations for r in out])),
                         "residual_max_ok": float(max(r.residual for r in ok)) if ok else None})
         # within the chain bound but beyond the workspace: last joint 0.82-0.87 m from the first
@@ -209,26 +220,29 @@ def bench_ik(n_targets, rng):
             p7 = arm._shoulder + rng.uniform(0.82, 0.87) * d
             T[:3, 3] = p7 + arm._R_jw.T @ arm._t_jw
             far.append(T)
-        dt, out = time_per_call(lambda T: arm.ik(T, seed=1), far, repeats=1)
+        dt, out, dc = time_per_call(lambda T: arm.ik(T, seed=1), far, repeats=1)
         results.append({"arm": f"panda+{hand_name}",
                         "targets": "unreachable inside the reach bound",
 
-                        "ms_per_solve": dt * 1e3, "success": int(sum(map(bool, out))),
+                        "ms_per_solve": dt * 1e3, "cpu_ms_per_solve": dc * 1e3,
+                        "success": int(sum(map(bool, out))),
                         "n": len(out), "reasons": sorted({r.reason for r in out})})
         away = []
         for d in rng.normal(size=(max(20, n_targets // 5), 3)):
             T = np.eye(4)
             T[:3, 3] = 1.5 * d / np.linalg.norm(d)
             away.append(T)
-        dt, out = time_per_call(lambda T: arm.ik(T), away)
+        dt, out, dc = time_per_call(lambda T: arm.ik(T), away)
         results.append({"arm": f"panda+{hand_name}", "targets": "1.5 m from the base",
-                        "ms_per_solve": dt * 1e3, "success": int(sum(map(bool, out))),
+                        "ms_per_solve": dt * 1e3, "cpu_ms_per_solve": dc * 1e3,
+                        "success": int(sum(map(bool, out))),
                         "n": len(out), "reasons": sorted({r.reason for r in out})})
         seqs = [grasp_waypoints(T) for T in reachable[: max(20, n_targets // 5)]]
-        dt, out = time_per_call(lambda s: arm.check_sequence(s), seqs, repeats=1)
+        dt, out, dc = time_per_call(lambda s: arm.check_sequence(s), seqs, repeats=1)
         results.append({"arm": f"panda+{hand_name}",
                         "targets": "pre-grasp/grasp/retreat, warm-started",
-                        "ms_per_sequence": dt * 1e3, "all_three_ok": int(sum(all(x) for x in out)),
+                        "ms_per_sequence": dt * 1e3, "cpu_ms_per_sequence": dc * 1e3,
+                        "all_three_ok": int(sum(all(x) for x in out)),
                         "n": len(out)})
     return rows, results
 
@@ -246,10 +260,10 @@ def main(argv=None):
     setup_i, ik = bench_ik(n_ik, rng)
 
     print(f"hand collision, {args.points} scene points, 1 cm voxels")
-    print(f"{'hand':8} {'environment':50} {'us/query':>9} {'collide':>8} {'of':>6}")
+    print(f"{'hand':8} {'environment':50} {'us/query':>9} {'cpu us':>7} {'collide':>8} {'of':>6}")
     for r in coll:
-        print(f"{r['hand']:8} {r['env']:50} {r['us_per_query']:9.1f} {r['collisions']:8d} "
-              f"{r['queries']:6d}")
+        print(f"{r['hand']:8} {r['env']:50} {r['us_per_query']:9.1f} {r['cpu_us_per_query']:7.1f} "
+              f"{r['collisions']:8d} {r['queries']:6d}")
     for hand in ("franka", "allegro"):
         a = next(r for r in coll if r["hand"] == hand and r["env"] == "octree")
         b = next(r for r in coll if r["hand"] == hand and r["env"].startswith("octree, peer"))
@@ -258,11 +272,12 @@ def main(argv=None):
               f"answers agree on {b['agrees_with_octree']}/{b['queries']}")
 
     print("\nPanda IK (damped least squares)")
-    print(f"{'arm':16} {'targets':42} {'ms':>8} {'ok':>5} {'of':>5}")
+    print(f"{'arm':16} {'targets':42} {'ms':>8} {'cpu ms':>7} {'ok':>5} {'of':>5}")
     for r in ik:
         ms = r.get("ms_per_solve", r.get("ms_per_sequence"))
+        cpu = r.get("cpu_ms_per_solve", r.get("cpu_ms_per_sequence"))
         ok = r.get("success", r.get("all_three_ok"))
-        print(f"{r['arm']:16} {r['targets']:42} {ms:8.3f} {ok:5d} {r['n']:5d}")
+        print(f"{r['arm']:16} {r['targets']:42} {ms:8.3f} {cpu:7.3f} {ok:5d} {r['n']:5d}")
     print("\nset-up (excluded above)")
     for r in setup_c + setup_i:
         print(f"  {r['what']:56} {r['seconds']:.3f} s")
