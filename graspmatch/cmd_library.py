@@ -37,6 +37,10 @@ def add_arguments(parser: argparse.ArgumentParser):
                    help="catalogue objects (default: the training objects mug-tall container pot)")
     p.add_argument("--hand", nargs="+", default=["franka"], metavar="HAND",
                    help="hands to demonstrate with (default: franka)")
+    p.add_argument("--grasp-types", nargs="+", metavar="TYPE",
+                   help="grasp types to try (default: all of each hand's)")
+    p.add_argument("--parts", nargs="+", metavar="PART",
+                   help="object parts to try (default: all; parts an object lacks are skipped)")
     p.add_argument("--per-cluster", type=int, default=5, metavar="N",
                    help="templates kept per hand and part cluster (default: 5)")
     p.add_argument("--seed", type=int, default=0, help="seed of scenes, spins and sensor noise")
@@ -154,9 +158,22 @@ def _generate(args):
     objects = list(args.objects or TRAINING_OBJECTS)
     config = HeuristicConfig(n_spin=args.n_spin)
     heuristic, demos = [], []
+    from graspmatch.hands import load_hand
+    from graspmatch.sim.objects import make_object
+
     for hand in args.hand:
+        offered = load_hand(hand).grasp_types
+        types = [g for g in args.grasp_types if g in offered] if args.grasp_types else None
+        if types == []:
+            _note(f"{hand} offers none of the grasp types {args.grasp_types}; skipped")
+            continue
         for name in objects:
-            r = heuristic_demonstrations(name, hand, seed=args.seed, config=config,
+            obj = make_object(name)
+            parts = [p for p in args.parts if p in obj.part_names] if args.parts else None
+            if parts == []:
+                continue
+            r = heuristic_demonstrations(obj, hand, grasp_types=types, parts=parts,
+                                         seed=args.seed, config=config,
                                          progress=not args.quiet, observation=args.observation)
             heuristic.append({"object": name, "hand": hand, "candidates": r.n_candidates,
                               "from_below": r.n_from_below, "judged": r.n_judged,
@@ -182,6 +199,7 @@ def _generate(args):
     chosen = select_demonstrations([d for d in demos if d.id in templates], args.per_cluster,
                                    DEFAULT_CLUSTERS)
     meta = {"generator": "heuristic", "objects": objects, "hands": list(args.hand),
+            "grasp_types": args.grasp_types, "parts": args.parts,
             "per_cluster": args.per_cluster, "seed": args.seed, "n_spin": args.n_spin,
             "observation": args.observation, "roi_size": args.roi_size,
             "adaptive": args.adaptive, "n_points": args.points, "min_points": args.min_points,

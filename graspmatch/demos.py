@@ -732,8 +732,9 @@ class HeuristicConfig:
     Attributes
     ----------
     judge : graspmatch.sim.judge.JudgeConfig, optional
-        Settings of the judge (default ``JudgeConfig()``; a shorter
-        ``mu_sweep`` judges faster, since each mu costs one hull).
+        Settings of the judge. Default ``JudgeConfig()`` with its sweep cut to
+        its own ``mu``: the heuristic needs only the verdict at ``mu``, and
+        every mu of a sweep costs one 6-D hull, most of a judged success's time.
     n_spin : int
         Spins sampled about the opposition axis per centre, axis and sign (8:
         every 45 degrees). Spin 0 approaches as straight down as the axis
@@ -943,7 +944,8 @@ def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
     rng = np.random.default_rng(seed)
     scene = make_scene(obj, seed=seed)
     T_world_obj = scene.T_world_target
-    judge = GraspJudge(scene, hand, config=config.judge or JudgeConfig())
+    judge_config = config.judge or JudgeConfig(mu_sweep=(JudgeConfig().mu,))
+    judge = GraspJudge(scene, hand, config=judge_config)
     if observation == "mesh":
         observation = Observation.from_sim_object(obj)
     elif observation == "view":
