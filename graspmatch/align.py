@@ -53,10 +53,23 @@ class AlignConfig:
         Density as a sum of kernels, or the largest kernel (Nuklei's "max").
     n_proposals : int
         Pair proposals drawn.
+    propose_h : float
+        Proposals are ranked at this many times the coarse bandwidth: a
+        proposal is only roughly aligned, and a wide kernel still credits it.
     proposal_samples : int
         Template points each proposal is scored on.
     block : int
         Samples scored between early-rejection checks.
+    pair2_fraction : float
+        Share of the proposals made from two oriented-point pairs (a scene pair
+        and a template pair with the same quantised distance and normal
+        angles fix the whole pose); the rest pair one point and draw the spin.
+    pair2_table : int
+        Template point pairs tabulated for the two-point proposals.
+    pair2_distance_bin : float
+        Distance bin of the pair features, in template diagonals.
+    pair2_angle_bins : int
+        Bins of each |cos| of the pair features.
     stages : tuple of (chains, steps, samples)
         Refinement: the best ``chains`` poses so far each run ``steps``
         annealed MH steps scored on ``samples`` template points; stages run in
@@ -95,9 +108,14 @@ class AlignConfig:
     voxel_factor: float = 0.5
     mode: str = "sum"
     n_proposals: int = 4096
+    propose_h: float = 1.0
     proposal_samples: int = 32
     block: int = 8
-    stages: tuple = ((128, 15, 32), (32, 25, 64))
+    pair2_fraction: float = 0.5
+    pair2_table: int = 20000
+    pair2_distance_bin: float = 0.04
+    pair2_angle_bins: int = 5
+    stages: tuple = ((1024, 4, 32), (128, 12, 48), (32, 20, 64))
     step_t: tuple = (0.5, 0.05)
     step_r: tuple = (0.15, 0.01)
     temperature: tuple = (0.02, 0.001)
@@ -269,6 +287,8 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
     h_fine = config.h_fine if config.h_fine is not None else max(config.h_fine_factor * diag,
                                                                   floor)
     coarse = _Level(scene, h, config, spacing)
+    wide = coarse if config.propose_h == 1.0 else _Level(scene, config.propose_h * h, config,
+                                                         spacing)
     fine = coarse if h_fine == h else _Level(scene, h_fine, config, spacing)
     mode = _MODE[config.mode]
     tmpl = template
@@ -293,6 +313,9 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
         inside = np.arange(len(s_pos))
         bp = _box_arrays(OrientedBox(np.zeros(3), np.eye(3), np.zeros(3)))
     coarse.normalise(inside if part is not None else None, mode, rng)
+    if wide is not coarse:
+        wide.normalise(np.flatnonzero(part.contains(wide.dist.positions)) if part is not None
+                       else None, mode, rng)
     if fine is not coarse:
         fine.normalise(np.flatnonzero(part.contains(fine.dist.positions)) if part is not None
                        else None, mode, rng)
@@ -307,6 +330,10 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
     spin = rng.uniform(0.0, 2.0 * np.pi, P)
     T = np.empty((P, 4, 4))
     _search.pair_proposals(t_pos, t_nrm, s_pos, s_nrm, ti, sj, flip, spin, T)
+    n2 = int(round(P * float(config.pair2_fraction)))
+    if n2 > 0:
+        T2, ok2 = _pair2(tmpl, s_pos, s_nrm, inside, sj[:n2], diag, config, rng)
+        T[:n2][ok2] = T2[ok2]  # where no template pair matches, the one-point pose stays
     n_constraint = 0
     if part is not None:
         ok = np.empty(P, dtype=np.bool_)
@@ -328,12 +355,12 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
     n_early = 0
     for b in range(0, m, int(config.block)):
         e = min(m, b + int(config.block))
-        _search.score_block(coarse.idx, T, alive, sp, so, mode, b, e, partial)
+        _search.score_block(wide.idx, T, alive, sp, so, mode, b, e, partial)
         if e < m and alive.size > K:
             # drop proposals that cannot reach the K-th best even if every
             # remaining sample scored the largest density there is
             kth = np.partition(partial[alive], alive.size - K)[alive.size - K]
-            keep = partial[alive] + (m - e) * coarse.best_possible >= kth
+            keep = partial[alive] + (m - e) * wide.best_possible >= kth
             n_early += int(alive.size - keep.sum())
             alive = alive[keep]
     order = alive[np.argsort(-partial[alive], kind="stable")[:K]]
@@ -366,6 +393,8 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
 
     # ------------------------------------------------------------ polish
     t3 = time.perf_counter()
+    # rank the chains on every template point before choosing which to polish
+    scores = _full_scores(coarse, poses, tmpl, mode)
     order = np.argsort(-scores, kind="stable")
     n_pol = max(int(config.n_polish), n_results)
     keep = _suppress(poses[order], pivot, config.nms_translation * diag, config.nms_rotation,
@@ -380,15 +409,7 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
                                            part is not None, bt, bp, rng)
         n_acc += acc
         n_early_mh += early
-    raw = np.empty(len(poses))
-    _density.correlate(fine.idx, poses, t_pos, t_nrm, mode, raw)
-    if not np.allclose(t_w, t_w[0]):  # correlate weighs points alike: weigh them here
-        for k in range(len(poses)):
-            v = np.empty(len(t_pos))
-            Tk = poses[k]
-            _density.evaluate(fine.idx, np.ascontiguousarray(t_pos @ Tk[:3, :3].T + Tk[:3, 3]),
-                              np.ascontiguousarray(t_nrm @ Tk[:3, :3].T), mode, v)
-            raw[k] = float(v @ t_w)
+    raw = _full_scores(fine, poses, tmpl, mode)
     order = np.argsort(-raw, kind="stable")
     keep = order[_suppress(poses[order], pivot, config.nms_translation * diag,
                            config.nms_rotation, n_results)]
@@ -397,6 +418,80 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
     return Alignment(poses[keep], raw[keep] / fine.norm, raw[keep], fine.norm, h_fine, P,
                      n_constraint, n_early + n_early_mh, int(config.stages[0][0]), n_acc,
                      seconds, "" if keep.size else "No pose survived refinement")
+
+
+def _pair_features(pos, nrm, a, b, q_dist, n_bins):
+    """Quantised features of oriented point pairs: distance, |cos| of both normals
+    with the joining line and with each other. Returns (keys, distances)."""
+    d = pos[b] - pos[a]
+    dist = np.linalg.norm(d, axis=1)
+    u = d / np.maximum(dist, 1e-12)[:, None]
+    c1 = np.abs(np.sum(nrm[a] * u, axis=1))
+    c2 = np.abs(np.sum(nrm[b] * u, axis=1))
+    c3 = np.abs(np.sum(nrm[a] * nrm[b], axis=1))
+    k = [np.minimum((c * n_bins).astype(np.int64), n_bins - 1) for c in (c1, c2, c3)]
+    kd = (dist / q_dist).astype(np.int64)
+    return ((kd * n_bins + k[0]) * n_bins + k[1]) * n_bins + k[2], dist
+
+
+def _pair2(tmpl, s_pos, s_nrm, inside, sj, diag, config, rng):
+    """Two-point proposals: a scene pair (sj, a partner at a fitting distance) matched
+    to a template pair of the same quantised features (distance, normal angles)."""
+    from graspmatch.native import search as _search
+
+    n = len(sj)
+    d_lo, d_hi = 0.15 * diag, 0.7 * diag
+    q = config.pair2_distance_bin * diag
+    nb = int(config.pair2_angle_bins)
+    # template pair table, sorted by feature key
+    m = int(config.pair2_table)
+    ta = rng.choice(len(tmpl), size=m, p=tmpl.weights)
+    tb = rng.choice(len(tmpl), size=m, p=tmpl.weights)
+    tk, td = _pair_features(tmpl.positions, tmpl.orientations, ta, tb, q, nb)
+    keep = (td >= d_lo) & (td <= d_hi)
+    ta, tb, tk = ta[keep], tb[keep], tk[keep]
+    order = np.argsort(tk, kind="stable")
+    ta, tb, tk = ta[order], tb[order], tk[order]
+    # scene partners: the first of a few random candidates at a fitting distance
+    cand = inside[rng.integers(inside.size, size=(n, 16))]
+    dist = np.linalg.norm(s_pos[cand] - s_pos[sj][:, None], axis=2)
+    fits = (dist >= d_lo) & (dist <= d_hi)
+    has = fits.any(axis=1)
+    sb = cand[np.arange(n), np.argmax(fits, axis=1)]
+    sk, _ = _pair_features(s_pos, s_nrm, sj, sb, q, nb)
+    lo = np.searchsorted(tk, sk, "left")
+    hi = np.searchsorted(tk, sk, "right")
+    has &= hi > lo
+    pick = lo + (rng.random(n) * np.maximum(hi - lo, 1)).astype(np.int64)
+    pick = np.minimum(pick, max(len(ta) - 1, 0))
+    if len(ta) == 0:
+        return np.empty((n, 4, 4)), np.zeros(n, dtype=bool)
+    T2 = np.empty((n, 4, 4))
+    ok = np.empty(n, dtype=np.bool_)
+    _search.pair2_proposals(tmpl.positions, tmpl.orientations, s_pos, s_nrm,
+                            np.ascontiguousarray(ta[pick]), np.ascontiguousarray(tb[pick]),
+                            np.ascontiguousarray(sj), np.ascontiguousarray(sb), T2, ok)
+    return T2, ok & has
+
+
+def _full_scores(level, poses, tmpl, mode):
+    """Mean density (weighted by the template's weights) at every template point, per pose."""
+    from graspmatch.native import density as _density
+
+    raw = np.empty(len(poses))
+    poses = np.ascontiguousarray(poses)
+    t_w = tmpl.weights
+    if np.allclose(t_w, t_w[0]):
+        _density.correlate(level.idx, poses, tmpl.positions, tmpl.orientations, mode, raw)
+        return raw
+    for k in range(len(poses)):  # correlate weighs points alike: weigh them here
+        v = np.empty(len(t_w))
+        Tk = poses[k]
+        _density.evaluate(level.idx,
+                          np.ascontiguousarray(tmpl.positions @ Tk[:3, :3].T + Tk[:3, 3]),
+                          np.ascontiguousarray(tmpl.orientations @ Tk[:3, :3].T), mode, v)
+        raw[k] = float(v @ t_w)
+    return raw
 
 
 def _geometric(a, b, n):
@@ -474,7 +569,9 @@ def _run_chains(level, poses, tmpl, samples, pivot, step_t, step_r, temp, config
 
     C = len(poses)
     S = len(step_t)
-    sample_index = rng.choice(len(tmpl), size=(C, samples), p=tmpl.weights).astype(np.int64)
+    # one subset for every chain: chains are then ranked on the same points
+    row = rng.choice(len(tmpl), size=samples, p=tmpl.weights).astype(np.int64)
+    sample_index = np.ascontiguousarray(np.broadcast_to(row, (C, samples)))
     noise = rng.standard_normal((C, S, 6))
     log_u = np.log(rng.random((C, S)) + 1e-300)
     T_best = np.empty((C, 4, 4))

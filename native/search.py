@@ -257,3 +257,71 @@ def refine_chains(idx, T_start, positions, orientations, sample_index, pivot, no
         score_best[c] = best
         n_accept[c] = acc
         n_early[c] = early
+
+
+@numba.njit(**JIT)
+def _pair_frame(p1, n1, p2, F):
+    """Frame (3, 3) of an oriented point pair: x along p2 - p1, y the part of n1
+    orthogonal to it (n1's sign chosen so that n1 . (p2 - p1) >= 0). Returns False
+    when n1 is (nearly) parallel to p2 - p1."""
+    dx = p2[0] - p1[0]
+    dy = p2[1] - p1[1]
+    dz = p2[2] - p1[2]
+    nd = np.sqrt(dx * dx + dy * dy + dz * dz)
+    if nd < 1e-12:
+        return False
+    dx /= nd
+    dy /= nd
+    dz /= nd
+    c = n1[0] * dx + n1[1] * dy + n1[2] * dz
+    s = 1.0 if c >= 0.0 else -1.0
+    yx = s * n1[0] - s * c * dx
+    yy = s * n1[1] - s * c * dy
+    yz = s * n1[2] - s * c * dz
+    ny = np.sqrt(yx * yx + yy * yy + yz * yz)
+    if ny < 0.2:
+        return False
+    yx /= ny
+    yy /= ny
+    yz /= ny
+    F[0, 0] = dx
+    F[1, 0] = dy
+    F[2, 0] = dz
+    F[0, 1] = yx
+    F[1, 1] = yy
+    F[2, 1] = yz
+    F[0, 2] = dy * yz - dz * yy
+    F[1, 2] = dz * yx - dx * yz
+    F[2, 2] = dx * yy - dy * yx
+    return True
+
+
+@numba.njit(**JIT_PARALLEL)
+def pair2_proposals(t_pos, t_nrm, s_pos, s_nrm, t_a, t_b, s_a, s_b, out, ok):
+    """Poses that put the template pair (t_a[p], t_b[p]) on the scene pair (s_a[p], s_b[p]).
+
+    Each pair defines a frame (see ``_pair_frame``); ``R = F_s F_t^T`` and
+    ``t = p_s - R p_t`` at the first point. ok[p] is False where a frame is
+    degenerate (out[p] is then the identity).
+    """
+    n = t_a.shape[0]
+    for p in numba.prange(n):
+        Ft = np.empty((3, 3))
+        Fs = np.empty((3, 3))
+        T = out[p]
+        good = (_pair_frame(t_pos[t_a[p]], t_nrm[t_a[p]], t_pos[t_b[p]], Ft)
+                and _pair_frame(s_pos[s_a[p]], s_nrm[s_a[p]], s_pos[s_b[p]], Fs))
+        ok[p] = good
+        for r in range(4):
+            for k in range(4):
+                T[r, k] = 1.0 if r == k else 0.0
+        if not good:
+            continue
+        i = t_a[p]
+        j = s_a[p]
+        for r in range(3):
+            for k in range(3):
+                T[r, k] = Fs[r, 0] * Ft[k, 0] + Fs[r, 1] * Ft[k, 1] + Fs[r, 2] * Ft[k, 2]
+        for r in range(3):
+            T[r, 3] = s_pos[j, r] - (T[r, 0] * t_pos[i, 0] + T[r, 1] * t_pos[i, 1]
+                                     + T[r, 2] * t_pos[i, 2])

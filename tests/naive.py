@@ -83,3 +83,21 @@ def obb_intersects(centre_a, R_a, ext_a, T_scene_template, centre_b, R_b, ext_b)
                 break
         out.append(hit)
     return np.array(out, dtype=bool)
+
+
+def pair_proposals(t_pos, t_nrm, s_pos, s_nrm, t_index, s_index, flip, spin):
+    """Pair poses written out: frames from normals, spin about the scene normal."""
+    def frame(n):
+        helper = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
+        x = np.cross(n, helper)
+        x /= np.linalg.norm(x)
+        return np.column_stack([x, np.cross(n, x), n])
+
+    out = np.tile(np.eye(4), (len(t_index), 1, 1))
+    for p, (i, j) in enumerate(zip(t_index, s_index)):
+        c, s = np.cos(spin[p]), np.sin(spin[p])
+        Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+        R = frame(s_nrm[j]) @ Rz @ frame(flip[p] * t_nrm[i]).T
+        out[p, :3, :3] = R
+        out[p, :3, 3] = s_pos[j] - R @ t_pos[i]
+    return out
