@@ -36,26 +36,33 @@ class AlignConfig:
         template's bounding-box diagonal, at least ``h_min_spacing`` scene
         point spacings.
     h_factor : float
-        Coarse bandwidth per metre of template diagonal.
+        Coarse bandwidth per metre of template diagonal (0.04: wide basins for
+        the chains; at 0.03 and below the first stages lose the real poses).
     h_fine : float, optional
         Fine bandwidth of the polish and the final scores, metres. Default
         ``h_fine_factor`` times the diagonal, at least ``h_min_spacing`` spacings.
     h_fine_factor : float
+        0.03 equals Nuklei's rule (RMS radius / 10) on both Nuklei objects; at
+        this bandwidth the bottle's reference pose is a strict local maximum,
+        at 0.04 and above the maximum slides along the bottle's axis.
     h_min_spacing : float
         Lower limit of both bandwidths in scene point spacings (kernels must
         overlap their neighbours for the density to be a surface).
     sigma : float
-        Orientation bandwidth, radians.
+        Orientation bandwidth, radians (0.4 beat Nuklei's 0.2 with sum
+        evaluation on both real cases).
     voxel_factor : float
         The scene is merged into voxels of ``voxel_factor * h`` (each bandwidth
         its own) before the search; 0 keeps every point.
     mode : {"sum", "max"}
         Density as a sum of kernels, or the largest kernel (Nuklei's "max").
+        Sum won: 15/20 and 16/20 against 13/20 and 12/20 for max.
     n_proposals : int
-        Pair proposals drawn.
+        Pair proposals drawn (2048 lost 2 of 20 synthetic cases).
     propose_h : float
         Proposals are ranked at this many times the coarse bandwidth: a
         proposal is only roughly aligned, and a wide kernel still credits it.
+        1.0: 2.5 and 4 did not help (14/20, 11/20 synthetic).
     proposal_samples : int
         Template points each proposal is scored on.
     block : int
@@ -64,6 +71,7 @@ class AlignConfig:
         Share of the proposals made from two oriented-point pairs (a scene pair
         and a template pair with the same quantised distance and normal
         angles fix the whole pose); the rest pair one point and draw the spin.
+        Two-point proposals land near the truth 20-100 times as often.
     pair2_table : int
         Template point pairs tabulated for the two-point proposals.
     pair2_distance_bin : float
@@ -73,7 +81,9 @@ class AlignConfig:
     stages : tuple of (chains, steps, samples)
         Refinement: the best ``chains`` poses so far each run ``steps``
         annealed MH steps scored on ``samples`` template points; stages run in
-        turn, each on the best chains of the one before.
+        turn, each on the best chains of the one before. Refining 1024
+        proposals briefly first won: raw proposal scores rank roughly aligned
+        proposals badly (synthetic 14/20 -> 16/20).
     step_t : (float, float)
         First and last MH translation step over all stages, multiples of the coarse h.
     step_r : (float, float)
