@@ -36,8 +36,8 @@ class AlignConfig:
         template's bounding-box diagonal, at least ``h_min_spacing`` scene
         point spacings.
     h_factor : float
-        Coarse bandwidth per metre of template diagonal (0.04: wide basins for
-        the chains; at 0.03 and below the first stages lose the real poses).
+        Coarse bandwidth per metre of template diagonal (0.04: wider basins
+        for the chains than at the fine bandwidth).
     h_fine : float, optional
         Fine bandwidth of the polish and the final scores, metres. Default
         ``h_fine_factor`` times the diagonal, at least ``h_min_spacing`` spacings.
