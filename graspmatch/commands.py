@@ -17,3 +17,10 @@ def _library(parser):
     from graspmatch.cmd_library import add_arguments
 
     return add_arguments(parser)
+
+
+@verb("haptics", "success prediction from tactile readings: evaluate (leave-one-out), train")
+def _haptics(parser):
+    from graspmatch.cmd_haptics import add_arguments
+
+    return add_arguments(parser)
