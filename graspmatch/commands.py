@@ -24,3 +24,17 @@ def _haptics(parser):
     from graspmatch.cmd_haptics import add_arguments
 
     return add_arguments(parser)
+
+
+@verb("query", "ranked grasps of a part of a scene, from a template library")
+def _query(parser):
+    from graspmatch.cmd_query import add_arguments
+
+    return add_arguments(parser)
+
+
+@verb("demo", "the main job on bundled defaults: query a simulated novel object with templates/")
+def _demo(parser):
+    from graspmatch.cmd_query import add_demo_arguments
+
+    return add_demo_arguments(parser)

@@ -1,0 +1,394 @@
+"""The grasp inference engine: argmax over wrist poses of S * C * R.
+
+For each template of the part's cluster, :func:`graspmatch.align.align` gives
+the template's best distinct poses in the scene (S, with C inside the search:
+the template's box must meet the part's box). Since templates live in the
+wrist frame, a template pose *is* a wrist pose, ``T_world_wrist``. The costly
+filters then run lazily, in score order, until the template has a feasible
+pose: the hand in its preshape must not collide with the scene (points of the
+part inside the fingers' closing region are allowed), and the arm must reach
+the grasp, the pre-grasp and the retreat (R). The best feasible pose of each
+template becomes a :class:`Grasp`; grasps are ranked by score across templates.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from graspmatch.exceptions import InputError
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """Settings of :class:`GraspEngine` (lengths in metres).
+
+    n_candidates : distinct local maxima taken per template (8): the fallbacks
+        when the best pose is infeasible.
+    min_score : candidates scoring below this (normalised) are not grasps (0.05).
+    collision_resolution : voxel edge of the scene's collision model (8 mm: finer
+        than the fingers' clearance around a 4 mm wall, coarse enough for speed).
+    support_plane : "ransac" to find the table in the scene, None for none.
+    retreat_lift : retreat pose height above the grasp, along world +z (0.15).
+    check_arm_collision : also check the arm's links at each IK solution.
+    ik_restarts : random restarts of an IK solve after the warm start (4).
+    align : an :class:`graspmatch.align.AlignConfig`, or None for its defaults.
+    """
+
+    n_candidates: int = 8
+    min_score: float = 0.05
+    collision_resolution: float = 0.008
+    support_plane: str | None = "ransac"
+    retreat_lift: float = 0.15
+    check_arm_collision: bool = False
+    ik_restarts: int = 4
+    align: object = None
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """One executable grasp, world frame, metres and radians.
+
+    ``q_preshape`` and ``q_grasp`` are finger joints (preshape before closing,
+    demonstrated joints at the grasp); ``q_arm``, ``q_arm_pregrasp`` and
+    ``q_arm_retreat`` the arm's joints at the three poses (None without an arm).
+    ``score`` is the template's normalised alignment score S*.
+    """
+
+    T_world_wrist: np.ndarray
+    T_world_pregrasp: np.ndarray
+    T_world_retreat: np.ndarray
+    grasp_type: str
+    q_preshape: np.ndarray
+    q_grasp: np.ndarray
+    q_arm: np.ndarray | None
+    q_arm_pregrasp: np.ndarray | None
+    q_arm_retreat: np.ndarray | None
+    template_id: str
+    cluster: str
+    score: float
+    candidate_rank: int
+
+    def to_dict(self) -> dict:
+        out = {}
+        for k, v in asdict(self).items():
+            out[k] = v.tolist() if isinstance(v, np.ndarray) else v
+        return out
+
+
+@dataclass
+class TemplateReport:
+    """What happened to one template's candidates.
+
+    candidates : poses the alignment returned; below_score : dropped by min_score;
+    collision : dropped because the hand collided (``colliding_links`` counts
+    link -> obstacle pairs); ik : dropped because the arm could not reach the
+    grasp, pre-grasp or retreat (``ik_failures`` lists the pose and the reason,
+    with the residual); feasible : the rank of the accepted candidate or None.
+    """
+
+    template_id: str
+    cluster: str
+    grasp_type: str
+    candidates: int = 0
+    below_score: int = 0
+    collision: int = 0
+    ik: int = 0
+    colliding_links: dict = field(default_factory=dict)
+    ik_failures: list = field(default_factory=list)
+    feasible: int | None = None
+    best_score: float = 0.0
+    align_reason: str = ""
+    seconds: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class QueryResult:
+    """Ranked grasps (best first) and the report of what was rejected and why."""
+
+    grasps: tuple
+    report: tuple
+    seconds: dict
+    part_obb: object
+
+    def __len__(self):
+        return len(self.grasps)
+
+    def __iter__(self):
+        return iter(self.grasps)
+
+    def __getitem__(self, i):
+        return self.grasps[i]
+
+    @property
+    def best(self) -> Grasp | None:
+        return self.grasps[0] if self.grasps else None
+
+    def rejection_counts(self) -> dict:
+        """Totals over templates: candidates, below_score, collision, ik, feasible templates."""
+        tot = {"templates": len(self.report), "candidates": 0, "below_score": 0,
+               "collision": 0, "ik": 0, "feasible_templates": 0}
+        for r in self.report:
+            tot["candidates"] += r.candidates
+            tot["below_score"] += r.below_score
+            tot["collision"] += r.collision
+            tot["ik"] += r.ik
+            tot["feasible_templates"] += r.feasible is not None
+        return tot
+
+    def to_dict(self) -> dict:
+        return {
+            "grasps": [g.to_dict() for g in self.grasps],
+            "report": [r.to_dict() for r in self.report],
+            "rejections": self.rejection_counts(),
+            "seconds": dict(self.seconds),
+            "part_obb": None if self.part_obb is None else self.part_obb.to_dict(),
+        }
+
+
+@dataclass(frozen=True)
+class PreparedScene:
+    """A scene made ready once: its surface distribution and collision model (world frame)."""
+
+    points_world: np.ndarray
+    distribution: object
+    environment: object
+    key: str
+
+
+def _lift(T, dz):
+    out = np.array(T, dtype=np.float64, copy=True)
+    out[2, 3] += dz
+    return out
+
+
+class GraspEngine:
+    """Grasp inference over a template library.
+
+    Parameters
+    ----------
+    library : TemplateLibrary or path
+    hand : Hand or str
+        Only the library's templates for this hand are used.
+    arm : Arm, optional
+        With an arm, every grasp, pre-grasp and retreat must be reachable (R);
+        without one, reachability is not checked (reported as such).
+    config : EngineConfig
+    """
+
+    def __init__(self, library, hand, arm=None, config=EngineConfig()):
+        from graspmatch.hands import load_hand
+        from graspmatch.library import TemplateLibrary
+
+        self.library = library if isinstance(library, TemplateLibrary) else TemplateLibrary.load(library)
+        self.hand = load_hand(hand)
+        self.arm = arm
+        self.config = config
+        self._templates = {}
+        self._scene_cache = {}
+        if not self.library.select(hand=self.hand.name):
+            hands = sorted({t.hand for t in self.library.select()})
+            raise InputError(f"The library has no templates for hand {self.hand.name!r}; "
+                             f"it has templates for {hands}")
+
+    # ------------------------------------------------------------ preparation
+    def _template_distribution(self, template):
+        dist = self._templates.get(template.id)
+        if dist is None:
+            dist = template.distribution()
+            self._templates[template.id] = dist
+        return dist
+
+    def prepare(self):
+        """Build every template's distribution now (queries would do it on first use)."""
+        for t in self.library.select(hand=self.hand.name):
+            self._template_distribution(t)
+        return self
+
+    def prepare_scene(self, scene, viewpoint=None) -> PreparedScene:
+        """The scene's distribution and collision model, built once per distinct cloud.
+
+        Parameters
+        ----------
+        scene : array-like (N, 3), path, SurfaceDistribution or PreparedScene
+            Points in the world frame, metres. NaN rows are dropped.
+        viewpoint : array-like (3,), optional
+            The sensor position (world frame) that normals are oriented
+            towards; default the origin.
+        """
+        from graspmatch.collision import Environment
+        from graspmatch.surface import SurfaceDistribution
+
+        if isinstance(scene, PreparedScene):
+            return scene
+        if isinstance(scene, (str, Path)):
+            dist = SurfaceDistribution.from_file(scene, viewpoint=viewpoint)
+        elif isinstance(scene, SurfaceDistribution):
+            dist = scene
+        else:
+            pts = np.asarray(scene, dtype=np.float64)
+            if pts.ndim != 2 or pts.shape[1] != 3:
+                raise InputError(f"Expected scene points with shape (N, 3), got {pts.shape}")
+            key = hashlib.blake2b(np.ascontiguousarray(pts).tobytes(), digest_size=16).hexdigest()
+            key += "" if viewpoint is None else str(np.asarray(viewpoint, float).round(6).tolist())
+            if key in self._scene_cache:
+                return self._scene_cache[key]
+            finite = pts[np.isfinite(pts).all(axis=1)]
+            if len(finite) < 10:
+                raise InputError(f"The scene has {len(finite)} finite points; need at least 10")
+            dist = SurfaceDistribution.from_arrays(
+                finite, None, viewpoint=np.zeros(3) if viewpoint is None else viewpoint)
+            env = Environment.from_points(dist.positions, resolution=self.config.collision_resolution,
+                                          support_plane=self.config.support_plane)
+            prepared = PreparedScene(dist.positions, dist, env, key)
+            self._remember(key, prepared)
+            return prepared
+        key = f"dist:{id(dist)}"
+        if key in self._scene_cache:
+            return self._scene_cache[key]
+        env = Environment.from_points(dist.positions, resolution=self.config.collision_resolution,
+                                      support_plane=self.config.support_plane)
+        prepared = PreparedScene(dist.positions, dist, env, key)
+        self._remember(key, prepared)
+        return prepared
+
+    def _remember(self, key, prepared):
+        if len(self._scene_cache) >= 4:
+            self._scene_cache.pop(next(iter(self._scene_cache)))
+        self._scene_cache[key] = prepared
+
+    def _part(self, prepared, part):
+        """(OrientedBox, part points) from a box, indices or a mask over the scene points."""
+        from graspmatch.obb import OrientedBox
+
+        pts = prepared.points_world
+        if isinstance(part, OrientedBox):
+            inside = pts[part.contains(pts)]
+            if len(inside) == 0:
+                raise InputError("The part's box holds no scene point; check its frame and units")
+            return part, inside
+        sel = np.asarray(part)
+        if sel.dtype == bool:
+            if sel.shape != (len(pts),):
+                raise InputError(f"Expected a part mask of shape ({len(pts)},), got {sel.shape}; "
+                                 "a mask must cover the (finite) scene points")
+            inside = pts[sel]
+        elif np.issubdtype(sel.dtype, np.integer):
+            if sel.ndim != 1 or (len(sel) and (sel.min() < 0 or sel.max() >= len(pts))):
+                raise InputError(f"Part indices must be a 1-D array within [0, {len(pts)})")
+            inside = pts[sel]
+        else:
+            raise InputError("Expected the part as an OrientedBox, point indices or a boolean mask, "
+                             f"got an array of dtype {sel.dtype}")
+        if len(inside) < 3:
+            raise InputError(f"The part has {len(inside)} points; need at least 3")
+        return OrientedBox.from_points(inside), inside
+
+    # ------------------------------------------------------------------ query
+    def query(self, scene, part, cluster=None, k=5, seed=None, viewpoint=None) -> QueryResult:
+        """Ranked grasps of a part.
+
+        Parameters
+        ----------
+        scene : array-like (N, 3), path, SurfaceDistribution or PreparedScene
+            The scene in the world frame (metres).
+        part : OrientedBox, int indices or bool mask
+            The selected part (indices and masks index the scene's finite points).
+        cluster : str or int, optional
+            Only this part cluster's templates (name or id); all when None.
+        k : int
+            At most this many grasps, one per template, best first.
+        seed : int, optional
+            Seeds every alignment (the same seed gives the same answer).
+        viewpoint : array-like (3,), optional
+            Sensor position for normal orientation (arrays only).
+
+        Returns
+        -------
+        QueryResult
+            Possibly empty; its report says what each filter rejected.
+        """
+        from graspmatch.align import AlignConfig, align
+        from graspmatch.collision import check_arm, check_hand
+
+        t_start = time.perf_counter()
+        seconds = {"prepare": 0.0, "align": 0.0, "collision": 0.0, "ik": 0.0}
+        t = time.perf_counter()
+        prepared = self.prepare_scene(scene, viewpoint)
+        obb, part_points = self._part(prepared, part)
+        templates = self.library.select(cluster=cluster, hand=self.hand.name)
+        if not templates:
+            raise InputError(f"No templates for hand {self.hand.name!r} in cluster {cluster!r}; "
+                             f"clusters: {self.library.clusters}")
+        seconds["prepare"] = time.perf_counter() - t
+        acfg = self.config.align if self.config.align is not None else AlignConfig()
+        rng = np.random.default_rng(seed)
+        seeds = rng.integers(0, 2**31 - 1, size=len(templates))
+        grasps, reports = [], []
+        for template, tseed in zip(templates, seeds):
+            rep = TemplateReport(template.id, template.cluster_name, template.grasp_type)
+            t = time.perf_counter()
+            al = align(self._template_distribution(template), prepared.distribution, part=obb,
+                       n_results=self.config.n_candidates, seed=int(tseed), config=acfg)
+            dt = time.perf_counter() - t
+            seconds["align"] += dt
+            rep.seconds["align"] = dt
+            rep.candidates = len(al)
+            rep.align_reason = al.reason
+            rep.best_score = float(al.scores[0]) if len(al) else 0.0
+            q_pre = template.q_preshape
+            for rank, (T_world_wrist, score) in enumerate(zip(al.T_scene_template, al.scores)):
+                if score < self.config.min_score:
+                    rep.below_score += len(al) - rank
+                    break
+                t = time.perf_counter()
+                col = check_hand(prepared.environment, self.hand, T_world_wrist, q_pre,
+                                 ignore_points_world=part_points, grasp_type=template.grasp_type)
+                seconds["collision"] += time.perf_counter() - t
+                if col:
+                    rep.collision += 1
+                    key = f"{col.link}->{col.obstacle}"
+                    rep.colliding_links[key] = rep.colliding_links.get(key, 0) + 1
+                    continue
+                T_pre = T_world_wrist @ template.T_wrist_pregrasp
+                T_ret = _lift(T_world_wrist, self.config.retreat_lift)
+                q_arm = (None, None, None)
+                if self.arm is not None:
+                    t = time.perf_counter()
+                    sols = self.arm.check_sequence([T_world_wrist, T_pre, T_ret], seed=int(tseed))
+                    ok = all(bool(s) for s in sols)
+                    if ok and self.config.check_arm_collision:
+                        for s in sols:
+                            arm_col = check_arm(prepared.environment, self.arm, s.q)
+                            if arm_col:
+                                ok = False
+                                rep.ik_failures.append({"pose": "arm", "reason": f"arm collides: {arm_col.link}",
+                                                        "residual": 0.0})
+                                break
+                    seconds["ik"] += time.perf_counter() - t
+                    if not ok:
+                        rep.ik += 1
+                        for name, s in zip(("grasp", "pregrasp", "retreat"), sols):
+                            if not s:
+                                rep.ik_failures.append({"pose": name, "reason": s.reason,
+                                                        "residual": float(s.residual)})
+                                break
+                        continue
+                    q_arm = tuple(np.asarray(s.q) for s in sols)
+                rep.feasible = rank
+                grasps.append(Grasp(
+                    np.array(T_world_wrist), T_pre, T_ret, template.grasp_type,
+                    np.array(q_pre), np.array(template.q_grasp), q_arm[0], q_arm[1], q_arm[2],
+                    template.id, template.cluster_name, float(score), rank))
+                break
+            reports.append(rep)
+        grasps.sort(key=lambda g: -g.score)
+        seconds["total"] = time.perf_counter() - t_start
+        return QueryResult(tuple(grasps[: int(k)]), tuple(reports), seconds, obb)

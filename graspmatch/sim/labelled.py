@@ -1,0 +1,123 @@
+"""Labelled point clouds on disk: what a sensor saw, with ground-truth part labels.
+
+Format (``.npz``, read with ``allow_pickle=False``):
+
+- ``points`` (N, 3) float32, world frame, metres (finite rows only);
+- ``labels`` (N,) int16, index into ``label_names``, -1 for no part (table, background);
+- ``label_names`` (L,) unicode strings ``"object/part"``, e.g. ``"box/body"``;
+- ``viewpoint`` (3,) the sensor position in the world (normals face it);
+- ``T_world_base`` (4, 4) the robot arm's base pose (optional);
+- ``target`` () unicode, the object the scene is about.
+
+``graspmatch query SCENE.npz --part-label body`` selects the target's part
+named ``body``; ``--part-label mug-tall/handle`` names object and part.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from graspmatch.exceptions import FileFormatError, InputError
+
+
+@dataclass(frozen=True)
+class LabelledCloud:
+    points: np.ndarray
+    labels: np.ndarray
+    label_names: tuple
+    viewpoint: np.ndarray
+    T_world_base: np.ndarray | None = None
+    target: str = ""
+
+    def part_mask(self, name: str) -> np.ndarray:
+        """Mask of the points of a part: ``"object/part"``, or a part name of the target."""
+        full = name if "/" in name else f"{self.target}/{name}"
+        if full not in self.label_names:
+            raise InputError(f"No part {name!r} in this scene; labels: {list(self.label_names)}")
+        mask = self.labels == self.label_names.index(full)
+        if not mask.any():
+            raise InputError(f"The part {full!r} has no points in this view")
+        return mask
+
+    def save(self, path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = dict(points=self.points.astype(np.float32), labels=self.labels.astype(np.int16),
+                      label_names=np.array(self.label_names, dtype=str),
+                      viewpoint=np.asarray(self.viewpoint, np.float64), target=np.array(self.target))
+        if self.T_world_base is not None:
+            arrays["T_world_base"] = np.asarray(self.T_world_base, np.float64)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez_compressed(tmp, **arrays)
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path) -> "LabelledCloud":
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                data = {k: f[k] for k in f.files}
+        except (OSError, ValueError) as exc:
+            raise FileFormatError(f"{path}: not a labelled cloud (.npz without pickles): {exc}") from None
+        for key in ("points", "labels", "label_names", "viewpoint"):
+            if key not in data:
+                raise FileFormatError(f"{path}: missing array {key!r}")
+        pts = np.asarray(data["points"], np.float64)
+        labels = np.asarray(data["labels"], np.int64)
+        if pts.ndim != 2 or pts.shape[1] != 3 or labels.shape != (len(pts),):
+            raise FileFormatError(f"{path}: expected points (N, 3) and labels (N,), got "
+                                  f"{pts.shape} and {labels.shape}")
+        names = tuple(str(s) for s in data["label_names"])
+        if len(labels) and (labels.max() >= len(names) or labels.min() < -1):
+            raise FileFormatError(f"{path}: labels must lie in [-1, {len(names)})")
+        T = data.get("T_world_base")
+        return cls(pts, labels, names, np.asarray(data["viewpoint"], np.float64).reshape(3),
+                   None if T is None else np.asarray(T, np.float64).reshape(4, 4),
+                   str(data.get("target", np.array(""))))
+
+
+def from_view(view, scene, T_world_base=None) -> LabelledCloud:
+    """A labelled cloud of a simulated depth view's valid returns."""
+    pts, oid, pid = view.cloud()
+    names, labels = [], np.full(len(pts), -1, dtype=np.int64)
+    for i, obj in enumerate(scene.objects):
+        for j, part in enumerate(obj.part_names):
+            sel = (oid == i) & (pid == j)
+            if sel.any():
+                labels[sel] = len(names)
+                names.append(f"{obj.name}/{part}")
+    return LabelledCloud(pts, labels, tuple(names), view.T_world_camera[:3, 3].copy(),
+                         None if T_world_base is None else np.asarray(T_world_base, np.float64),
+                         scene.target.name)
+
+
+def is_labelled_cloud(path) -> bool:
+    return Path(path).suffix.lower() == ".npz"
+
+
+def arm_base_for(scene, distance=0.5):
+    """T_world_base of an arm standing ``distance`` metres in front (-x) of the target, facing it.
+
+    Benchmarks put the robot where it can reach the object it is asked to grasp,
+    as a mobile manipulator would; a fixed base would make reach, not grasping,
+    the subject of the experiment.
+    """
+    T = np.eye(4)
+    T[:2, 3] = scene.T_world_target[:2, 3] - np.array([distance, 0.0])
+    T[2, 3] = scene.table_height
+    return T
+
+
+def simulated_view(object_name, seed=0, distractors=0):
+    """(scene, view, LabelledCloud) of one object on a table seen by the default camera."""
+    from graspmatch.sim.scene import make_scene
+    from graspmatch.sim.sensor import DepthCamera, default_view
+
+    scene = make_scene(object_name, seed=seed, distractors=distractors)
+    T_world_camera = default_view(scene, seed=seed)
+    view = DepthCamera(seed=seed).capture(scene, T_world_camera, seed=seed)
+    return scene, view, from_view(view, scene, arm_base_for(scene))
