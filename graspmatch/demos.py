@@ -123,17 +123,34 @@ def load_npy(path: Path, where: str, error=FileFormatError) -> np.ndarray:
     return arr
 
 
+def narrow(arr: np.ndarray) -> np.ndarray:
+    """The array in the smallest dtype that holds it exactly (float32, int8/16/32), else as is."""
+    arr = np.asarray(arr)
+    if arr.dtype == np.float64 and arr.size:
+        small = arr.astype(np.float32)
+        if np.array_equal(small.astype(np.float64), arr):
+            return small
+    elif np.issubdtype(arr.dtype, np.signedinteger) and arr.size:
+        lo, hi = int(arr.min()), int(arr.max())
+        for t in (np.int8, np.int16, np.int32):
+            if np.iinfo(t).min <= lo and hi <= np.iinfo(t).max:
+                return arr.astype(t)
+    return arr
+
+
 def save_npy_shared(folder: Path, stem: str, arr: np.ndarray) -> str:
     """Save ``arr`` as ``folder/<stem>.<hash>.npy`` unless that file exists; returns the name.
 
-    The name holds the first 12 hex digits of the file's SHA-256, so equal
-    arrays share one file and different arrays never overwrite each other.
+    The array is stored in the smallest dtype that holds it exactly
+    (:func:`narrow`; readers convert back). The name holds the first 12 hex
+    digits of the file's SHA-256, so equal arrays share one file and
+    different arrays never overwrite each other.
     """
     import hashlib
     import io
 
     buf = io.BytesIO()
-    np.save(buf, np.ascontiguousarray(arr), allow_pickle=False)
+    np.save(buf, np.ascontiguousarray(narrow(arr)), allow_pickle=False)
     data = buf.getvalue()
     name = f"{stem}.{hashlib.sha256(data).hexdigest()[:12]}.npy"
     path = folder / name
@@ -717,7 +734,9 @@ def sensor_observation(scene, object_index=0, T_world_camera=None, seed=0, camer
         raise InputError(f"The camera sees no point of object {object_index}; move the camera")
     T_obj_world = invert(scene.T_world_obj[object_index])
     obj = scene.objects[object_index]
-    return Observation.from_cloud(transform_points(T_obj_world, points[mine]), None, parts[mine],
+    # float32 precision (0.1 micrometre here): far below the sensor's noise, and saved exactly
+    points_obj = transform_points(T_obj_world, points[mine]).astype(np.float32).astype(np.float64)
+    return Observation.from_cloud(points_obj, None, parts[mine],
                                   obj.part_names, obj.name,
                                   transform_points(T_obj_world, np.asarray(T_world_camera)[None, :3, 3])[0])
 
