@@ -1,7 +1,8 @@
 """``graspmatch library``: build, generate, list and show template libraries.
 
     graspmatch library build DEMOS... -o DIR
-    graspmatch library generate [--objects ...] [--hand franka ...] [--per-cluster 5] [--seed 0] -o DIR
+    graspmatch library generate [--objects ...] [--hand franka ...] [--per-cluster 5]
+                                [--seed 0] -o DIR
     graspmatch library list DIR
     graspmatch library show DIR ID [--png OUT]
 
@@ -21,7 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser):
     sub = parser.add_subparsers(dest="library_command", metavar="COMMAND")
 
     p = sub.add_parser("build", help="build a library from demonstration files",
-                       description="One template per demonstration (JSON files, or folders of them).")
+                       description="One template per demonstration (JSON files, or folders "
+                       "of them).")
     p.add_argument("demos", nargs="+", metavar="DEMOS", help="demonstration .json files or folders")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="library folder to write")
     _template_options(p)
@@ -64,7 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser):
     p = sub.add_parser("show", help="show one template (and draw it)")
     p.add_argument("library", metavar="DIR")
     p.add_argument("id", metavar="ID")
-    p.add_argument("--png", metavar="OUT", help="write a picture of the template in its wrist frame")
+    p.add_argument("--png", metavar="OUT",
+                   help="write a picture of the template in its wrist frame")
     p.add_argument("--json", action="store_true", help="JSON on stdout")
     p.set_defaults(library_handler=_show)
 
@@ -259,15 +262,16 @@ def _show(args):
     print(f"  hand        {t.hand}, grasp type {t.grasp_type}")
     print(f"  source      object {t.source.object!r}, part {t.source.part!r}, "
           f"demonstration {t.source.demo!r}")
-    print(f"  points      {len(t)} (h = {t.h * 1000:.2f} mm), wrist frame x {lo[0]:+.3f}..{hi[0]:+.3f}"
+    print(f"  points      {len(t)} (h = {t.h * 1000:.2f} mm), wrist frame "
+          f"x {lo[0]:+.3f}..{hi[0]:+.3f}"
           f", y {lo[1]:+.3f}..{hi[1]:+.3f}, z {lo[2]:+.3f}..{hi[2]:+.3f} m")
     print(f"  ROI         {t.roi_size * 100:.1f} cm cube at "
           f"{', '.join(f'{v:+.3f}' for v in t.roi_centre_wrist)} m")
     print(f"  box         extents {', '.join(f'{v * 100:.1f}' for v in t.obb_wrist.extents)} cm")
     print(f"  contacts    {len(t.contacts_wrist)}: "
           + "; ".join(", ".join(f"{v:+.3f}" for v in c) for c in t.contacts_wrist))
-    print(f"  pre-grasp   {', '.join(f'{v:+.3f}' for v in t.T_wrist_pregrasp[:3, 3])} m from the grasp")
-    print(f"  retreat     {', '.join(f'{v:+.3f}' for v in t.T_wrist_retreat[:3, 3])} m from the grasp")
+    for name, T in (("pre-grasp", t.T_wrist_pregrasp), ("retreat", t.T_wrist_retreat)):
+        print(f"  {name:<11} {', '.join(f'{v:+.3f}' for v in T[:3, 3])} m from the grasp")
     print(f"  q_preshape  {', '.join(f'{v:.3f}' for v in t.q_preshape)}")
     print(f"  q_grasp     {', '.join(f'{v:.3f}' for v in t.q_grasp)}")
     for k in ("tactile", "kinesthetic"):

@@ -175,11 +175,13 @@ def _array(value, root: Path | None, where: str, dtype=np.float64, allow_none=Tr
         except (TypeError, ValueError) as exc:
             raise FileFormatError(f"{where}: not an array ({exc})") from None
         if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.size == 0):
-            raise FileFormatError(f"{where}: expected a (nested) list of numbers, got {value!r:.80}")
+            raise FileFormatError(f"{where}: expected a (nested) list of numbers, "
+                                  f"got {value!r:.80}")
     try:
         return np.asarray(arr, dtype=dtype)
     except (TypeError, ValueError) as exc:
-        raise FileFormatError(f"{where}: cannot convert to {np.dtype(dtype).name} ({exc})") from None
+        raise FileFormatError(f"{where}: cannot convert to {np.dtype(dtype).name} "
+                              f"({exc})") from None
 
 
 def _transform(value, where: str) -> np.ndarray:
@@ -257,21 +259,26 @@ class Observation:
             if self.faces is None:
                 raise InputError("A mesh observation needs faces (F, 3)")
             f = np.asarray(self.faces)
-            if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or not np.issubdtype(f.dtype, np.integer):
-                raise InputError(f"Expected integer faces with shape (F, 3), got {f.shape} {f.dtype}")
+            if (f.ndim != 2 or f.shape[1] != 3 or len(f) == 0
+                    or not np.issubdtype(f.dtype, np.integer)):
+                raise InputError(f"Expected integer faces with shape (F, 3), "
+                                 f"got {f.shape} {f.dtype}")
             if f.min() < 0 or f.max() >= len(p):
-                raise InputError(f"Face indices must lie in [0, {len(p)}), got [{f.min()}, {f.max()}]")
+                raise InputError(f"Face indices must lie in [0, {len(p)}), "
+                                 f"got [{f.min()}, {f.max()}]")
             object.__setattr__(self, "faces", _readonly(f, np.int64))
             n_items = len(f)
             if self.normals is not None:
-                raise InputError("A mesh observation takes its normals from its faces; pass normals=None")
+                raise InputError("A mesh observation takes its normals from its faces; "
+                                 "pass normals=None")
         else:
             if self.faces is not None:
                 raise InputError("A cloud observation has no faces; use kind='mesh'")
             if self.normals is not None:
                 nrm = np.asarray(self.normals, dtype=np.float64)
                 if nrm.shape != p.shape:
-                    raise InputError(f"Expected cloud normals with shape {p.shape}, got {nrm.shape}")
+                    raise InputError(f"Expected cloud normals with shape {p.shape}, "
+                                     f"got {nrm.shape}")
                 object.__setattr__(self, "normals", _readonly(nrm, np.float64))
         names = tuple(str(n) for n in self.part_names)
         object.__setattr__(self, "part_names", names)
@@ -309,7 +316,8 @@ class Observation:
         if normals is not None:
             normals = np.asarray(normals, dtype=np.float64)
             if normals.shape != p.shape:
-                raise InputError(f"Expected cloud normals with shape {p.shape}, got {normals.shape}")
+                raise InputError(f"Expected cloud normals with shape {p.shape}, "
+                                 f"got {normals.shape}")
             keep &= np.isfinite(normals).all(1)
             normals = normals[keep]
         if labels is not None:
@@ -330,7 +338,7 @@ class Observation:
 
     @classmethod
     def from_catalogue(cls, name: str) -> "Observation":
-        """The mesh of the catalogue object ``name`` (see :func:`graspmatch.sim.objects.list_objects`)."""
+        """The mesh of the catalogue object ``name`` (see ``sim.objects.list_objects``)."""
         from graspmatch.sim.objects import make_object
 
         return cls.from_sim_object(make_object(name), catalogue=True)
@@ -436,7 +444,8 @@ class Observation:
             raise FileFormatError(f"{where}: expected an object, got {type(d).__name__}")
         kind = d.get("kind")
         if kind not in OBSERVATION_KINDS:
-            raise FileFormatError(f"{where}.kind: expected one of {OBSERVATION_KINDS}, got {kind!r}")
+            raise FileFormatError(f"{where}.kind: expected one of {OBSERVATION_KINDS}, "
+                                  f"got {kind!r}")
         name = d.get("object", "")
         if not isinstance(name, str):
             raise FileFormatError(f"{where}.object: expected a string, got {name!r}")
@@ -553,7 +562,8 @@ class Demonstration:
         object.__setattr__(self, "meta", MappingProxyType(dict(self.meta)))
 
     def __repr__(self):
-        return (f"Demonstration({self.id!r}, {self.observation.object_name or self.observation.kind}"
+        what = self.observation.object_name or self.observation.kind
+        return (f"Demonstration({self.id!r}, {what}"
                 f", part={self.part!r}, hand={self.hand!r}, grasp_type={self.grasp_type!r})")
 
     # ---------------------------------------------------------------------- I/O
@@ -598,7 +608,8 @@ class Demonstration:
         if not isinstance(d, dict):
             raise FileFormatError(f"{where}: expected a JSON object, got {type(d).__name__}")
         if d.get("format") != DEMO_FORMAT:
-            raise FileFormatError(f"{where}.format: expected {DEMO_FORMAT!r}, got {d.get('format')!r}")
+            raise FileFormatError(f"{where}.format: expected {DEMO_FORMAT!r}, "
+                                  f"got {d.get('format')!r}")
         if d.get("version") != DEMO_VERSION:
             raise FileFormatError(f"{where}.version: expected {DEMO_VERSION}, got "
                                   f"{d.get('version')!r}; this graspmatch reads version "
@@ -736,9 +747,8 @@ def sensor_observation(scene, object_index=0, T_world_camera=None, seed=0, camer
     obj = scene.objects[object_index]
     # float32 precision (0.1 micrometre here): far below the sensor's noise, and saved exactly
     points_obj = transform_points(T_obj_world, points[mine]).astype(np.float32).astype(np.float64)
-    return Observation.from_cloud(points_obj, None, parts[mine],
-                                  obj.part_names, obj.name,
-                                  transform_points(T_obj_world, np.asarray(T_world_camera)[None, :3, 3])[0])
+    eye_obj = transform_points(T_obj_world, np.asarray(T_world_camera)[None, :3, 3])[0]
+    return Observation.from_cloud(points_obj, None, parts[mine], obj.part_names, obj.name, eye_obj)
 
 
 # --------------------------------------------------------------------------- the heuristic
@@ -838,7 +848,7 @@ def _spin(axis, angle) -> np.ndarray:
 
 
 def _downward_spin(approach, axis) -> float:
-    """Spin (radians) about ``axis`` turning ``approach`` as close to straight down (-z) as it goes."""
+    """Spin (radians) about ``axis`` turning ``approach`` closest to straight down (-z)."""
     down = np.array([0.0, 0.0, -1.0])
     d = down - (down @ axis) * axis
     if np.linalg.norm(d) < 1e-6:  # a vertical axis: start from an approach along -x
@@ -894,14 +904,15 @@ def _centres(obj, part, axes, reference, opening, config):
             t_in, t_out = dist[0], dist[exits[0]]
             if t_out - t_in > opening - 2 * config.opening_margin:
                 continue
-            out.append((reference + d * 0.5 * (t_in + t_out), k, f"through {'+-'[s < 0]}{'xyz'[k]}"))
+            how = f"through {'+-'[s < 0]}{'xyz'[k]}"
+            out.append((reference + d * 0.5 * (t_in + t_out), k, how))
     return out
 
 
 def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
                              config=HeuristicConfig(), progress=False,
                              observation="mesh") -> HeuristicResult:
-    """Grasps of a simulated object from the opposition-axis heuristic, kept if the judge accepts them.
+    """Grasps of a simulated object by the opposition-axis heuristic, kept if the judge accepts.
 
     For each part and grasp type: the preshape's two opposition pads give
     their midpoint ``m`` and the opposition axis ``u`` (wrist frame). Each
@@ -1013,7 +1024,8 @@ def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
     if progress:
         from tqdm import tqdm
 
-        iterator = tqdm(candidates, desc=f"judging {obj.name} / {hand.name}", unit="grasp", disable=None,
+        iterator = tqdm(candidates, desc=f"judging {obj.name} / {hand.name}", unit="grasp",
+                        disable=None,
                         leave=False)
     counters = Counter()
     for p, gt, T_obj_wrist, facts in iterator:

@@ -210,9 +210,11 @@ class Template:
         for name, v in (("points_wrist", p), ("normals_wrist", n), ("weights", w)):
             object.__setattr__(self, name, v)
         if not isinstance(self.obb_wrist, OrientedBox):
-            raise InputError(f"Expected obb_wrist as an OrientedBox, got {type(self.obb_wrist).__name__}")
+            raise InputError(f"Expected obb_wrist as an OrientedBox, "
+                             f"got {type(self.obb_wrist).__name__}")
         for name in ("T_wrist_pregrasp", "T_wrist_retreat"):
-            object.__setattr__(self, name, _frozen(as_transform(getattr(self, name), name), np.float64))
+            T = as_transform(getattr(self, name), name)
+            object.__setattr__(self, name, _frozen(T, np.float64))
         qp = _frozen(self.q_preshape, np.float64)
         qg = _frozen(self.q_grasp, np.float64)
         if qp.ndim != 1 or qp.shape != qg.shape:
@@ -473,7 +475,8 @@ def build_library(demos, roi_size=0.08, adaptive=False, clusters=DEFAULT_CLUSTER
         from tqdm import tqdm
 
         iterator = tqdm(demos, desc="templates", unit="template", leave=False, disable=None)
-    templates = [make_template(d, roi_size, adaptive, clusters=clusters, **kwargs) for d in iterator]
+    templates = [make_template(d, roi_size, adaptive, clusters=clusters, **kwargs)
+                 for d in iterator]
     used = {t.cluster_id for t in templates}
     clusters = tuple(c for c in clusters if c.id in used or c in DEFAULT_CLUSTERS)
     meta = {"roi_size": float(roi_size), "adaptive": bool(adaptive)}
@@ -672,9 +675,11 @@ def _read_template(r: _Reader, e, path, clusters) -> Template:
     cid = r.integer(e, "cluster_id", path)
     cname = r.string(e, "cluster_name", path)
     if cid not in clusters:
-        r.fail(f"{path}.cluster_id", f"expected one of the clusters' ids {sorted(clusters)}, got {cid}")
+        r.fail(f"{path}.cluster_id",
+               f"expected one of the clusters' ids {sorted(clusters)}, got {cid}")
     if clusters[cid].name != cname:
-        r.fail(f"{path}.cluster_name", f"cluster {cid} is named {clusters[cid].name!r}, got {cname!r}")
+        r.fail(f"{path}.cluster_name",
+               f"cluster {cid} is named {clusters[cid].name!r}, got {cname!r}")
     hand = r.string(e, "hand", path)
     gt = r.string(e, "grasp_type", path)
     if gt not in GRASP_TYPES:
@@ -686,7 +691,8 @@ def _read_template(r: _Reader, e, path, clusters) -> Template:
     w = r.file_array(e, "weights", path)
     for k, a, want in (("points", pts, (n, 3)), ("normals", nrm, (n, 3)), ("weights", w, (n,))):
         if a.shape != want:
-            r.fail(f"{path}.{k}", f"expected an array of shape {want} (n_points = {n}), got {a.shape}")
+            r.fail(f"{path}.{k}",
+                   f"expected an array of shape {want} (n_points = {n}), got {a.shape}")
         if not np.all(np.isfinite(a)):
             r.fail(f"{path}.{k}", "holds NaN or inf")
     if pts.dtype != np.float32 or nrm.dtype != np.float32 or w.dtype != np.float64:
@@ -862,9 +868,10 @@ class TemplateLibrary:
     def cluster(self, key) -> Cluster:
         """A cluster by id (int) or name (str)."""
         for c in self._clusters:
-            if (isinstance(key, str) and c.name == key) or (not isinstance(key, str) and c.id == key):
+            if c.name == key if isinstance(key, str) else c.id == key:
                 return c
-        raise KeyError(f"No cluster {key!r}; clusters are {[(c.id, c.name) for c in self._clusters]}")
+        raise KeyError(f"No cluster {key!r}; clusters are "
+                       f"{[(c.id, c.name) for c in self._clusters]}")
 
     def cluster_of_part(self, part: str) -> Cluster | None:
         """The cluster an object part name belongs to, or None."""
@@ -901,7 +908,8 @@ class TemplateLibrary:
             "units": "m",
             "frames": "every template's points, normals, box, contacts and poses are in its "
                       "hand's wrist frame (+z approach, +x closing)",
-            "clusters": [{"id": c.id, "name": c.name, "parts": list(c.parts)} for c in self._clusters],
+            "clusters": [{"id": c.id, "name": c.name, "parts": list(c.parts)}
+                         for c in self._clusters],
             "templates": [_template_entry(t, files.get(t.id)) for t in self._templates],
             "demonstrations": list(demos),
             "meta": dict(self.meta),
@@ -929,7 +937,8 @@ class TemplateLibrary:
         target = Path(path)
         if target.exists():
             if not target.is_dir() or target.is_symlink():
-                raise TemplateLibraryError(f"{target} exists and is not a folder; pick another path")
+                raise TemplateLibraryError(f"{target} exists and is not a folder; "
+                                           "pick another path")
             if any(target.iterdir()) and not (target / MANIFEST).is_file():
                 raise TemplateLibraryError(f"Refusing to replace {target}: it is not empty and "
                                            f"holds no {MANIFEST}; pick an empty or new folder")
@@ -1063,7 +1072,7 @@ class TemplateLibrary:
 
 
 def library_size(path) -> dict:
-    """Bytes on disk of a library folder: ``{"total": n, "arrays": n, "demos": n, "manifest": n}``."""
+    """Bytes on disk of a library folder: ``{"total", "arrays", "demos", "manifest"}``."""
     root = Path(path)
     out = {"total": 0, "arrays": 0, "demos": 0, "manifest": 0}
     for p in sorted(root.rglob("*")):
@@ -1129,7 +1138,8 @@ def save_template_png(template: Template, path, draw_hand=True, dpi=110):
     roi = _box_edges(t.roi_centre_wrist, np.eye(3), np.full(3, t.roi_size))
     box = _box_edges(t.obb_wrist.centre, t.obb_wrist.rotation, t.obb_wrist.extents)
     axis_len = 0.04
-    axes = [(np.eye(3)[i] * axis_len, c) for i, c in enumerate(("tab:red", "tab:green", "tab:blue"))]
+    axes = [(np.eye(3)[i] * axis_len, c)
+            for i, c in enumerate(("tab:red", "tab:green", "tab:blue"))]
 
     fig = Figure(figsize=(15, 5.2))
     ax3 = fig.add_subplot(1, 3, 1, projection="3d")

@@ -189,8 +189,8 @@ def test_saved_and_loaded_library_is_identical(lib, demos, tmp_path):
 def test_rebuilding_gives_byte_identical_files(demos, tmp_path):
     for name in ("a", "b"):
         build_library(demos, n_points=2000, seed=5).save(tmp_path / name, demos)
-    files_a = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
-    files_b = sorted(p.relative_to(tmp_path / "b") for p in (tmp_path / "b").rglob("*") if p.is_file())
+    files_a, files_b = (sorted(p.relative_to(tmp_path / n) for p in (tmp_path / n).rglob("*")
+                               if p.is_file()) for n in ("a", "b"))
     assert files_a == files_b and len(files_a) > 8
     for f in files_a:
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
@@ -220,7 +220,8 @@ def _edit(path, change):
     (lambda m: m["templates"][0].update(cluster_id=9), r"templates\[0\].cluster_id"),
     (lambda m: m.update(version=2), r"version: expected 1, got 2"),
     (lambda m: m.update(format="other"), r"format: expected 'graspmatch-templates'"),
-    (lambda m: m["templates"][1].update(id=m["templates"][0]["id"]), r"templates\[1\].id: .*repeats"),
+    (lambda m: m["templates"][1].update(id=m["templates"][0]["id"]),
+     r"templates\[1\].id: .*repeats"),
     (lambda m: m["templates"][0]["T_wrist_pregrasp"][0].__setitem__(0, 2.0),
      r"templates\[0\].T_wrist_pregrasp: .*not a rigid transform"),
 ])
