@@ -850,7 +850,8 @@ def check_hand(env: Environment, hand, T_world_wrist, q, ignore_points_world=Non
         )
     pts = _check_points(ignore_points_world, "ignore_points_world")
     rest, target_keys, target_codes, point_voxel = env._split(pts)
-    c, R, e = hand.closing_region(grasp_type).transformed(T_world_wrist)
+    box = hand.closing_region(grasp_type).transform(T_world_wrist)
+    c, R, e = box.centre, box.rotation, box.extents
     keep = np.empty(len(target_codes), dtype=bool)
     freed = _free_in_region(pts, point_voxel, c, np.ascontiguousarray(R), 0.5 * e, keep)
     return check_links(env, links, T_world_wrist, T_wrist_links, plane_clearance, voxels=rest,

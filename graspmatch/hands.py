@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from graspmatch.exceptions import InputError, RobotModelError
+from graspmatch.obb import OrientedBox
 
 __all__ = [
     "GRASP_TYPES",
@@ -148,60 +149,6 @@ def _resolve(path: str, base: Path, package_dirs: list[str]) -> Path:
 
 
 # --------------------------------------------------------------------------- small types
-
-
-@dataclass(frozen=True)
-class OrientedBox:
-    """An oriented box.
-
-    Attributes
-    ----------
-    center : ndarray, shape (3,)
-        Centre, in the frame the box is expressed in (metres).
-    rotation : ndarray, shape (3, 3)
-        Columns are the box's axes in that frame.
-    extents : ndarray, shape (3,)
-        Full side lengths along the box's axes (metres).
-    """
-
-    center: np.ndarray
-    rotation: np.ndarray
-    extents: np.ndarray
-
-    def __iter__(self):
-        return iter((self.center, self.rotation, self.extents))
-
-    @property
-    def T_frame_box(self) -> np.ndarray:
-        """(4, 4) pose of the box (centre and axes) in its frame."""
-        T = np.eye(4)
-        T[:3, :3] = self.rotation
-        T[:3, 3] = self.center
-        return T
-
-    def transformed(self, T_a_frame) -> OrientedBox:
-        """The same box expressed in frame a, given ``T_a_frame`` (4, 4)."""
-        T_a_frame = np.asarray(T_a_frame, dtype=np.float64)
-        return OrientedBox(T_a_frame[:3, :3] @ self.center + T_a_frame[:3, 3],
-                           T_a_frame[:3, :3] @ self.rotation, self.extents.copy())
-
-    def contains(self, points, margin: float = 0.0) -> np.ndarray:
-        """Mask of the points inside the box (inflated by ``margin`` metres).
-
-        Parameters
-        ----------
-        points : array-like, shape (N, 3)
-            Points in the box's frame.
-        margin : float
-            Grows every half extent by this much (metres); negative shrinks.
-
-        Returns
-        -------
-        ndarray of bool, shape (N,)
-        """
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        local = (p - self.center) @ self.rotation
-        return np.all(np.abs(local) <= 0.5 * self.extents + margin, axis=1)
 
 
 @dataclass(frozen=True)
@@ -589,6 +536,16 @@ class Hand:
         lo[0], hi[0] = pts_pre[0] @ x, pts_pre[1] @ x
         lo[1:] -= p.region_margin
         hi[1:] += p.region_margin
+        # Towards the palm the region reaches the base of the opposition fingers:
+        # what lies between the fingers along their whole length is what they
+        # close on, so a surface a few millimetres in front of the palm is not
+        # an obstacle of the preshape.
+        hulls = dict((n, v) for n, v, _ in self._hulls)
+        T_links = dict(zip(self.link_names, self.collision_link_poses(p.preshape)))
+        base = [((hulls[n] @ T_links[n][:3, :3].T + T_links[n][:3, 3]) @ R)[:, 2].min()
+                for n in p.opposition if n in hulls]
+        if base:
+            lo[2] = min(lo[2], max(base))
         return OrientedBox(R @ (0.5 * (lo + hi)), R, hi - lo)
 
     # ------------------------------------------------------------------ presets
@@ -619,12 +576,14 @@ class Hand:
         The box's x axis runs from the first opposition pad to the second at the
         preshape, and the box ends at those two pads along it; across it (y, z)
         the box spans the contact pads at the preshape and at the closed
-        configuration, grown by the preset's ``region_margin``. The opposition
-        fingers themselves (at the preshape) lie outside.
+        configuration, grown by the preset's ``region_margin``, and along the
+        approach it reaches back to the base of the opposition fingers (the
+        space between the fingers, along their length). The opposition fingers
+        themselves (at the preshape) lie outside.
         """
         self._check_type(grasp_type)
         b = self._regions[grasp_type]
-        return OrientedBox(b.center.copy(), b.rotation.copy(), b.extents.copy())
+        return b  # immutable
 
     # ------------------------------------------------------------------ kinematics
 

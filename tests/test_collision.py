@@ -150,8 +150,9 @@ def test_closing_region_rule(franka):
     env2 = Environment.from_points(np.vstack([part_world, clutter]), res)
     r2 = check_hand(env2, franka, T, q, ignore_points_world=part_world, grasp_type="parallel")
     assert r2.collides and r2.link == "panda_leftfinger"
-    # target points outside the region (under the palm) are obstacles too
-    tall = _solid_box([-0.02, -0.006, 0.04], [0.02, 0.006, 0.11], step=0.002) + T[:3, 3]
+    # target points outside the region (inside the palm, below the fingers' base) are
+    # obstacles too
+    tall = _solid_box([-0.02, -0.006, 0.02], [0.02, 0.006, 0.11], step=0.002) + T[:3, 3]
     env3 = Environment.from_points(tall, res)
     r3 = check_hand(env3, franka, T, q, ignore_points_world=tall, grasp_type="parallel")
     assert r3.collides and r3.link == "panda_hand"

@@ -140,15 +140,20 @@ def test_closing_region_lies_between_the_pads_not_in_the_fingers(hand_name):
         a, b = hand.opposition_links(gt)
         pts, _ = hand.contact_pads(pre, gt, links=(a, b))
         assert region.contains(pts.mean(axis=0)[None])[0]
-        assert np.all(region.contains(pts, margin=1e-9))  # the opposition pads bound it
-        assert not np.any(region.contains(pts, margin=-1e-6))
+        assert np.all(region.contains(pts, tol=1e-9))  # the opposition pads bound it
+        assert not np.any(region.contains(pts, tol=-1e-6))
         for name, mesh in hand.collision_meshes(pre):
             if name in (a, b):  # the opposition fingers stay outside (their pads on the boundary)
-                inside = region.contains(mesh.vertices, margin=-2e-3)
+                inside = region.contains(mesh.vertices, tol=-2e-3)
                 assert not inside.any(), (gt, name)
     box = load_hand("franka").closing_region("parallel")
-    np.testing.assert_allclose(box.extents, [0.08, 0.0175, 0.0185], atol=1e-12)
-    np.testing.assert_allclose(box.center, [0, 0, 0.1034], atol=1e-12)
+    # y: the pads' width grown by the preset's margin (0.015 each side)
+    np.testing.assert_allclose(box.extents[:2], [0.08, 0.03], atol=1e-12)
+    np.testing.assert_allclose(box.centre[:2], [0, 0], atol=1e-12)
+    top = box.centre[2] + box.extents[2] / 2
+    bottom = box.centre[2] - box.extents[2] / 2
+    assert np.isclose(top, 0.1034 + 0.00925)  # past the pads by the preset's margin
+    assert 0.055 < bottom < 0.062  # back to the fingers' base, 58.4 mm from the wrist
 
 
 def test_bad_inputs(franka):
@@ -206,7 +211,8 @@ def test_a_third_hand_from_a_urdf_and_a_description(tmp_path):
     pts = hand.contact_points([0.04, 0.04], "parallel")
     np.testing.assert_allclose(pts, [[-0.04, 0, 0.07], [0.04, 0, 0.07]], atol=1e-12)
     box = hand.closing_region("parallel")
-    np.testing.assert_allclose(box.extents, [0.08, 0.03, 0.03], atol=1e-12)
+    # z: from the jaws' base (0.02) to the pads (0.07) plus the 0.015 margin
+    np.testing.assert_allclose(box.extents, [0.08, 0.03, 0.065], atol=1e-12)
     meshes = dict(hand.collision_meshes([0.0, 0.0]))
     np.testing.assert_allclose(meshes["jaw_b"].bounds, [[0.0, -0.015, 0.02], [0.01, 0.015, 0.08]],
                                atol=1e-12)
