@@ -12,6 +12,22 @@ __version__ = "0.1.0"
 
 _LAZY = {
     "SurfaceDistribution": "graspmatch.surface",
+    "OrientedBox": "graspmatch.obb",
+    "align": "graspmatch.align",
+    "AlignConfig": "graspmatch.align",
+    "Alignment": "graspmatch.align",
+    "load_hand": "graspmatch.hands",
+    "Hand": "graspmatch.hands",
+    "Environment": "graspmatch.collision",
+    "check_hand": "graspmatch.collision",
+    "load_arm": "graspmatch.robot",
+    "Arm": "graspmatch.robot",
+    "Demonstration": "graspmatch.demos",
+    "make_template": "graspmatch.library",
+    "TemplateLibrary": "graspmatch.library",
+    "GraspEngine": "graspmatch.engine",
+    "EngineConfig": "graspmatch.engine",
+    "Grasp": "graspmatch.engine",
 }
 
 __all__ = ["__version__", *sorted(_LAZY)]
