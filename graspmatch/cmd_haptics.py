@@ -13,12 +13,14 @@ import json
 import sys
 
 _COLUMNS = ("accuracy", "precision", "recall", "f1", "tp", "tn", "fp", "fn")
+# Copies of graspmatch.haptics.FEATURE_SETS and ACTIVE_THRESHOLD, so that building the
+# parser imports no numpy (tests/test_haptics.py checks they agree).
+FEATURE_SETS = ("haptics+score", "haptics", "score")
+ACTIVE_THRESHOLD = 100.0
 
 
 def add_arguments(parser):
     """Add the ``haptics`` actions to ``parser``; return the verb's handler."""
-    from graspmatch.haptics import ACTIVE_THRESHOLD, FEATURE_SETS
-
     sub = parser.add_subparsers(dest="haptics_action", metavar="ACTION")
     ev = sub.add_parser("evaluate", help="leave-one-out cross-validation of the three feature sets",
                         description="Leave-one-out cross-validation of Gaussian-process success "
