@@ -1,0 +1,85 @@
+"""How long does a grasp query take, and where does the time go?
+
+A simulated 640x480 depth view of an object (default: the novel box and the
+training mug), queried with the default library's templates for the Franka
+hand and the Panda arm, after a warm-up query (compilation, scene preparation).
+Prints seconds per stage (alignment, collision, IK), per template, and the
+feasible grasps found (quality beside speed), and writes JSON.
+
+    python benchmarks/query.py [--objects box mug-tall] [--repeats 3] [--json-out out/bench_query.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import machine_info, write_json  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main(argv=None):
+    from graspmatch.engine import GraspEngine
+    from graspmatch.library import TemplateLibrary
+    from graspmatch.robot import load_arm
+    from graspmatch.sim.judge import GraspJudge
+    from graspmatch.sim.labelled import simulated_view
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--objects", nargs="+", default=["box", "mug-tall"])
+    ap.add_argument("--part", default="body")
+    ap.add_argument("--library", default=str(ROOT / "templates"))
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json-out", default="out/bench_query.json")
+    args = ap.parse_args(argv)
+
+    library = TemplateLibrary.load(args.library)
+    rows = []
+    for name in args.objects:
+        scene, view, cloud = simulated_view(name, seed=args.seed)
+        part = cloud.part_mask(args.part)
+        arm = load_arm("panda", "franka", T_world_base=cloud.T_world_base)
+        engine = GraspEngine(library, "franka", arm=arm).prepare()
+        n_templates = len(library.select(cluster=args.part if args.part in
+                                         [c.name for c in library.clusters] else None,
+                                         hand="franka"))
+        t = time.perf_counter()
+        first = engine.query(cloud.points, part, cluster="body", k=5, seed=args.seed,
+                             viewpoint=cloud.viewpoint)
+        warm = time.perf_counter() - t
+        runs = []
+        for r in range(args.repeats):
+            res = engine.query(cloud.points, part, cluster="body", k=5, seed=args.seed + r,
+                               viewpoint=cloud.viewpoint)
+            runs.append(res)
+        sec = {k: float(np.median([x.seconds[k] for x in runs])) for k in runs[0].seconds}
+        judge = GraspJudge(scene, "franka")
+        ok = [bool(judge.judge(g.T_world_wrist, g.grasp_type)) for g in runs[0]]
+        rows.append({
+            "object": name, "points": int(len(cloud.points)), "part_points": int(part.sum()),
+            "templates": n_templates, "first_query_s": warm, "seconds": sec,
+            "per_template_s": sec["total"] / max(n_templates, 1),
+            "grasps": len(runs[0]), "grasps_judged_successful": int(sum(ok)),
+            "rejections": runs[0].rejection_counts(),
+        })
+    print(f"{'object':<10} {'points':>7} {'tmpl':>4} {'total s':>8} {'per tmpl':>9} {'align':>7} "
+          f"{'collision':>9} {'IK':>7} {'prepare':>8} {'grasps':>6} {'judge ok':>8} {'first s':>8}")
+    for r in rows:
+        s = r["seconds"]
+        print(f"{r['object']:<10} {r['points']:>7} {r['templates']:>4} {s['total']:>8.3f} "
+              f"{r['per_template_s'] * 1000:>7.0f}ms {s['align']:>7.3f} {s['collision']:>9.4f} "
+              f"{s['ik']:>7.4f} {s['prepare']:>8.4f} {r['grasps']:>6} {r['grasps_judged_successful']:>8} "
+              f"{r['first_query_s']:>8.2f}")
+    payload = {"settings": vars(args), "machine": machine_info(), "results": rows}
+    print(f"JSON: {write_json(args.json_out, payload)}")
+
+
+if __name__ == "__main__":
+    main()
