@@ -61,4 +61,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # run the imported module's main: verbs register into graspmatch.cli, not this __main__ copy
+    from graspmatch.cli import main as _main
+
+    sys.exit(_main())
