@@ -1,0 +1,124 @@
+"""``graspmatch bench transfer|align|speed``: the grasp-template experiments.
+
+Each prints a markdown table on stdout (the figures as JSON with ``--json``),
+writes every figure with the settings and machine that produced it to
+``--json-out`` (default ``out/bench_<name>.json``) and a PNG to ``--plots``
+(default ``out/``); progress bars go to stderr.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+
+def _common(p, executor=True):
+    from graspmatch.cmd_query import default_library
+
+    p.add_argument("--library", metavar="DIR", default=str(default_library()),
+                   help="template library folder (default: the bundled templates/)")
+    p.add_argument("--hand", default="franka",
+                   help="hand whose templates are used: franka (parallel jaw), allegro, or a "
+                        "description file (default franka)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="run seed; each scene is seeded from (seed, object, scene index)")
+    p.add_argument("--json-out", metavar="FILE", default=None,
+                   help="where to write every figure and the settings (default "
+                        "out/bench_<name>.json)")
+    p.add_argument("--plots", metavar="DIR", default="out",
+                   help="folder for the PNG plot (default out/); 'none' for no plot")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON on stdout")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    if executor:
+        p.add_argument("--executor", choices=("process", "serial", "ray"), default="process",
+                       help="how scenes are run: worker processes on this machine (default), "
+                            "in this process, or on a Ray cluster (graspmatch[distributed])")
+        p.add_argument("--workers", type=int, default=None,
+                       help="worker processes or Ray actors (default: one per CPU)")
+        p.add_argument("--address", default=None,
+                       help="Ray cluster address (default: start a local one)")
+
+
+def _objects(p, default_text):
+    p.add_argument("--objects", nargs="+", default=None, metavar="NAME",
+                   help=f"catalogue objects, space or comma separated (default {default_text})")
+
+
+def add_arguments(parser):
+    sub = parser.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True)
+
+    t = sub.add_parser("transfer", help="grasp transfer to training and novel objects (Table 1)",
+                       description="Fit every template of a cluster to the part of each object "
+                                   "in random scenes, execute its best feasible pose in the "
+                                   "judge, and count planned, executed and successful grasps.")
+    _common(t)
+    _objects(t, "the training and the novel objects")
+    t.add_argument("--cluster", default="body", help="part cluster whose templates are tried "
+                                                     "(default body)")
+    t.add_argument("--part", nargs="+", default=None, metavar="LABEL",
+                   help="part labels that make the part of interest (default the cluster's "
+                        "parts, e.g. body and rim)")
+    t.add_argument("--scenes", type=int, default=2, help="random scenes per object (default 2)")
+    t.add_argument("--arm", choices=("panda", "none"), default="panda",
+                   help="arm whose reach is checked (default panda)")
+
+    a = sub.add_parser("align", help="pose accuracy of template alignment where the truth is known",
+                       description="Align each template to scenes of the object it was "
+                                   "demonstrated on and compare with the demonstrated wrist pose "
+                                   "moved by the object's pose.")
+    _common(a)
+    _objects(a, "the training objects")
+    a.add_argument("--cluster", default=None, help="only this cluster's templates (default all)")
+    a.add_argument("--scenes", type=int, default=3, help="random scenes per object (default 3)")
+
+    s = sub.add_parser("speed", help="query latency by stage against scene and library size",
+                       description="Query one simulated view resized to several point counts, "
+                                   "then with libraries of several sizes; one query at a time.")
+    _common(s, executor=False)
+    s.add_argument("--object", default="box", help="catalogue object of the view (default box)")
+    s.add_argument("--cluster", default="body", help="part cluster (default body)")
+    s.add_argument("--sizes", nargs="+", type=int,
+                   default=[10_000, 30_000, 100_000, 300_000, 1_000_000],
+                   help="scene sizes in points (default 10000 30000 100000 300000 1000000)")
+    s.add_argument("--library-sizes", nargs="+", type=int, default=[1, 3, 10, 30, 100],
+                   help="library sizes in templates (default 1 3 10 30 100)")
+    s.add_argument("--repeats", type=int, default=2, help="queries per size (default 2)")
+    s.add_argument("--arm", choices=("panda", "none"), default="panda")
+    return run_bench
+
+
+def run_bench(args) -> int:
+    from graspmatch import bench
+
+    progress = not args.no_progress
+    arm = None if getattr(args, "arm", "panda") == "none" else "panda"
+    if args.experiment == "speed":
+        result = bench.run_speed(args.library, args.hand, args.cluster, args.object, args.seed,
+                                 args.sizes, args.library_sizes, args.repeats, arm, progress)
+    else:
+        if args.workers is not None and args.workers < 1:
+            from graspmatch.exceptions import InputError
+
+            raise InputError(f"--workers expects an integer >= 1, got {args.workers}")
+        executor = bench.make_executor(args.executor, args.workers, args.address)
+        if args.experiment == "transfer":
+            result = bench.run_transfer(args.library, args.hand, args.objects, args.cluster,
+                                        args.scenes, args.seed, args.part, arm, executor,
+                                        progress)
+        else:
+            result = bench.run_align(args.library, args.hand, args.objects, args.cluster,
+                                     args.scenes, args.seed, executor, progress)
+    json_out = args.json_out or os.path.join("out", f"bench_{result.name}.json")
+    path = bench.write_json(result, json_out)
+    print(f"figures: {path}", file=sys.stderr)
+    if args.plots and args.plots.lower() != "none":
+        print(f"plot: {bench.plot_result(result, Path(args.plots))}", file=sys.stderr)
+    if args.json:
+        json.dump(result.to_dict(), sys.stdout, indent=1)
+        print()
+    else:
+        print(result.table)
+    print(f"{result.name}: {result.seconds:.1f} s", file=sys.stderr)
+    return 0
