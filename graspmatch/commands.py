@@ -38,3 +38,10 @@ def _demo(parser):
     from graspmatch.cmd_query import add_demo_arguments
 
     return add_demo_arguments(parser)
+
+
+@verb("bench", "the grasp-template experiments: transfer (Table 1), align accuracy, speed")
+def _bench(parser):
+    from graspmatch.cmd_bench import add_arguments
+
+    return add_arguments(parser)
