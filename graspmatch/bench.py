@@ -511,7 +511,8 @@ class SceneTrial:
 
     ``best_template`` is the template of the engine's top-ranked grasp (None
     when no template had a feasible pose); ``best_success`` its verdict.
-    ``seconds`` (view, query, judge, total) is the only field that differs
+    ``seconds`` (view, query and its stages ``query_<stage>``, judge, total)
+    is the only field that differs
     between two runs of the same scene.
     """
 
@@ -616,9 +617,15 @@ class _TransferJob:
         if int(mask.sum()) < 3:
             note = f"part {'+'.join(self.parts)} not visible ({int(mask.sum())} points)"
         else:
-            result = engine.query(cloud.points, mask, cluster=self.cluster, k=len(templates),
-                                  seed=q_seed, viewpoint=cloud.viewpoint)
-            reports, grasps = result.report, result.grasps
+            try:
+                result = engine.query(cloud.points, mask, cluster=self.cluster,
+                                      k=len(templates), seed=q_seed, viewpoint=cloud.viewpoint)
+            except Exception as exc:  # recorded: one scene must not end a long run
+                note = f"engine error: {type(exc).__name__}: {exc}"
+            else:
+                reports, grasps = result.report, result.grasps
+                seconds.update({f"query_{k}": v for k, v in result.seconds.items()
+                                if k != "total"})
         seconds["query"] = time.perf_counter() - t
         t = time.perf_counter()
         judge = GraspJudge(scene, engine.hand, config=self.judge_config)
@@ -935,8 +942,9 @@ def pose_error(T_world_wrist, T_world_wrist_true, T_world_obj=None, symmetry="no
     symmetry : {"none", "z"}
         ``"z"``: the object is unchanged by rotations about its z axis, so the
         truth is any of ``T_world_obj @ Rz(a) @ inv(T_world_obj) @ T_true``;
-        the error is that of the nearest one, sampled every 360/``n_angles``
-        degrees, nearest by translation + ``metres_per_radian`` * rotation.
+        the error is that of the nearest one, nearest by translation +
+        ``metres_per_radian`` * rotation (searched every 360/``n_angles``
+        degrees, then refined between the neighbours of the best).
     point_wrist : array-like, shape (3,), optional
         A point of the wrist frame (the contacts' centre), metres: its
         displacement is the third error.
@@ -951,28 +959,44 @@ def pose_error(T_world_wrist, T_world_wrist_true, T_world_obj=None, symmetry="no
 
     T_est = as_transform(T_world_wrist, "T_world_wrist")
     T_true = as_transform(T_world_wrist_true, "T_world_wrist_true")
-    if symmetry == "z":
-        if T_world_obj is None:
-            raise InputError("symmetry='z' needs T_world_obj, the object's pose (4, 4)")
-        T_wo = as_transform(T_world_obj, "T_world_obj")
-        angles = np.arange(int(n_angles)) * (2 * np.pi / int(n_angles))
-        cands = T_wo @ _rot_z(angles) @ (invert(T_wo) @ T_true)
-    elif symmetry == "none":
-        cands = T_true[None]
-    else:
+    p = None if point_wrist is None else np.asarray(point_wrist, dtype=np.float64).reshape(3)
+
+    def errors(cands):
+        R_rel = np.einsum("kji,jl->kil", cands[:, :3, :3], T_est[:3, :3])
+        cos = np.clip((np.trace(R_rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+        rot = np.arccos(cos)
+        trans = np.linalg.norm(cands[:, :3, 3] - T_est[:3, 3], axis=1)
+        pt = trans if p is None else np.linalg.norm(
+            cands[:, :3, :3] @ p + cands[:, :3, 3] - (T_est[:3, :3] @ p + T_est[:3, 3]), axis=1)
+        return rot, trans, pt
+
+    if symmetry == "none":
+        rot, trans, pt = errors(T_true[None])
+        return float(rot[0]), float(trans[0]), float(pt[0])
+    if symmetry != "z":
         raise InputError(f"Expected symmetry 'none' or 'z', got {symmetry!r}")
-    R_rel = np.einsum("kji,jl->kil", cands[:, :3, :3], T_est[:3, :3])
-    cos = np.clip((np.trace(R_rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
-    rot = np.arccos(cos)
-    trans = np.linalg.norm(cands[:, :3, 3] - T_est[:3, 3], axis=1)
-    if point_wrist is None:
-        pt = trans
-    else:
-        p = np.asarray(point_wrist, dtype=np.float64).reshape(3)
-        pt = np.linalg.norm(cands[:, :3, :3] @ p + cands[:, :3, 3]
-                            - (T_est[:3, :3] @ p + T_est[:3, 3]), axis=1)
-    i = int(np.argmin(trans + metres_per_radian * rot))
-    return float(rot[i]), float(trans[i]), float(pt[i])
+    if T_world_obj is None:
+        raise InputError("symmetry='z' needs T_world_obj, the object's pose (4, 4)")
+    from scipy.optimize import minimize_scalar
+
+    T_wo = as_transform(T_world_obj, "T_world_obj")
+    T_obj_true = invert(T_wo) @ T_true
+
+    def truths(angles):
+        return T_wo @ _rot_z(np.atleast_1d(angles)) @ T_obj_true
+
+    def cost(angles):
+        rot, trans, _ = errors(truths(angles))
+        return trans + metres_per_radian * rot
+
+    step = 2 * np.pi / int(n_angles)
+    angles = np.arange(int(n_angles)) * step
+    a0 = float(angles[int(np.argmin(cost(angles)))])
+    best = minimize_scalar(lambda a: float(cost(a)[0]), bounds=(a0 - step, a0 + step),
+                           method="bounded", options={"xatol": 1e-9})
+    a = float(best.x) if best.fun <= cost(a0)[0] else a0
+    rot, trans, pt = errors(truths(a))
+    return float(rot[0]), float(trans[0]), float(pt[0])
 
 
 @dataclass(frozen=True)
@@ -1327,23 +1351,31 @@ def run_speed(library=None, hand="franka", cluster="body", object_name="box", se
     trials = []
 
     def measure(engine, sweep, value, n_points, n_templates):
-        runs = []
+        runs, error = [], ""
         for r in range(repeats):
             rng = np.random.default_rng(derive_seed(seed, object_name, r, f"{sweep}:{value}"))
             pts, m = resize_cloud(cloud.points, mask, n_points, rng)
-            res = engine.query(pts, m, cluster=c.name, k=n_templates, seed=seed + r,
-                               viewpoint=cloud.viewpoint)
+            try:
+                res = engine.query(pts, m, cluster=c.name, k=n_templates, seed=seed + r,
+                                   viewpoint=cloud.viewpoint)
+            except Exception as exc:  # recorded in the row: one size must not end the sweep
+                error = f"{type(exc).__name__}: {exc}"
+                bar.update(repeats - r)
+                break
             runs.append(res)
             bar.update(1)
+        if error:
+            trials.append({"sweep": sweep, "points": int(n_points), "templates": int(n_templates),
+                           "repeats": repeats, "error": error})
+            return
         sec = {k: float(np.median([x.seconds[k] for x in runs])) for k in runs[0].seconds}
         row = {"sweep": sweep, "points": int(n_points), "templates": int(n_templates),
-               "repeats": repeats, "seconds": sec,
+               "repeats": repeats, "seconds": sec, "error": "",
                "align_per_template_s": sec["align"] / n_templates,
                "queries_per_second": 1.0 / sec["total"] if sec["total"] > 0 else None,
                "grasps": [len(x) for x in runs],
                "feasible_templates": [x.rejection_counts()["feasible_templates"] for x in runs]}
         trials.append(row)
-        return row
 
     total = repeats * (len(sizes) + len(library_sizes))
     with _progress(total, "speed queries", progress) as bar:
@@ -1359,12 +1391,14 @@ def run_speed(library=None, hand="franka", cluster="body", object_name="box", se
             sub = TemplateLibrary(replicate_templates(templates, m), clusters=lib.clusters)
             eng = GraspEngine(sub, hand, arm=arm_model).prepare()
             measure(eng, "library_size", m, len(cloud.points), m)
-    scene_rows = [r for r in trials if r["sweep"] == "scene_size"]
-    lib_rows = [r for r in trials if r["sweep"] == "library_size"]
+    scene_rows = [r for r in trials if r["sweep"] == "scene_size" and not r["error"]]
+    lib_rows = [r for r in trials if r["sweep"] == "library_size" and not r["error"]]
     summary = {
         "object": object_name, "view_points": int(len(cloud.points)),
         "part_points": int(mask.sum()), "warmup_query_s": warmup,
         "scene_size": scene_rows, "library_size": lib_rows,
+        "errors": [{k: r[k] for k in ("sweep", "points", "templates", "error")}
+                   for r in trials if r["error"]],
         "growth_exponent": {
             "total_vs_points": _slope([r["points"] for r in scene_rows],
                                       [r["seconds"]["total"] for r in scene_rows]),
@@ -1408,6 +1442,10 @@ def format_speed_table(summary) -> str:
                     f"{s['align']:.3f} | {s['collision']:.3f} | {s['ik']:.3f} | "
                     f"{r['align_per_template_s']:.3f} | {'-' if qps is None else f'{qps:.2f}'} | "
                     f"{'/'.join(str(x) for x in r['feasible_templates'])} |\n")
+        out += "\n"
+    for e in summary["errors"]:
+        out += (f"Failed: {e['points']} points, {e['templates']} templates: {e['error']}\n")
+    if summary["errors"]:
         out += "\n"
     g = summary["growth_exponent"]
     out += ("Growth exponents (time ~ size**b, log-log fit): " + ", ".join(
