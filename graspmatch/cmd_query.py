@@ -197,6 +197,11 @@ def run_demo(args) -> int:
     args.html = args.html or str(out / "demo.html")
     args.png = args.png or str(out / "demo.png")
     cloud = LabelledCloud.load(DEMO_SCENE)
+    if args.cluster is None:  # the templates of the part's own cluster, as the source does
+        from graspmatch.library import TemplateLibrary
+
+        found = TemplateLibrary.load(args.library).cluster_of_part(args.part)
+        args.cluster = found.name if found is not None else None
     print(f"demo scene: {DEMO_SCENE.name}, a simulated 640x480 depth view of a {cloud.target!r} "
           f"(novel object), {len(cloud.points)} points; part {args.part!r}; library {args.library}",
           file=sys.stderr)

@@ -30,9 +30,20 @@ class EngineConfig:
     n_candidates : distinct local maxima taken per template (8): the fallbacks
         when the best pose is infeasible.
     min_score : candidates scoring below this (normalised) are not grasps (0.05).
-    collision_resolution : voxel edge of the scene's collision model (8 mm: finer
-        than the fingers' clearance around a 4 mm wall, coarse enough for speed).
+    scene_voxel : a point cloud is merged into voxels of this edge before normals
+        are estimated (3 mm: a 640x480 view at 0.7 m has about 1.5 mm between
+        pixels on the object; merging halves to thirds the points for the
+        normals, the collision model and the alignment, below the 5 mm
+        collision voxels and the alignment's bandwidth). 0 keeps every point.
+    collision_resolution : voxel edge of the scene's collision model (5 mm: a voxel
+        makes an obstacle up to its size larger, and side grasps of a mug leave a
+        few millimetres between the palm and the surface).
+    backoff : distances (metres) the wrist is backed off along its approach
+        axis, in turn, when the hand collides at a candidate pose (0.005, 0.01):
+        an aligned template can sit a few millimetres too deep.
     support_plane : "ransac" to find the table in the scene, None for none.
+    plane_tolerance : points this close to the support plane are the plane, not
+        obstacles (5 mm: the sensor's depth noise at a metre is about 4 mm).
     retreat_lift : retreat pose height above the grasp, along world +z (0.15).
     check_arm_collision : also check the arm's links at each IK solution.
     ik_restarts : random restarts of an IK solve after the warm start (4).
@@ -41,8 +52,11 @@ class EngineConfig:
 
     n_candidates: int = 8
     min_score: float = 0.05
-    collision_resolution: float = 0.008
+    scene_voxel: float = 0.003
+    collision_resolution: float = 0.005
+    backoff: tuple = (0.005, 0.01)
     support_plane: str | None = "ransac"
+    plane_tolerance: float = 0.005
     retreat_lift: float = 0.15
     check_arm_collision: bool = False
     ik_restarts: int = 4
@@ -72,6 +86,7 @@ class Grasp:
     cluster: str
     score: float
     candidate_rank: int
+    backoff: float = 0.0
 
     def to_dict(self) -> dict:
         out = {}
@@ -131,6 +146,34 @@ class QueryResult:
     def best(self) -> Grasp | None:
         return self.grasps[0] if self.grasps else None
 
+    def predict_success(self, index, reading, predictor, threshold=0.5):
+        """After grasp ``index``'s fingers closed: its success probability, and what next.
+
+        Parameters
+        ----------
+        index : int
+            The grasp that was executed (0 is the best).
+        reading : graspmatch.haptics.TactileReading
+            The tactile and joint reading after closing; its demonstrated joints
+            should be the grasp's ``q_grasp``.
+        predictor : graspmatch.haptics.SuccessPredictor
+            A trained predictor; the grasp's score S* is passed as its score feature.
+        threshold : float
+            Success probability below which to regrasp.
+
+        Returns
+        -------
+        (SuccessPrediction, Grasp or None)
+            The prediction, and the next-best grasp to try when it says regrasp
+            (None when it does not, or when no grasp is left).
+        """
+        from graspmatch.haptics import predict_success
+
+        grasp = self.grasps[index]
+        pred = predict_success(predictor, reading, score=grasp.score, threshold=threshold)
+        nxt = self.grasps[index + 1] if pred.regrasp and index + 1 < len(self.grasps) else None
+        return pred, nxt
+
     def rejection_counts(self) -> dict:
         """Totals over templates: candidates, below_score, collision, ik, feasible templates."""
         tot = {"templates": len(self.report), "candidates": 0, "below_score": 0,
@@ -153,14 +196,76 @@ class QueryResult:
         }
 
 
+#: decimals (of metres) kept in the working frame: 1 um
+CANON_DECIMALS = 6
+
+
 @dataclass(frozen=True)
 class PreparedScene:
-    """A scene made ready once: its surface distribution and collision model (world frame)."""
+    """A scene made ready once.
 
-    points_world: np.ndarray
-    distribution: object
-    environment: object
+    The work is done in a frame that moves with the cloud, ``canon``: origin at
+    the cloud's centroid, z the support plane's normal (free side), x towards
+    the viewpoint along the plane. Voxel grids (the merged cloud, the
+    collision model, the alignment's) are axis-aligned in that frame, so moving
+    the scene, its viewpoint and the arm's base by any rigid transform moves
+    every grasp by that transform.
+    """
+
+    points_world: np.ndarray  # the finite input points, which part masks and indices index
+    T_world_canon: np.ndarray
+    distribution: object  # canon frame, voxel-merged, normals facing the viewpoint
+    environment: object  # canon frame
     key: str
+
+    def to_canon(self, points_world):
+        T = self.T_world_canon
+        return np.round((np.asarray(points_world, float) - T[:3, 3]) @ T[:3, :3], CANON_DECIMALS)
+
+
+def _refine_plane(points, normal, offset, tol, rounds=5):
+    """Least-squares refit of a plane on its inliers, repeated until the inliers settle.
+
+    RANSAC's answer varies from run to run (Open3D runs it in parallel); the
+    refit converges to the same plane for the same points, moved or not.
+    """
+    inliers = None
+    for _ in range(rounds):
+        new = np.abs(points @ normal + offset) <= tol
+        if new.sum() < 3 or (inliers is not None and np.array_equal(new, inliers)):
+            break
+        inliers = new
+        p = points[inliers]
+        c = p.mean(axis=0)
+        _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+        n = vt[2] if vt[2] @ normal >= 0 else -vt[2]
+        normal, offset = n, float(-n @ c)
+    return normal, offset
+
+
+def _canonical_frame(points, plane, viewpoint):
+    """T_world_canon: origin at the centroid, z the plane normal, x towards the viewpoint."""
+    centre = points.mean(axis=0)
+    z = np.array([0.0, 0.0, 1.0]) if plane is None else np.asarray(plane[0], float)
+    toward = (np.asarray(viewpoint, float) - centre) if viewpoint is not None else np.array([1.0, 0, 0])
+    x = toward - (toward @ z) * z
+    if np.linalg.norm(x) < 1e-9:  # viewpoint straight above: any horizontal axis
+        x = np.cross(z, [0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.cross(z, [1.0, 0, 0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    T[:3, 3] = centre
+    return T
+
+
+def _voxel_means(points, voxel):
+    """The mean of the points in each occupied voxel of edge ``voxel`` (metres)."""
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    sums = np.zeros((len(counts), 3))
+    np.add.at(sums, inverse, points)
+    return sums / counts[:, None]
 
 
 def _lift(T, dz):
@@ -220,42 +325,57 @@ class GraspEngine:
         scene : array-like (N, 3), path, SurfaceDistribution or PreparedScene
             Points in the world frame, metres. NaN rows are dropped.
         viewpoint : array-like (3,), optional
-            The sensor position (world frame) that normals are oriented
-            towards; default the origin.
+            The sensor position (world frame): normals face it, and it fixes
+            the working frame's x axis; default the origin.
         """
-        from graspmatch.collision import Environment
+        from graspmatch.collision import Environment, fit_support_plane
+        from graspmatch.pointio import read_points
         from graspmatch.surface import SurfaceDistribution
 
         if isinstance(scene, PreparedScene):
             return scene
+        if isinstance(scene, SurfaceDistribution):
+            scene = scene.positions
         if isinstance(scene, (str, Path)):
-            dist = SurfaceDistribution.from_file(scene, viewpoint=viewpoint)
-        elif isinstance(scene, SurfaceDistribution):
-            dist = scene
-        else:
-            pts = np.asarray(scene, dtype=np.float64)
-            if pts.ndim != 2 or pts.shape[1] != 3:
-                raise InputError(f"Expected scene points with shape (N, 3), got {pts.shape}")
-            key = hashlib.blake2b(np.ascontiguousarray(pts).tobytes(), digest_size=16).hexdigest()
-            key += "" if viewpoint is None else str(np.asarray(viewpoint, float).round(6).tolist())
-            if key in self._scene_cache:
-                return self._scene_cache[key]
-            finite = pts[np.isfinite(pts).all(axis=1)]
-            if len(finite) < 10:
-                raise InputError(f"The scene has {len(finite)} finite points; need at least 10")
-            dist = SurfaceDistribution.from_arrays(
-                finite, None, viewpoint=np.zeros(3) if viewpoint is None else viewpoint)
-            env = Environment.from_points(dist.positions, resolution=self.config.collision_resolution,
-                                          support_plane=self.config.support_plane)
-            prepared = PreparedScene(dist.positions, dist, env, key)
-            self._remember(key, prepared)
-            return prepared
-        key = f"dist:{id(dist)}"
+            pf = read_points(scene)
+            scene = pf.positions
+            if viewpoint is None and pf.viewpoint is not None:
+                viewpoint = pf.viewpoint
+        pts = np.asarray(scene, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise InputError(f"Expected scene points with shape (N, 3), got {pts.shape}")
+        vp = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64).reshape(3)
+        key = hashlib.blake2b(np.ascontiguousarray(pts).tobytes() + vp.tobytes(),
+                              digest_size=16).hexdigest()
         if key in self._scene_cache:
             return self._scene_cache[key]
-        env = Environment.from_points(dist.positions, resolution=self.config.collision_resolution,
-                                      support_plane=self.config.support_plane)
-        prepared = PreparedScene(dist.positions, dist, env, key)
+        finite = pts[np.isfinite(pts).all(axis=1)]
+        if len(finite) < 10:
+            raise InputError(f"The scene has {len(finite)} finite points; need at least 10")
+        cfg = self.config
+        plane = None
+        if cfg.support_plane == "ransac":
+            n, d, _ = fit_support_plane(finite, distance_threshold=cfg.plane_tolerance)
+            plane = _refine_plane(finite, n, d, cfg.plane_tolerance)
+        elif cfg.support_plane is not None:
+            raise InputError(f"EngineConfig.support_plane must be 'ransac' or None, "
+                             f"got {cfg.support_plane!r}")
+        T_world_canon = _canonical_frame(finite, plane, vp)
+        # Rounded to 1 um (far below sensor noise): the same cloud moved by a rigid
+        # transform then gives bit-identical inputs to the search, whose annealing
+        # would otherwise amplify 1e-14 m of rounding into other local maxima.
+        canon = np.round((finite - T_world_canon[:3, 3]) @ T_world_canon[:3, :3], CANON_DECIMALS)
+        merged = _voxel_means(canon, cfg.scene_voxel) if cfg.scene_voxel > 0 else canon
+        vp_canon = np.round((vp - T_world_canon[:3, 3]) @ T_world_canon[:3, :3], CANON_DECIMALS)
+        dist = SurfaceDistribution.from_arrays(merged, None, viewpoint=vp_canon)
+        plane_canon = None
+        if plane is not None:  # n.p + d = 0 in the world; in canon: n_c = R^T n, d_c = d + n.t
+            plane_canon = (T_world_canon[:3, :3].T @ plane[0],
+                           plane[1] + plane[0] @ T_world_canon[:3, 3])
+        env = Environment.from_points(dist.positions, resolution=cfg.collision_resolution,
+                                      support_plane=plane_canon,
+                                      plane_tolerance=cfg.plane_tolerance)
+        prepared = PreparedScene(finite, T_world_canon, dist, env, key)
         self._remember(key, prepared)
         return prepared
 
@@ -265,15 +385,16 @@ class GraspEngine:
         self._scene_cache[key] = prepared
 
     def _part(self, prepared, part):
-        """(OrientedBox, part points) from a box, indices or a mask over the scene points."""
+        """(OrientedBox, part points), both in the canon frame, from a world box, indices or a mask."""
         from graspmatch.obb import OrientedBox
+        from graspmatch.poses import invert
 
         pts = prepared.points_world
         if isinstance(part, OrientedBox):
             inside = pts[part.contains(pts)]
             if len(inside) == 0:
                 raise InputError("The part's box holds no scene point; check its frame and units")
-            return part, inside
+            return part.transform(invert(prepared.T_world_canon)), prepared.to_canon(inside)
         sel = np.asarray(part)
         if sel.dtype == bool:
             if sel.shape != (len(pts),):
@@ -289,7 +410,9 @@ class GraspEngine:
                              f"got an array of dtype {sel.dtype}")
         if len(inside) < 3:
             raise InputError(f"The part has {len(inside)} points; need at least 3")
-        return OrientedBox.from_points(inside), inside
+        inside = prepared.to_canon(inside)
+        # the tight (minimum-volume) box: a PCA box of a one-sided view is tilted and loose
+        return OrientedBox.from_points(inside, method="tight"), inside
 
     # ------------------------------------------------------------------ query
     def query(self, scene, part, cluster=None, k=5, seed=None, viewpoint=None) -> QueryResult:
@@ -317,6 +440,7 @@ class GraspEngine:
         """
         from graspmatch.align import AlignConfig, align
         from graspmatch.collision import check_arm, check_hand
+        from graspmatch.poses import invert
 
         t_start = time.perf_counter()
         seconds = {"prepare": 0.0, "align": 0.0, "collision": 0.0, "ik": 0.0}
@@ -344,21 +468,32 @@ class GraspEngine:
             rep.align_reason = al.reason
             rep.best_score = float(al.scores[0]) if len(al) else 0.0
             q_pre = template.q_preshape
-            for rank, (T_world_wrist, score) in enumerate(zip(al.T_scene_template, al.scores)):
+            for rank, (T_canon_wrist, score) in enumerate(zip(al.T_scene_template, al.scores)):
                 if score < self.config.min_score:
                     rep.below_score += len(al) - rank
                     break
                 t = time.perf_counter()
-                col = check_hand(prepared.environment, self.hand, T_world_wrist, q_pre,
+                backoff = 0.0
+                col = check_hand(prepared.environment, self.hand, T_canon_wrist, q_pre,
                                  ignore_points_world=part_points, grasp_type=template.grasp_type)
+                for d in self.config.backoff if col else ():
+                    T_back = T_canon_wrist.copy()
+                    T_back[:3, 3] -= d * T_canon_wrist[:3, 2]
+                    if not check_hand(prepared.environment, self.hand, T_back, q_pre,
+                                      ignore_points_world=part_points,
+                                      grasp_type=template.grasp_type):
+                        col, backoff, T_canon_wrist = None, d, T_back
+                        break
                 seconds["collision"] += time.perf_counter() - t
                 if col:
                     rep.collision += 1
                     key = f"{col.link}->{col.obstacle}"
                     rep.colliding_links[key] = rep.colliding_links.get(key, 0) + 1
                     continue
+                T_world_wrist = prepared.T_world_canon @ T_canon_wrist
                 T_pre = T_world_wrist @ template.T_wrist_pregrasp
-                T_ret = _lift(T_world_wrist, self.config.retreat_lift)
+                # lifted along the support plane's normal (the canon frame's z)
+                T_ret = prepared.T_world_canon @ _lift(T_canon_wrist, self.config.retreat_lift)
                 q_arm = (None, None, None)
                 if self.arm is not None:
                     t = time.perf_counter()
@@ -366,7 +501,8 @@ class GraspEngine:
                     ok = all(bool(s) for s in sols)
                     if ok and self.config.check_arm_collision:
                         for s in sols:
-                            arm_col = check_arm(prepared.environment, self.arm, s.q)
+                            arm_col = check_arm(prepared.environment, self.arm, s.q,
+                                                T_env_world=invert(prepared.T_world_canon))
                             if arm_col:
                                 ok = False
                                 rep.ik_failures.append({"pose": "arm", "reason": f"arm collides: {arm_col.link}",
@@ -386,9 +522,10 @@ class GraspEngine:
                 grasps.append(Grasp(
                     np.array(T_world_wrist), T_pre, T_ret, template.grasp_type,
                     np.array(q_pre), np.array(template.q_grasp), q_arm[0], q_arm[1], q_arm[2],
-                    template.id, template.cluster_name, float(score), rank))
+                    template.id, template.cluster_name, float(score), rank, backoff))
                 break
             reports.append(rep)
         grasps.sort(key=lambda g: -g.score)
         seconds["total"] = time.perf_counter() - t_start
-        return QueryResult(tuple(grasps[: int(k)]), tuple(reports), seconds, obb)
+        return QueryResult(tuple(grasps[: int(k)]), tuple(reports), seconds,
+                           obb.transform(prepared.T_world_canon))
