@@ -101,6 +101,24 @@ def _version(dist):
         return None
 
 
+def _source_state() -> dict:
+    """The git commit of the package's checkout and whether it has local changes, if known."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                                text=True, timeout=10)
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                cwd=root, capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    if commit.returncode != 0:
+        return {}
+    return {"commit": commit.stdout.strip(),
+            "modified": sorted(line[3:] for line in status.stdout.splitlines() if line)}
+
+
 def machine_info() -> dict:
     """Versions and machine facts a benchmark figure depends on (JSON-ready)."""
     import numba
@@ -109,6 +127,7 @@ def machine_info() -> dict:
 
     return {
         "graspmatch": graspmatch.__version__,
+        "source": _source_state(),
         "python": sys.version.split()[0],
         "numpy": np.__version__,
         "numba": numba.__version__,
@@ -927,8 +946,21 @@ def _rot_z(angles):
     return R
 
 
+def _symmetry_fold(symmetry):
+    """None for continuous symmetry about z, else the number of turns about z that map it."""
+    if symmetry == "none":
+        return 1
+    if symmetry == "z":
+        return None
+    m = re.fullmatch(r"z([1-9][0-9]*)", str(symmetry))
+    if not m:
+        raise InputError(f"Expected symmetry 'none', 'z' (any turn about the object's z axis) or "
+                         f"'zN' (N-fold, e.g. 'z4' for a square), got {symmetry!r}")
+    return int(m.group(1))
+
+
 def pose_error(T_world_wrist, T_world_wrist_true, T_world_obj=None, symmetry="none",
-               point_wrist=None, n_angles=720, metres_per_radian=0.05):
+               point_wrist=None, flip=False, n_angles=720, metres_per_radian=0.05):
     """Rotation and translation error of a wrist pose, up to the object's symmetry.
 
     Parameters
@@ -938,16 +970,20 @@ def pose_error(T_world_wrist, T_world_wrist_true, T_world_obj=None, symmetry="no
     T_world_wrist_true : array-like, shape (4, 4)
         The truth.
     T_world_obj : array-like, shape (4, 4), optional
-        The object's pose; needed for ``symmetry="z"``.
-    symmetry : {"none", "z"}
-        ``"z"``: the object is unchanged by rotations about its z axis, so the
+        The object's pose; needed for a symmetry other than ``"none"``.
+    symmetry : {"none", "z", "zN"}
+        ``"z"``: the object is unchanged by any turn about its z axis, so the
         truth is any of ``T_world_obj @ Rz(a) @ inv(T_world_obj) @ T_true``;
-        the error is that of the nearest one, nearest by translation +
-        ``metres_per_radian`` * rotation (searched every 360/``n_angles``
-        degrees, then refined between the neighbours of the best).
+        ``"zN"``: by turns of 360/N degrees. The error is that of the nearest
+        truth, nearest by translation + ``metres_per_radian`` * rotation (for
+        ``"z"`` searched every 360/``n_angles`` degrees, then refined between
+        the neighbours of the best).
     point_wrist : array-like, shape (3,), optional
         A point of the wrist frame (the contacts' centre), metres: its
         displacement is the third error.
+    flip : bool
+        Also accept the truth turned half a turn about the wrist's approach
+        axis (z): the same grasp for a hand whose fingers mirror each other.
 
     Returns
     -------
@@ -960,6 +996,7 @@ def pose_error(T_world_wrist, T_world_wrist_true, T_world_obj=None, symmetry="no
     T_est = as_transform(T_world_wrist, "T_world_wrist")
     T_true = as_transform(T_world_wrist_true, "T_world_wrist_true")
     p = None if point_wrist is None else np.asarray(point_wrist, dtype=np.float64).reshape(3)
+    fold = _symmetry_fold(symmetry)
 
     def errors(cands):
         R_rel = np.einsum("kji,jl->kil", cands[:, :3, :3], T_est[:3, :3])
@@ -970,33 +1007,43 @@ def pose_error(T_world_wrist, T_world_wrist_true, T_world_obj=None, symmetry="no
             cands[:, :3, :3] @ p + cands[:, :3, 3] - (T_est[:3, :3] @ p + T_est[:3, 3]), axis=1)
         return rot, trans, pt
 
-    if symmetry == "none":
-        rot, trans, pt = errors(T_true[None])
-        return float(rot[0]), float(trans[0]), float(pt[0])
-    if symmetry != "z":
-        raise InputError(f"Expected symmetry 'none' or 'z', got {symmetry!r}")
+    truths = [T_true, T_true @ _rot_z([np.pi])[0]] if flip else [T_true]
+    if fold == 1:
+        rot, trans, pt = errors(np.array(truths))
+        i = int(np.argmin(trans + metres_per_radian * rot))
+        return float(rot[i]), float(trans[i]), float(pt[i])
     if T_world_obj is None:
-        raise InputError("symmetry='z' needs T_world_obj, the object's pose (4, 4)")
-    from scipy.optimize import minimize_scalar
-
+        raise InputError(f"symmetry={symmetry!r} needs T_world_obj, the object's pose (4, 4)")
     T_wo = as_transform(T_world_obj, "T_world_obj")
-    T_obj_true = invert(T_wo) @ T_true
+    T_ow = invert(T_wo)
+    best = None
+    for T_t in truths:
+        T_obj_true = T_ow @ T_t
 
-    def truths(angles):
-        return T_wo @ _rot_z(np.atleast_1d(angles)) @ T_obj_true
+        def turned(angles, T_obj_true=T_obj_true):
+            return T_wo @ _rot_z(np.atleast_1d(angles)) @ T_obj_true
 
-    def cost(angles):
-        rot, trans, _ = errors(truths(angles))
-        return trans + metres_per_radian * rot
+        def cost(angles, turned=turned):
+            rot, trans, _ = errors(turned(angles))
+            return trans + metres_per_radian * rot
 
-    step = 2 * np.pi / int(n_angles)
-    angles = np.arange(int(n_angles)) * step
-    a0 = float(angles[int(np.argmin(cost(angles)))])
-    best = minimize_scalar(lambda a: float(cost(a)[0]), bounds=(a0 - step, a0 + step),
-                           method="bounded", options={"xatol": 1e-9})
-    a = float(best.x) if best.fun <= cost(a0)[0] else a0
-    rot, trans, pt = errors(truths(a))
-    return float(rot[0]), float(trans[0]), float(pt[0])
+        n = int(n_angles) if fold is None else fold
+        step = 2 * np.pi / n
+        angles = np.arange(n) * step
+        a = float(angles[int(np.argmin(cost(angles)))])
+        if fold is None:
+            from scipy.optimize import minimize_scalar
+
+            res = minimize_scalar(lambda x, cost=cost: float(cost(x)[0]),
+                                  bounds=(a - step, a + step), method="bounded",
+                                  options={"xatol": 1e-9})
+            if res.fun <= cost(a)[0]:
+                a = float(res.x)
+        rot, trans, pt = errors(turned(a))
+        c = float(trans[0] + metres_per_radian * rot[0])
+        if best is None or c < best[0]:
+            best = (c, float(rot[0]), float(trans[0]), float(pt[0]))
+    return best[1:]
 
 
 @dataclass(frozen=True)
@@ -1007,7 +1054,11 @@ class AlignTrial:
     ``translation_error`` metres at the wrist origin, ``contact_error`` metres
     at the contacts' centre), and of the candidate nearest the truth among the
     ``candidates`` returned (``*_best_of_k``: whether the search found the
-    right pose at all). NaN errors when the alignment found nothing (``reason``).
+    right pose at all), and of the top pose when the truth may also be turned
+    half a turn about the wrist's approach axis (``*_flip``: the same grasp for
+    a two-finger hand whose fingers mirror each other, such as the Franka
+    hand). ``symmetry`` is the object symmetry the errors allow for. NaN
+    errors when the alignment found nothing (``reason``).
     """
 
     object: str
@@ -1024,6 +1075,9 @@ class AlignTrial:
     rotation_error_best_of_k: float
     translation_error_best_of_k: float
     contact_error_best_of_k: float
+    rotation_error_flip: float
+    translation_error_flip: float
+    contact_error_flip: float
     reason: str
     seconds: float
 
@@ -1031,6 +1085,12 @@ class AlignTrial:
     def within(self) -> bool:
         """Top pose within 1 cm (wrist origin) and 10 degrees of the truth."""
         return bool(self.translation_error <= WITHIN_M and self.rotation_error <= WITHIN_RAD)
+
+    @property
+    def within_flip(self) -> bool:
+        """As :attr:`within`, the truth also taken half a turn about the approach axis."""
+        return bool(self.translation_error_flip <= WITHIN_M
+                    and self.rotation_error_flip <= WITHIN_RAD)
 
     def outcome(self) -> dict:
         d = self.to_dict()
@@ -1040,6 +1100,7 @@ class AlignTrial:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["within"] = self.within
+        d["within_flip"] = self.within_flip
         return _json_ready(d)
 
 
@@ -1051,6 +1112,7 @@ class _AlignJob:
     T_obj_wrist: dict
     n_results: int
     align_config: object
+    symmetries: tuple = ()
 
     def setup(self):
         library = self.library.load()
@@ -1069,7 +1131,7 @@ class _AlignJob:
         scene, _, cloud = simulated_view(task.object, seed=s_seed)
         dist = SurfaceDistribution.from_arrays(cloud.points, None, viewpoint=cloud.viewpoint)
         cfg = self.align_config if self.align_config is not None else AlignConfig()
-        symmetry = scene.target.symmetry
+        symmetry = dict(self.symmetries).get(task.object, scene.target.symmetry)
         out = []
         for j, t in enumerate(state["templates"]):
             if t.source.object != task.object:
@@ -1081,7 +1143,7 @@ class _AlignJob:
             t0 = time.perf_counter()
             if mask.sum() < 3:
                 out.append(AlignTrial(task.object, task.index, s_seed, t.id, t.cluster_name,
-                                      symmetry, 0, 0.0, nan, nan, nan, nan, nan, nan,
+                                      symmetry, 0, 0.0, *[nan] * 9,
                                       f"part {'+'.join(parts)} not visible", 0.0))
                 continue
             obb = OrientedBox.from_points(cloud.points[mask])
@@ -1091,15 +1153,17 @@ class _AlignJob:
             dt = time.perf_counter() - t0
             if len(al) == 0:
                 out.append(AlignTrial(task.object, task.index, s_seed, t.id, t.cluster_name,
-                                      symmetry, 0, 0.0, nan, nan, nan, nan, nan, nan,
-                                      al.reason or "no pose", dt))
+                                      symmetry, 0, 0.0, *[nan] * 9, al.reason or "no pose",
+                                      dt))
                 continue
             errs = [pose_error(T, T_true, scene.T_world_target, symmetry, t.roi_centre_wrist)
                     for T in al.T_scene_template]
             k = int(np.argmin([e[1] + 0.05 * e[0] for e in errs]))
+            flip = pose_error(al.T_scene_template[0], T_true, scene.T_world_target, symmetry,
+                              t.roi_centre_wrist, flip=True)
             out.append(AlignTrial(task.object, task.index, s_seed, t.id, t.cluster_name,
                                   symmetry, len(al), float(al.scores[0]), *errs[0], *errs[k],
-                                  "", dt))
+                                  *flip, "", dt))
         return tuple(out)
 
 
@@ -1123,6 +1187,7 @@ def _align_stats(trials) -> dict:
                                     for t in ok) / n if n else None),
         "within_best_of_k_rate": (sum(a <= 10 and b <= 1 for a, b in zip(rot_k, tr_k)) / n
                                   if n else None),
+        "within_flip_rate": sum(t.within_flip for t in trials) / n if n else None,
         "rotation_deg_median": med(rot), "translation_cm_median": med(tr),
         "contact_cm_median": med(ct),
         "rotation_deg_p90": float(np.percentile(rot, 90)) if len(rot) else None,
@@ -1135,8 +1200,8 @@ def format_align_table(summary) -> str:
     """The alignment-accuracy summary as markdown."""
     lines = ["| object | template | trials | within 1 cm & 10 deg | median rot (deg) | "
              "median trans (cm) | median at contacts (cm) | p90 rot (deg) | p90 trans (cm) | "
-             "within, best of k |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "within, best of k | within, half-turn allowed |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def f(x, fmt="{:.1f}"):
         return "-" if x is None else fmt.format(x)
@@ -1147,7 +1212,7 @@ def format_align_table(summary) -> str:
                      f"{f(r['rotation_deg_median'])} | {f(r['translation_cm_median'], '{:.2f}')} | "
                      f"{f(r['contact_cm_median'], '{:.2f}')} | {f(r['rotation_deg_p90'])} | "
                      f"{f(r['translation_cm_p90'], '{:.2f}')} | "
-                     f"{_pct(r['within_best_of_k_rate'])} |")
+                     f"{_pct(r['within_best_of_k_rate'])} | {_pct(r['within_flip_rate'])} |")
     return "\n".join(lines) + "\n"
 
 
@@ -1172,7 +1237,8 @@ def _demonstrated_poses(library, folder, templates) -> dict:
 
 
 def run_align(library=None, hand="franka", objects=None, cluster=None, scenes=2, seed=0,
-              executor=None, progress=False, n_results=None, align_config=None) -> BenchResult:
+              executor=None, progress=False, n_results=None, align_config=None,
+              symmetries=None) -> BenchResult:
     """Pose accuracy of template alignment where the truth is known.
 
     Each template demonstrated on one of ``objects`` is aligned (as the engine
@@ -1196,6 +1262,10 @@ def run_align(library=None, hand="franka", objects=None, cluster=None, scenes=2,
     n_results : int, optional
         Candidates per alignment (default ``EngineConfig.n_candidates``).
     align_config : AlignConfig, optional
+    symmetries : Mapping, optional
+        Object name -> symmetry (``"none"``, ``"z"``, ``"zN"``), overriding
+        the catalogue's (:func:`pose_error`); e.g. ``{"container": "z4"}`` for
+        a square container.
 
     Returns
     -------
@@ -1223,10 +1293,14 @@ def run_align(library=None, hand="franka", objects=None, cluster=None, scenes=2,
                          f"pose is known; the library's {hand} templates come from {have}")
     n_results = EngineConfig().n_candidates if n_results is None else _check_count(n_results,
                                                                                    "n_results")
+    symmetries = dict(symmetries or {})
+    for name, sym in symmetries.items():
+        _check_objects([name], ())
+        _symmetry_fold(sym)
     truth = _demonstrated_poses(lib, folder, templates)
     executor = ProcessExecutor() if executor is None else executor
     job = _AlignJob(_LibrarySource.of(lib, folder), hand, tuple(t.id for t in templates), truth,
-                    n_results, align_config)
+                    n_results, align_config, tuple(sorted(symmetries.items())))
     tasks = _tasks(sorted({t.source.object for t in templates}, key=objects.index), scenes, seed)
     with _progress(len(tasks), "align scenes", progress) as bar:
         trials = tuple(t for group in executor.map(job, tasks, bar) for t in group)
@@ -1240,7 +1314,7 @@ def run_align(library=None, hand="franka", objects=None, cluster=None, scenes=2,
     summary = {"rows": rows, "objects": per_object, "all": _align_stats(trials),
                "thresholds": {"translation_m": WITHIN_M, "rotation_deg": math.degrees(WITHIN_RAD)}}
     settings = {"objects": list(objects), "hand": hand, "cluster": cluster, "scenes": scenes,
-                "seed": int(seed), "n_results": n_results, "templates": [t.id for t in templates],
+                "seed": int(seed), "n_results": n_results, "symmetries": symmetries, "templates": [t.id for t in templates],
                 "library": _library_facts(lib, folder), "executor": executor.describe()}
     return BenchResult("align", settings, summary, trials, format_align_table(summary),
                        machine_info(), time.perf_counter() - t0)
@@ -1252,7 +1326,7 @@ def run_align(library=None, hand="franka", objects=None, cluster=None, scenes=2,
 def resize_cloud(points, mask, n, rng, jitter=0.001):
     """A scene of exactly ``n`` points made from a view, and its part mask.
 
-    Fewer points than the view: a random subset. More: the view repeated, each
+    Up to the view's size: a random subset, in random order. More: the view repeated, each
     copy after the first moved by Gaussian noise of ``jitter`` metres per axis
     (about the sensor's own noise), so the surface stays where it was but is
     denser, as several views of a static scene merged would be.
@@ -1274,8 +1348,9 @@ def resize_cloud(points, mask, n, rng, jitter=0.001):
     points = np.asarray(points, dtype=np.float64)
     n = _check_count(n, "the scene size")
     if n <= len(points):
-        idx = np.sort(rng.choice(len(points), size=n, replace=False))
-        return points[idx].copy(), mask[idx].copy()
+        # unsorted: a cloud of the view's own size is the view reordered, new to any cache
+        idx = rng.permutation(len(points))[:n]
+        return points[idx], mask[idx]
     copies = -(-n // len(points))
     pts = np.concatenate([points] + [points + rng.normal(0.0, jitter, points.shape)
                                      for _ in range(copies - 1)])[:n]

@@ -72,6 +72,9 @@ def add_arguments(parser):
     _objects(a, "the training objects")
     a.add_argument("--cluster", default=None, help="only this cluster's templates (default all)")
     a.add_argument("--scenes", type=int, default=3, help="random scenes per object (default 3)")
+    a.add_argument("--symmetry", action="append", default=[], metavar="OBJECT=SYM",
+                   help="judge OBJECT up to SYM instead of the catalogue's symmetry: none, z "
+                        "(any turn about its z axis) or zN (N-fold, e.g. container=z4)")
 
     s = sub.add_parser("speed", help="query latency by stage against scene and library size",
                        description="Query one simulated view resized to several point counts, "
@@ -108,8 +111,18 @@ def run_bench(args) -> int:
                                         args.scenes, args.seed, args.part, arm, executor,
                                         progress)
         else:
+            symmetries = {}
+            for item in args.symmetry:
+                name, sep, sym = item.partition("=")
+                if not sep:
+                    from graspmatch.exceptions import InputError
+
+                    raise InputError(f"--symmetry expects OBJECT=SYM (e.g. container=z4), "
+                                     f"got {item!r}")
+                symmetries[name] = sym
             result = bench.run_align(args.library, args.hand, args.objects, args.cluster,
-                                     args.scenes, args.seed, executor, progress)
+                                     args.scenes, args.seed, executor, progress,
+                                     symmetries=symmetries)
     json_out = args.json_out or os.path.join("out", f"bench_{result.name}.json")
     path = bench.write_json(result, json_out)
     print(f"figures: {path}", file=sys.stderr)

@@ -194,6 +194,18 @@ def test_pose_error_is_zero_for_the_truth_and_modulo_symmetry(rng):
     assert rot < 1e-4 and trans < 1e-4 and pt < 1e-4
     with pytest.raises(InputError, match="T_world_obj"):
         bench.pose_error(T_turned, T_true, None, "z")
+    # a quarter turn is a symmetry of a square (z4), not of a rectangle (z2)
+    Rq = np.eye(4)
+    Rq[:2, :2] = [[0.0, -1.0], [1.0, 0.0]]
+    T_quarter = T_obj @ Rq @ np.linalg.inv(T_obj) @ T_true
+    assert bench.pose_error(T_quarter, T_true, T_obj, "z4")[:2] == pytest.approx((0, 0), abs=1e-7)
+    assert bench.pose_error(T_quarter, T_true, T_obj, "z2")[0] == pytest.approx(np.pi / 2)
+    # a half turn about the approach axis: the same grasp only when flips are allowed
+    Rf = np.diag([-1.0, -1.0, 1.0, 1.0])
+    assert bench.pose_error(T_true @ Rf, T_true)[0] == pytest.approx(np.pi)
+    assert bench.pose_error(T_true @ Rf, T_true, flip=True) == pytest.approx((0, 0, 0), abs=1e-7)
+    with pytest.raises(InputError, match="zN"):
+        bench.pose_error(T_true, T_true, T_obj, "y")
 
 
 def _distance_to_mesh(mesh, points):
@@ -233,6 +245,8 @@ def test_align_benchmark_on_a_training_object():
         assert t.candidates >= 1 and t.symmetry == "none"
         combined = t.translation_error + 0.05 * t.rotation_error
         assert t.translation_error_best_of_k + 0.05 * t.rotation_error_best_of_k <= combined
+        # allowing the flip never makes the error larger
+        assert t.translation_error_flip + 0.05 * t.rotation_error_flip <= combined + 1e-12
     a = res.summary["all"]
     assert a["trials"] == 2 and a["within"] == sum(t.within for t in res.trials)
     assert "**all**" in res.table
@@ -249,6 +263,9 @@ def test_resize_cloud_keeps_the_part_and_the_surface(rng):
     small, m = bench.resize_cloud(pts, mask, 300, rng)
     assert small.shape == (300, 3) and m.shape == (300,)
     assert np.array_equal(m, small[:, 0] > 0)  # the rows kept their labels
+    same, m = bench.resize_cloud(pts, mask, 1000, rng)  # reordered: new to the engine's cache
+    assert not np.array_equal(same, pts)
+    assert np.array_equal(np.sort(same, axis=0), np.sort(pts, axis=0))
     big, m = bench.resize_cloud(pts, mask, 2500, rng)
     assert big.shape == (2500, 3)
     assert np.array_equal(big[:1000], pts)
