@@ -1057,8 +1057,10 @@ class AlignTrial:
     right pose at all), and of the top pose when the truth may also be turned
     half a turn about the wrist's approach axis (``*_flip``: the same grasp for
     a two-finger hand whose fingers mirror each other, such as the Franka
-    hand). ``symmetry`` is the object symmetry the errors allow for. NaN
-    errors when the alignment found nothing (``reason``).
+    hand). ``symmetry`` is the object symmetry the errors allow for.
+    ``truth_success`` and ``top_success`` are the judge's verdicts on the true
+    pose and on the top pose: the first says the truth is a grasp worth
+    finding. NaN errors when the alignment found nothing (``reason``).
     """
 
     object: str
@@ -1078,6 +1080,8 @@ class AlignTrial:
     rotation_error_flip: float
     translation_error_flip: float
     contact_error_flip: float
+    truth_success: bool
+    top_success: bool
     reason: str
     seconds: float
 
@@ -1126,9 +1130,12 @@ class _AlignJob:
         from graspmatch.sim.labelled import simulated_view
         from graspmatch.surface import SurfaceDistribution
 
+        from graspmatch.sim.judge import GraspJudge
+
         library = state["library"]
         s_seed = derive_seed(task.seed, task.object, task.index, "scene")
         scene, _, cloud = simulated_view(task.object, seed=s_seed)
+        judge = GraspJudge(scene, self.hand)
         dist = SurfaceDistribution.from_arrays(cloud.points, None, viewpoint=cloud.viewpoint)
         cfg = self.align_config if self.align_config is not None else AlignConfig()
         symmetry = dict(self.symmetries).get(task.object, scene.target.symmetry)
@@ -1140,10 +1147,11 @@ class _AlignJob:
             parts = library.cluster(t.cluster_id).parts or (t.cluster_name,)
             mask = part_mask(cloud, parts)
             nan = float("nan")
+            truth_ok = bool(judge.judge(T_true, t.grasp_type).success)
             t0 = time.perf_counter()
             if mask.sum() < 3:
                 out.append(AlignTrial(task.object, task.index, s_seed, t.id, t.cluster_name,
-                                      symmetry, 0, 0.0, *[nan] * 9,
+                                      symmetry, 0, 0.0, *[nan] * 9, truth_ok, False,
                                       f"part {'+'.join(parts)} not visible", 0.0))
                 continue
             obb = OrientedBox.from_points(cloud.points[mask])
@@ -1153,8 +1161,8 @@ class _AlignJob:
             dt = time.perf_counter() - t0
             if len(al) == 0:
                 out.append(AlignTrial(task.object, task.index, s_seed, t.id, t.cluster_name,
-                                      symmetry, 0, 0.0, *[nan] * 9, al.reason or "no pose",
-                                      dt))
+                                      symmetry, 0, 0.0, *[nan] * 9, truth_ok, False,
+                                      al.reason or "no pose", dt))
                 continue
             errs = [pose_error(T, T_true, scene.T_world_target, symmetry, t.roi_centre_wrist)
                     for T in al.T_scene_template]
@@ -1163,7 +1171,9 @@ class _AlignJob:
                               t.roi_centre_wrist, flip=True)
             out.append(AlignTrial(task.object, task.index, s_seed, t.id, t.cluster_name,
                                   symmetry, len(al), float(al.scores[0]), *errs[0], *errs[k],
-                                  *flip, "", dt))
+                                  *flip, truth_ok,
+                                  bool(judge.judge(al.T_scene_template[0], t.grasp_type).success),
+                                  "", dt))
         return tuple(out)
 
 
@@ -1188,6 +1198,8 @@ def _align_stats(trials) -> dict:
         "within_best_of_k_rate": (sum(a <= 10 and b <= 1 for a, b in zip(rot_k, tr_k)) / n
                                   if n else None),
         "within_flip_rate": sum(t.within_flip for t in trials) / n if n else None,
+        "truth_success_rate": sum(t.truth_success for t in trials) / n if n else None,
+        "top_success_rate": sum(t.top_success for t in trials) / n if n else None,
         "rotation_deg_median": med(rot), "translation_cm_median": med(tr),
         "contact_cm_median": med(ct),
         "rotation_deg_p90": float(np.percentile(rot, 90)) if len(rot) else None,
@@ -1200,8 +1212,8 @@ def format_align_table(summary) -> str:
     """The alignment-accuracy summary as markdown."""
     lines = ["| object | template | trials | within 1 cm & 10 deg | median rot (deg) | "
              "median trans (cm) | median at contacts (cm) | p90 rot (deg) | p90 trans (cm) | "
-             "within, best of k | within, half-turn allowed |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "within, best of k | within, half-turn allowed | judge: truth ok | judge: top ok |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def f(x, fmt="{:.1f}"):
         return "-" if x is None else fmt.format(x)
@@ -1212,7 +1224,8 @@ def format_align_table(summary) -> str:
                      f"{f(r['rotation_deg_median'])} | {f(r['translation_cm_median'], '{:.2f}')} | "
                      f"{f(r['contact_cm_median'], '{:.2f}')} | {f(r['rotation_deg_p90'])} | "
                      f"{f(r['translation_cm_p90'], '{:.2f}')} | "
-                     f"{_pct(r['within_best_of_k_rate'])} | {_pct(r['within_flip_rate'])} |")
+                     f"{_pct(r['within_best_of_k_rate'])} | {_pct(r['within_flip_rate'])} | "
+                     f"{_pct(r['truth_success_rate'])} | {_pct(r['top_success_rate'])} |")
     return "\n".join(lines) + "\n"
 
 
@@ -1483,6 +1496,8 @@ def run_speed(library=None, hand="franka", cluster="body", object_name="box", se
                                       [r["seconds"]["align"] for r in scene_rows]),
             "total_vs_templates": _slope([r["templates"] for r in lib_rows],
                                          [r["seconds"]["total"] for r in lib_rows]),
+            "align_vs_templates": _slope([r["templates"] for r in lib_rows],
+                                         [r["seconds"]["align"] for r in lib_rows]),
         },
     }
     settings = {"object": object_name, "hand": hand, "cluster": c.name, "parts": list(parts),

@@ -243,6 +243,8 @@ def test_align_benchmark_on_a_training_object():
     assert ids == {"container-body-franka-parallel-004", "container-rim-franka-parallel-016"}
     for t in res.trials:
         assert t.candidates >= 1 and t.symmetry == "none"
+        # the demonstrated grasp moved with the object still holds it: the truth is a grasp
+        assert t.truth_success
         combined = t.translation_error + 0.05 * t.rotation_error
         assert t.translation_error_best_of_k + 0.05 * t.rotation_error_best_of_k <= combined
         # allowing the flip never makes the error larger
