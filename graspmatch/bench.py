@@ -1327,7 +1327,8 @@ def run_align(library=None, hand="franka", objects=None, cluster=None, scenes=2,
     summary = {"rows": rows, "objects": per_object, "all": _align_stats(trials),
                "thresholds": {"translation_m": WITHIN_M, "rotation_deg": math.degrees(WITHIN_RAD)}}
     settings = {"objects": list(objects), "hand": hand, "cluster": cluster, "scenes": scenes,
-                "seed": int(seed), "n_results": n_results, "symmetries": symmetries, "templates": [t.id for t in templates],
+                "seed": int(seed), "n_results": n_results, "symmetries": symmetries,
+                "templates": [t.id for t in templates],
                 "library": _library_facts(lib, folder), "executor": executor.describe()}
     return BenchResult("align", settings, summary, trials, format_align_table(summary),
                        machine_info(), time.perf_counter() - t0)
@@ -1567,7 +1568,6 @@ def plot_result(result: BenchResult, folder) -> Path:
         ax.bar(x + w, [r["successful"] for r in rows], w, label="successful", color="#3a9a5b")
         ax2 = ax.twinx()
         ax2.plot(x, [r["best_success_rate"] or 0 for r in rows], "kD", label="best grasp success")
-        ax2.set_ylim(0, 1.05)
         ax2.set_ylabel("best grasp success rate")
         ax.set_xticks(x, [f"{r['object']}\n({r['set']})" for r in rows], fontsize=8)
         ax.set_ylabel("grasps")
@@ -1575,7 +1575,9 @@ def plot_result(result: BenchResult, folder) -> Path:
                      f"{result.settings['cluster']}, {result.settings['scenes']} scene(s) each")
         h1, l1 = ax.get_legend_handles_labels()
         h2, l2 = ax2.get_legend_handles_labels()
-        ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper right")
+        ax.set_ylim(0, 1.3 * max([r["planned"] for r in rows] + [1]))
+        ax2.set_ylim(0, 1.3)
+        ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper center", ncol=4)
     elif result.name == "align":
         ok = [t for t in result.trials if t.candidates > 0]
         fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))

@@ -141,7 +141,8 @@ def test_json_and_plot_are_written(serial_run, tmp_path):
     d = json.loads(path.read_text())
     assert d["settings"]["seed"] == 7 and d["settings"]["scenes"] == 2
     assert {"python", "numpy", "numba", "cpus", "platform"} <= set(d["machine"])
-    assert d["trials"][0]["templates"][0]["template_id"] == serial_run.trials[0].templates[0].template_id
+    first = serial_run.trials[0].templates[0]
+    assert d["trials"][0]["templates"][0]["template_id"] == first.template_id
     png = bench.plot_result(serial_run, tmp_path)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
