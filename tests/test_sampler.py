@@ -1,0 +1,329 @@
+"""Grasp samplers: Gaussian-mixture conditioning, the factorised chain and its baselines,
+files, the wrist-pose proposal, the heuristic dataset's cache and the benchmark."""
+
+import argparse
+import math
+
+import numpy as np
+import pytest
+
+from graspmatch.exceptions import FileFormatError, InputError
+from graspmatch.poses import as_transform, quat_wxyz_to_matrix, rotation_angle
+from graspmatch.sampler import (
+    VARIANTS,
+    GaussianMixture,
+    GraspDataset,
+    GraspSampler,
+    ObjectProperties,
+    SamplerConfig,
+    fit_gaussian_mixture,
+    heuristic_dataset,
+    sample_wrist_poses,
+)
+
+CENTRE = np.array([0.0, 0.0, 0.1])
+SMALL = dict(extents=(0.1, 0.1, 0.12), mass=0.3)
+LARGE = dict(extents=(0.2, 0.15, 0.05), mass=0.8)
+RADIUS = {"small": 0.05, "large": 0.09}
+HEIGHT = {"small": 0.12, "large": 0.05}
+WIDTH = {"small": 0.010, "large": 0.020}
+BOUNDS = {"small": [[-0.05, -0.05, 0.0], [0.05, 0.05, 0.12]],
+          "large": [[-0.1, -0.075, 0.0], [0.1, 0.075, 0.05]]}
+CONFIG = SamplerConfig(max_components=6, n_init=1, bandwidth_grid=(0.1, 0.4, 1.6))
+
+
+def _rim_rotation(phi, flip):
+    """Top-down approach, closing axis radial (flipped by pi about the approach if asked)."""
+    z = np.array([0.0, 0.0, -1.0])
+    x = np.array([math.cos(phi), math.sin(phi), 0.0]) * (-1.0 if flip else 1.0)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def _synthetic(rng, per_object=150):
+    """Rim grasps of a small and a large round object: positions on a circle, two modes."""
+    rows = dict(gt=[], name=[], ext=[], mass=[], q=[], T=[], bounds=[])
+    for name, props in (("small", SMALL), ("large", LARGE)):
+        for _ in range(per_object):
+            phi = rng.uniform(0, 2 * math.pi)
+            R = _rim_rotation(phi, rng.uniform() < 0.5)
+            p = np.array([RADIUS[name] * math.cos(phi), RADIUS[name] * math.sin(phi),
+                          HEIGHT[name]]) + rng.normal(0, 0.001, 3)
+            T = np.eye(4)
+            T[:3, :3] = R
+            T[:3, 3] = p - R @ CENTRE
+            rows["gt"].append("pinch")
+            rows["name"].append(name)
+            rows["ext"].append(props["extents"])
+            rows["mass"].append(props["mass"])
+            rows["q"].append(np.full(2, WIDTH[name] / 2) + rng.normal(0, 0.0005, 2))
+            rows["T"].append(T)
+            rows["bounds"].append(BOUNDS[name])
+    return GraspDataset("toy", ("j1", "j2"), [0.0, 0.0], [0.04, 0.04], {"pinch": CENTRE},
+                        rows["gt"], rows["name"], rows["ext"], rows["mass"], rows["q"], rows["T"],
+                        rows["bounds"])
+
+
+@pytest.fixture(scope="module")
+def toy():
+    return _synthetic(np.random.default_rng(7))
+
+
+@pytest.fixture(scope="module")
+def samplers(toy):
+    return {v: GraspSampler.fit(toy, v, CONFIG) for v in VARIANTS}
+
+
+def _rotation_errors(g):
+    """Angle (rad) of each sampled rotation to the nearer rim mode at its own position."""
+    phi = np.arctan2(g.positions_obj[:, 1], g.positions_obj[:, 0])
+    R = g.T_obj_wrist[:, :3, :3]
+    err = []
+    for Ri, ph in zip(R, phi):
+        err.append(min(rotation_angle(Ri, _rim_rotation(ph, f)) for f in (False, True)))
+    return np.array(err)
+
+
+# --------------------------------------------------------------------------- mixtures
+
+
+def _random_mixture(rng, k=3, d=5):
+    A = rng.standard_normal((k, d, d))
+    cov = A @ np.swapaxes(A, 1, 2) + 0.3 * np.eye(d)
+    return GaussianMixture(rng.uniform(0.2, 1.0, k), rng.standard_normal((k, d)) * 2, cov)
+
+
+def test_conditional_density_is_joint_over_marginal(rng):
+    gm = _random_mixture(rng)
+    x = gm.sample(7, rng)
+    given = [0, 3]
+    rest = [1, 2, 4]
+    got = gm.conditional_log_pdf(given, x[:, given], x[:, rest])
+    want = gm.log_pdf(x) - gm.marginal(given).log_pdf(x[:, given])
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+
+
+def test_conditional_samples_of_one_gaussian_match_the_closed_form(rng):
+    S = np.array([[1.0, 0.8, 0.2], [0.8, 1.0, 0.1], [0.2, 0.1, 0.5]])
+    mu = np.array([1.0, -2.0, 0.5])
+    gm = GaussianMixture(np.ones(1), mu[None], S[None])
+    c = np.array([[2.0]])
+    draws = gm.sample_conditional([0], np.repeat(c, 40_000, axis=0), rng)
+    A = S[1:, :1] / S[0, 0]
+    mean = mu[1:] + (A @ (c[0] - mu[:1]))
+    cov = S[1:, 1:] - A @ S[:1, 1:]
+    np.testing.assert_allclose(draws.mean(axis=0), mean, atol=0.02)
+    np.testing.assert_allclose(np.cov(draws.T), cov, atol=0.02)
+
+
+def test_fit_picks_several_components_for_separate_clusters(rng):
+    x = np.vstack([rng.normal(-5, 0.3, (200, 2)), rng.normal(5, 0.3, (200, 2))])
+    gm, scores = fit_gaussian_mixture(x, max_components=8, seed=0)
+    assert len(gm) >= 2
+    assert scores[1] > min(scores.values())
+    fixed, _ = fit_gaussian_mixture(x, max_components=3, criterion="fixed")
+    assert len(fixed) == 3
+    with pytest.raises(InputError, match="criterion"):
+        fit_gaussian_mixture(x, criterion="cv")
+
+
+# --------------------------------------------------------------------------- samplers
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_every_variant_returns_valid_grasps(samplers, variant):
+    g = samplers[variant].sample(SMALL, "pinch", 40, seed=3)
+    assert len(g) == 40 and g.variant == variant
+    as_transform(g.T_obj_wrist, "T_obj_wrist", batch=True)  # rigid
+    assert g.q.shape == (40, 2)
+    assert np.all(g.q >= 0.0) and np.all(g.q <= 0.04)
+    np.testing.assert_allclose(np.linalg.norm(g.quat_wxyz, axis=1), 1.0, atol=1e-12)
+    assert np.all(g.quat_wxyz[:, 0] >= 0)
+    np.testing.assert_allclose(quat_wxyz_to_matrix(g.quat_wxyz), g.T_obj_wrist[:, :3, :3],
+                               atol=1e-12)
+    # the grasp centre is where the sampled position says
+    centre = np.einsum("nij,j->ni", g.T_obj_wrist[:, :3, :3], CENTRE) + g.T_obj_wrist[:, :3, 3]
+    np.testing.assert_allclose(centre, g.positions_obj, atol=1e-12)
+    if variant == "factorised":
+        assert np.all(np.isfinite(g.kappa)) and np.all(g.kappa >= CONFIG.kappa_min)
+    else:
+        assert np.all(np.isnan(g.kappa))
+    again = samplers[variant].sample(SMALL, "pinch", 40, seed=3)
+    np.testing.assert_array_equal(again.T_obj_wrist, g.T_obj_wrist)
+
+
+def test_the_chain_follows_the_condition(samplers):
+    s = samplers["factorised"]
+    for name, props in (("small", SMALL), ("large", LARGE)):
+        g = s.sample(props, "pinch", 200, seed=1)
+        r = np.linalg.norm(g.positions_obj[:, :2], axis=1)
+        # positions on the right object's rim, postures of its width
+        assert abs(np.median(r) - RADIUS[name]) < 0.01
+        assert abs(np.median(g.positions_obj[:, 2]) - HEIGHT[name]) < 0.01
+        assert abs(np.median(g.q.sum(axis=1)) - WIDTH[name]) < 0.003
+
+
+def test_rotations_follow_the_position_and_keep_both_modes(samplers):
+    g = samplers["factorised"].sample(SMALL, "pinch", 200, seed=2)
+    err = _rotation_errors(g)
+    assert np.median(err) < math.radians(10)
+    # both 180-degree modes are drawn, none averaged into the 90-degree midpoint
+    phi = np.arctan2(g.positions_obj[:, 1], g.positions_obj[:, 0])
+    x_axis = g.T_obj_wrist[:, :3, 0]
+    outward = (x_axis[:, 0] * np.cos(phi) + x_axis[:, 1] * np.sin(phi)) > 0
+    assert 0.25 < outward.mean() < 0.75
+    # a Gaussian mixture over quaternions renormalised does worse on the same chain
+    g2 = samplers["factorised_no_vmf"].sample(SMALL, "pinch", 200, seed=2)
+    assert np.median(_rotation_errors(g2)) > np.median(err)
+
+
+def test_box_relative_positions_scale_with_the_box(toy):
+    s = GraspSampler.fit(toy, "factorised", SamplerConfig(position_frame="box", max_components=4,
+                                                           n_init=1, rotation_bandwidth=0.2))
+    small = ObjectProperties(SMALL["extents"], SMALL["mass"], "small", BOUNDS["small"])
+    twice = ObjectProperties(SMALL["extents"], SMALL["mass"], "twice",
+                             2 * np.asarray(BOUNDS["small"]))
+    a = s.sample(small, "pinch", 50, seed=5)
+    b = s.sample(twice, "pinch", 50, seed=5)  # same condition, so the same draws in box units
+    np.testing.assert_allclose(b.positions_obj, 2 * a.positions_obj, atol=1e-12)
+    r = np.linalg.norm(a.positions_obj[:, :2], axis=1)
+    assert abs(np.median(r) - RADIUS["small"]) < 0.01
+    with pytest.raises(InputError, match="bounds"):
+        s.sample(SMALL, "pinch", 3)
+    unbounded = GraspDataset(toy.hand, toy.joint_names, toy.lower, toy.upper, toy.centres_wrist,
+                             toy.grasp_type, toy.object_name, toy.extents, toy.mass, toy.q,
+                             toy.T_obj_wrist)
+    assert np.all(np.isnan(unbounded.bounds))
+    with pytest.raises(InputError, match="bounds"):
+        GraspSampler.fit(unbounded, "joint", SamplerConfig(position_frame="box"))
+
+
+def test_sampler_round_trips_through_npz(tmp_path, samplers):
+    for v, s in samplers.items():
+        path = s.save(tmp_path / f"{v}.npz")
+        back = GraspSampler.load(path)
+        assert back.variant == v and back.grasp_types == s.grasp_types
+        assert back.config == s.config and back.n_train == s.n_train
+        a = s.sample(LARGE, "pinch", 25, seed=9)
+        b = back.sample(LARGE, "pinch", 25, seed=9)
+        np.testing.assert_array_equal(a.T_obj_wrist, b.T_obj_wrist)
+        np.testing.assert_array_equal(a.q, b.q)
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(FileFormatError, match="bad.npz"):
+        GraspSampler.load(tmp_path / "bad.npz")
+    np.savez(tmp_path / "other.npz", meta=np.array('{"format": "something"}'))
+    with pytest.raises(FileFormatError, match="expected graspmatch-grasp-sampler"):
+        GraspSampler.load(tmp_path / "other.npz")
+
+
+def test_wrist_poses_move_with_the_object(samplers, rng):
+    from graspmatch.poses import random_transforms
+
+    s = samplers["factorised"]
+    T_world_obj = random_transforms(1, rng, 0.5)[0]
+    T_world_wrist, q = sample_wrist_poses(s, T_world_obj, SMALL, "pinch", 12, seed=4)
+    g = s.sample(SMALL, "pinch", 12, seed=4)
+    np.testing.assert_allclose(T_world_wrist, T_world_obj @ g.T_obj_wrist, atol=1e-12)
+    np.testing.assert_array_equal(q, g.q)
+    assert T_world_wrist.shape == (12, 4, 4)
+
+
+def test_fit_and_sample_refuse_bad_input(toy, samplers):
+    with pytest.raises(InputError, match="variant"):
+        GraspSampler.fit(toy, "cvae")
+    with pytest.raises(InputError, match="at least 2 grasps"):
+        GraspSampler.fit(toy.subset(np.arange(1)), "joint")
+    with pytest.raises(InputError, match="grasp type the sampler was trained on"):
+        samplers["joint"].sample(SMALL, "parallel", 3)
+    with pytest.raises(InputError, match="extents"):
+        ObjectProperties.of({"mass": 1.0})
+    with pytest.raises(InputError, match="positive mass"):
+        ObjectProperties((0.1, 0.1, 0.1), 0.0)
+    assert len(samplers["joint"].sample(SMALL, "pinch", 0)) == 0
+
+
+def test_dataset_rows_files_and_subsets(tmp_path, toy):
+    assert len(toy) == 300 and toy.objects == ("small", "large")
+    np.testing.assert_allclose(toy.condition[0], [0.12, 0.1, 0.1, 0.3])  # extents sorted
+    back = GraspDataset.load(toy.save(tmp_path / "ds.npz"))
+    np.testing.assert_array_equal(back.T_obj_wrist, toy.T_obj_wrist)
+    np.testing.assert_array_equal(back.object_name, toy.object_name)
+    assert back.joint_names == toy.joint_names
+    only = toy.without_objects(["small"])
+    assert set(only.object_name) == {"large"} and len(only) == 150
+    both = GraspDataset.concatenate([only, toy.subset(toy.object_name == "small")])
+    assert len(both) == 300
+    q = toy.quaternions()
+    assert np.all(q[:, 0] >= 0)
+
+
+def test_object_properties_of_a_catalogue_object():
+    from graspmatch.sim.objects import make_object
+
+    obj = make_object("mug-tall")
+    p = ObjectProperties.of(obj)
+    np.testing.assert_allclose(p.extents, np.sort(obj.extents)[::-1])
+    assert p.mass == obj.mass and p.name == "mug-tall"
+    assert ObjectProperties.of("mug-tall").condition.tolist() == p.condition.tolist()
+
+
+# --------------------------------------------------------------------------- heuristic data
+
+
+@pytest.fixture(scope="module")
+def can_cache(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sampler_data")
+    ds = heuristic_dataset(["watering-can"], "franka", seed=0, grasp_types=["pinch"],
+                           cache_dir=folder)
+    return folder, ds
+
+
+def test_heuristic_dataset_is_cached(can_cache, monkeypatch):
+    import graspmatch.demos
+
+    folder, ds = can_cache
+    assert len(ds) > 5 and set(ds.grasp_type) == {"pinch"}
+    assert len(list(folder.glob("franka-watering-can-s0-*.npz"))) == 1
+
+    def boom(*a, **k):
+        raise AssertionError("the cache was not used")
+
+    monkeypatch.setattr(graspmatch.demos, "heuristic_demonstrations", boom)
+    again = heuristic_dataset(["watering-can"], "franka", seed=0, grasp_types=["pinch"],
+                              cache_dir=folder)
+    np.testing.assert_array_equal(again.T_obj_wrist, ds.T_obj_wrist)
+    with pytest.raises(AssertionError, match="cache"):  # another seed is another key
+        heuristic_dataset(["watering-can"], "franka", seed=1, grasp_types=["pinch"],
+                          cache_dir=folder)
+
+
+def test_benchmark_runs_and_tabulates(can_cache):
+    from graspmatch.sampler_bench import format_table, run_sampler_benchmark
+
+    folder, ds = can_cache
+    r = run_sampler_benchmark(["watering-can"], "franka", 4, 0, grasp_types=["pinch"],
+                              progress=False, cache_dir=folder,
+                              config=SamplerConfig(max_components=4))
+    assert r["train_grasps"] == {"watering-can": {"pinch": len(ds)}}
+    for v in VARIANTS:
+        cell = r["seen"][v]["by_object"]["watering-can"]["pinch"]
+        assert cell["n"] == 4 and 0 <= cell["success"] <= 4
+        assert sum(cell["reasons"].values()) == 4
+        assert r["seen"][v]["overall"]["n"] == 4
+        # with the only object held out there is nothing to train on
+        assert r["held_out"][v]["overall"]["n"] == 0
+    table = format_table(r)
+    for v in VARIANTS:
+        assert f"| {v} |" in table
+    assert "held out" in table
+
+
+def test_cli_options():
+    from graspmatch.sampler_bench import DEFAULT_OBJECTS, add_sampler_arguments
+
+    p = argparse.ArgumentParser()
+    add_sampler_arguments(p)
+    a = p.parse_args([])
+    assert a.json_out == "out/bench_sampler.json" and a.hand == "franka" and not a.json
+    assert tuple(a.objects) == DEFAULT_OBJECTS
+    a = p.parse_args(["--objects", "pot", "--n", "5", "--seed", "2", "--json"])
+    assert a.objects == ["pot"] and a.n == 5 and a.seed == 2 and a.json
