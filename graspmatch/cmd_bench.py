@@ -1,4 +1,4 @@
-"""``graspmatch bench transfer|align|speed``: the grasp-template experiments.
+"""``graspmatch bench transfer|align|speed|sampler``: the experiments.
 
 Each prints a markdown table on stdout (the figures as JSON with ``--json``),
 writes every figure with the settings and machine that produced it to
@@ -89,10 +89,22 @@ def add_arguments(parser):
                    help="library sizes in templates (default 1 3 10 30 100)")
     s.add_argument("--repeats", type=int, default=2, help="queries per size (default 2)")
     s.add_argument("--arm", choices=("panda", "none"), default="panda")
+
+    from graspmatch.sampler_bench import add_sampler_arguments
+
+    add_sampler_arguments(sub.add_parser(
+        "sampler", help="factorised grasp sampling against its baselines, judged",
+        description="Train the factorised sampler (posture, position, vMF rotation) and its "
+                    "baselines on the heuristic's judged grasps, draw grasps from each and "
+                    "judge them."))
     return run_bench
 
 
 def run_bench(args) -> int:
+    if args.experiment == "sampler":
+        from graspmatch.sampler_bench import run_sampler_cli
+
+        return run_sampler_cli(args)
     from graspmatch import bench
 
     progress = not args.no_progress
