@@ -1114,33 +1114,36 @@ class _AlignJob:
     hand: str
     template_ids: tuple
     T_obj_wrist: dict
-    n_results: int
-    align_config: object
+    n_results: int | None
+    engine_config: object
     symmetries: tuple = ()
 
     def setup(self):
+        from graspmatch.engine import GraspEngine
+
         library = self.library.load()
         templates = [library[i] for i in self.template_ids]
-        return {"library": library, "templates": templates,
-                "distributions": {t.id: t.distribution() for t in templates}}
+        engine = GraspEngine(library, self.hand, config=self.engine_config).prepare()
+        return {"library": library, "templates": templates, "engine": engine}
 
     def run(self, state, task: SceneTask) -> tuple:
         from graspmatch.align import AlignConfig, align
-        from graspmatch.obb import OrientedBox
-        from graspmatch.sim.labelled import simulated_view
-        from graspmatch.surface import SurfaceDistribution
-
         from graspmatch.sim.judge import GraspJudge
+        from graspmatch.sim.labelled import simulated_view
 
-        library = state["library"]
+        library, engine = state["library"], state["engine"]
         s_seed = derive_seed(task.seed, task.object, task.index, "scene")
         scene, _, cloud = simulated_view(task.object, seed=s_seed)
         judge = GraspJudge(scene, self.hand)
-        dist = SurfaceDistribution.from_arrays(cloud.points, None, viewpoint=cloud.viewpoint)
-        cfg = self.align_config if self.align_config is not None else AlignConfig()
+        # The engine's own scene preparation, template distributions and part box, so the
+        # accuracy measured is that of the poses a query starts from. The engine works in
+        # a frame of its own (canon); its poses are mapped back to the world below.
+        prepared = engine.prepare_scene(cloud.points, cloud.viewpoint)
+        cfg = engine.config.align if engine.config.align is not None else AlignConfig()
+        n_results = self.n_results or engine.config.n_candidates
         symmetry = dict(self.symmetries).get(task.object, scene.target.symmetry)
         out = []
-        for j, t in enumerate(state["templates"]):
+        for t in state["templates"]:
             if t.source.object != task.object:
                 continue
             T_true = scene.T_world_target @ self.T_obj_wrist[t.id]
@@ -1154,25 +1157,26 @@ class _AlignJob:
                                       symmetry, 0, 0.0, *[nan] * 9, truth_ok, False,
                                       f"part {'+'.join(parts)} not visible", 0.0))
                 continue
-            obb = OrientedBox.from_points(cloud.points[mask])
+            obb, _ = engine._part(prepared, mask)
             a_seed = derive_seed(task.seed, task.object, task.index, f"align:{t.id}")
-            al = align(state["distributions"][t.id], dist, part=obb, n_results=self.n_results,
-                       seed=a_seed, config=cfg)
+            al = align(engine._template_distribution(t), prepared.distribution, part=obb,
+                       n_results=n_results, seed=a_seed, config=cfg)
             dt = time.perf_counter() - t0
             if len(al) == 0:
                 out.append(AlignTrial(task.object, task.index, s_seed, t.id, t.cluster_name,
                                       symmetry, 0, 0.0, *[nan] * 9, truth_ok, False,
                                       al.reason or "no pose", dt))
                 continue
+            T_world_wrist = prepared.T_world_canon @ al.T_scene_template
             errs = [pose_error(T, T_true, scene.T_world_target, symmetry, t.roi_centre_wrist)
-                    for T in al.T_scene_template]
+                    for T in T_world_wrist]
             k = int(np.argmin([e[1] + 0.05 * e[0] for e in errs]))
-            flip = pose_error(al.T_scene_template[0], T_true, scene.T_world_target, symmetry,
+            flip = pose_error(T_world_wrist[0], T_true, scene.T_world_target, symmetry,
                               t.roi_centre_wrist, flip=True)
             out.append(AlignTrial(task.object, task.index, s_seed, t.id, t.cluster_name,
                                   symmetry, len(al), float(al.scores[0]), *errs[0], *errs[k],
                                   *flip, truth_ok,
-                                  bool(judge.judge(al.T_scene_template[0], t.grasp_type).success),
+                                  bool(judge.judge(T_world_wrist[0], t.grasp_type).success),
                                   "", dt))
         return tuple(out)
 
@@ -1250,13 +1254,14 @@ def _demonstrated_poses(library, folder, templates) -> dict:
 
 
 def run_align(library=None, hand="franka", objects=None, cluster=None, scenes=2, seed=0,
-              executor=None, progress=False, n_results=None, align_config=None,
+              executor=None, progress=False, n_results=None, engine_config=None,
               symmetries=None) -> BenchResult:
     """Pose accuracy of template alignment where the truth is known.
 
-    Each template demonstrated on one of ``objects`` is aligned (as the engine
-    does: the cluster's parts of the scene's object as the part, the engine's
-    candidate count) to ``scenes`` random scenes of that object; the true wrist
+    Each template demonstrated on one of ``objects`` is aligned as the engine
+    aligns it (its scene preparation, template distributions, part box and
+    candidate count; the cluster's parts of the scene's object as the part) to
+    ``scenes`` random scenes of that object; the true wrist
     pose is the demonstrated one moved by the object's pose,
     ``scene.T_world_target @ T_obj_wrist``. Objects with ``symmetry="z"`` are
     judged up to rotations about their z axis.
@@ -1273,8 +1278,9 @@ def run_align(library=None, hand="franka", objects=None, cluster=None, scenes=2,
     scenes, seed, executor, progress
         As :func:`run_transfer`.
     n_results : int, optional
-        Candidates per alignment (default ``EngineConfig.n_candidates``).
-    align_config : AlignConfig, optional
+        Candidates per alignment (default the engine's ``n_candidates``).
+    engine_config : EngineConfig, optional
+        The engine whose scene preparation and alignment settings are measured.
     symmetries : Mapping, optional
         Object name -> symmetry (``"none"``, ``"z"``, ``"zN"``), overriding
         the catalogue's (:func:`pose_error`); e.g. ``{"container": "z4"}`` for
@@ -1304,8 +1310,9 @@ def run_align(library=None, hand="franka", objects=None, cluster=None, scenes=2,
         have = sorted({t.source.object for t in lib.select(hand=hand)})
         raise InputError(f"No {hand} template was demonstrated on {list(objects)}, so no true "
                          f"pose is known; the library's {hand} templates come from {have}")
-    n_results = EngineConfig().n_candidates if n_results is None else _check_count(n_results,
-                                                                                   "n_results")
+    engine_config = EngineConfig() if engine_config is None else engine_config
+    n_results = (engine_config.n_candidates if n_results is None
+                 else _check_count(n_results, "n_results"))
     symmetries = dict(symmetries or {})
     for name, sym in symmetries.items():
         _check_objects([name], ())
@@ -1313,7 +1320,7 @@ def run_align(library=None, hand="franka", objects=None, cluster=None, scenes=2,
     truth = _demonstrated_poses(lib, folder, templates)
     executor = ProcessExecutor() if executor is None else executor
     job = _AlignJob(_LibrarySource.of(lib, folder), hand, tuple(t.id for t in templates), truth,
-                    n_results, align_config, tuple(sorted(symmetries.items())))
+                    n_results, engine_config, tuple(sorted(symmetries.items())))
     tasks = _tasks(sorted({t.source.object for t in templates}, key=objects.index), scenes, seed)
     with _progress(len(tasks), "align scenes", progress) as bar:
         trials = tuple(t for group in executor.map(job, tasks, bar) for t in group)
@@ -1329,7 +1336,8 @@ def run_align(library=None, hand="franka", objects=None, cluster=None, scenes=2,
     settings = {"objects": list(objects), "hand": hand, "cluster": cluster, "scenes": scenes,
                 "seed": int(seed), "n_results": n_results, "symmetries": symmetries,
                 "templates": [t.id for t in templates],
-                "library": _library_facts(lib, folder), "executor": executor.describe()}
+                "library": _library_facts(lib, folder), "executor": executor.describe(),
+                "engine_config": {k: v for k, v in asdict(engine_config).items() if k != "align"}}
     return BenchResult("align", settings, summary, trials, format_align_table(summary),
                        machine_info(), time.perf_counter() - t0)
 
