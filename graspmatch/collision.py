@@ -474,7 +474,8 @@ def fit_support_plane(points_world, distance_threshold: float = 0.005, num_itera
     rng = np.random.default_rng(seed)
     sample = p if len(p) <= max_points else p[rng.choice(len(p), max_points, replace=False)]
     o3d.utility.random.seed(int(seed))
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sample))
+    # Open3D needs a writeable array: copy (the caller's may be read-only)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(sample, dtype=np.float64)))
     model, _ = pcd.segment_plane(float(distance_threshold), 3, int(num_iterations))
     model = np.asarray(model, dtype=np.float64)
     scale = np.linalg.norm(model[:3])

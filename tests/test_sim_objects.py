@@ -84,7 +84,7 @@ def test_object_is_a_labelled_closed_solid(built, name):
     assert np.all(com > mesh.bounds[0]) and np.all(com < mesh.bounds[1])
     assert np.allclose(obj.T_obj_com[:3, :3], np.eye(3))
     assert np.all(np.linalg.eigvalsh(obj.inertia_com) > 0.0)
-    assert obj.symmetry in ("none", "z")
+    assert obj.symmetry in ("none", "z", "z4")
 
 
 def test_symmetric_objects_are_round(built):
@@ -95,6 +95,14 @@ def test_symmetric_objects_are_round(built):
             assert ext[0] == pytest.approx(ext[1], rel=1e-3), name
     assert built["funnel"].symmetry == "z" and built["plate"].symmetry == "z"
     assert built["mug-tall"].symmetry == "none"
+    # the square container maps onto itself by quarter turns about z
+    c = built["container"]
+    assert c.symmetry == "z4"
+    v = c.mesh.vertices - [c.com_obj[0], c.com_obj[1], 0.0]
+    quarter = v @ np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]).T
+    from scipy.spatial import cKDTree
+
+    assert cKDTree(v).query(quarter)[0].max() < 2e-4  # 0.1 mm construction offsets
 
 
 def test_parts_are_where_they_belong(built):

@@ -72,7 +72,8 @@ class SimObject:
     inertia_com : ndarray, shape (3, 3)
         Inertia tensor about the centre of mass, object axes, kg m^2.
     symmetry : str
-        ``"z"`` if the object is unchanged by any rotation about its z axis
+        ``"z"`` if the object is unchanged by any rotation about its z axis,
+        ``"zN"`` (e.g. ``"z4"``, the square container) if by turns of 360/N degrees
         (its yaw cannot be observed), else ``"none"``.
     params : Mapping
         The shape parameters the object was built from (metres, degrees where
@@ -418,7 +419,7 @@ _KINDS = {
                       handle_span=0.06, handle_reach=0.03, handle_thickness=0.016,
                       handle_center=0.55, segments=64, density=2300.0)),
     "container": _Kind(
-        parts=("body", "rim"), build=_container, check=_container_check, symmetry="none",
+        parts=("body", "rim"), build=_container, check=_container_check, symmetry="z4",
         defaults=dict(width=0.07, depth=0.07, height=0.12, wall=0.004, bottom=0.005,
                       rim_height=0.01, corner_radius=0.012, segments=48, density=950.0)),
     "box": _Kind(
