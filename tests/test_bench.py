@@ -243,7 +243,7 @@ def test_align_benchmark_on_a_training_object():
     ids = {t.template_id for t in res.trials}
     assert ids == {"container-body-franka-parallel-004", "container-rim-franka-parallel-016"}
     for t in res.trials:
-        assert t.candidates >= 1 and t.symmetry == "none"
+        assert t.candidates >= 1 and t.symmetry == "z4"  # the square container's quarter turns
         # the demonstrated grasp moved with the object still holds it: the truth is a grasp
         assert t.truth_success
         combined = t.translation_error + 0.05 * t.rotation_error

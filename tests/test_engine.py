@@ -90,12 +90,18 @@ def test_an_obstacle_on_the_best_grasp_gives_the_next_feasible_one(library, box_
     points = np.vstack([cloud.points, slab])
     part = np.concatenate([cloud.part_mask("body"), np.zeros(len(slab), bool)])
     blocked = engine.query(points, part, k=3, seed=3, viewpoint=cloud.viewpoint)
-    rep = {r.template_id: r for r in blocked.report}[best.template_id]
-    assert rep.collision >= 1
+    # the best grasp's pose now collides with the clutter ...
+    from graspmatch.collision import check_hand
+
+    prepared = engine.prepare_scene(points, cloud.viewpoint)
+    T_canon_best = np.linalg.inv(prepared.T_world_canon) @ best.T_world_wrist
+    hit = check_hand(prepared.environment, engine.hand, T_canon_best, best.q_preshape)
+    assert hit and hit.obstacle == "points"
+    # ... so the engine returns other feasible grasps, none at the blocked pose
+    assert len(blocked) >= 1
     for g in blocked:
         same = np.linalg.norm(g.T_world_wrist[:3, 3] - best.T_world_wrist[:3, 3]) < 0.01
         assert not (same and g.template_id == best.template_id)
-    assert len(blocked) >= 1
 
 
 def test_part_out_of_reach_gives_an_empty_result_that_says_ik(library, box_view):
