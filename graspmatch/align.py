@@ -6,11 +6,20 @@ oriented box, moved by T, meets the selected part's box P, and 0 otherwise.
 The search follows Nuklei's pose estimator (Detry and Piater, 2010) in spirit:
 pair proposals, annealed Metropolis-Hastings, early rejection. See
 docs/alignment.md for the measurements behind each default.
+
+What depends on the scene alone (its point spacing, the voxel-merged copy at
+each bandwidth, the search index, the normaliser, the proposal anchors inside
+the part) is built once in a :class:`PreparedAlignScene`; :func:`align`
+accepts one in place of the scene, and keeps the last scenes it was given
+prepared, so that aligning several templates to one scene pays for it once.
 """
 
 from __future__ import annotations
 
+import math
+import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,6 +28,16 @@ from graspmatch.exceptions import InputError
 from graspmatch.obb import OrientedBox
 
 _MODE = {"sum": 0, "max": 1}
+
+#: scenes :func:`align` keeps prepared (most recent first out last), each with its levels
+SCENE_CACHE_SIZE = 2
+#: levels (one bandwidth around one part) kept per prepared scene
+LEVELS_PER_SCENE = 24
+#: grid limits of a search index: cells, and kernel entries over all cell lists
+MAX_CELLS = 1 << 22
+MAX_ITEMS = 1 << 25
+#: relative slack on the cell bounds, so that rounding never makes them too small
+BOUND_SLACK = 1e-6
 
 
 @dataclass(frozen=True)
@@ -34,13 +53,14 @@ class AlignConfig:
     h : float, optional
         Coarse position bandwidth, metres. Default ``h_factor`` times the
         template's bounding-box diagonal, at least ``h_min_spacing`` scene
-        point spacings.
+        point spacings, snapped to the ``h_ladder``.
     h_factor : float
         Coarse bandwidth per metre of template diagonal (0.04: wider basins
         for the chains than at the fine bandwidth).
     h_fine : float, optional
         Fine bandwidth of the polish and the final scores, metres. Default
-        ``h_fine_factor`` times the diagonal, at least ``h_min_spacing`` spacings.
+        ``h_fine_factor`` times the diagonal, at least ``h_min_spacing``
+        spacings, snapped to the ``h_ladder``.
     h_fine_factor : float
         0.03 equals Nuklei's rule (RMS radius / 10) on both Nuklei objects; at
         this bandwidth the bottle's reference pose is a strict local maximum,
@@ -48,25 +68,39 @@ class AlignConfig:
     h_min_spacing : float
         Lower limit of both bandwidths in scene point spacings (kernels must
         overlap their neighbours for the density to be a surface).
+    h_ladder : int
+        Computed bandwidths are rounded to the nearest ``2 ** (k / h_ladder)``
+        metres (8: within 4.4% of the rule), so that templates of similar
+        size share the scene's prepared levels; 0 keeps them as computed.
     sigma : float
         Orientation bandwidth, radians (0.4 beat Nuklei's 0.2 with sum
         evaluation on both real cases).
     voxel_factor : float
-        The scene is merged into voxels of ``voxel_factor * h`` (each bandwidth
-        its own) before the search; 0 keeps every point.
+        The scene is merged into voxels of ``voxel_factor * h`` at the coarse
+        bandwidth of the search; 0 keeps every point. 1.0: a quarter of the
+        kernels of 0.5, no loss of reliability on the real cases.
+    voxel_factor_fine : float
+        The same at the fine bandwidth of the polish and the final scores
+        (0.5: the scores stay within about 1% of the unmerged scene's).
+    cell_factor : float
+        Cell side of the search index in coarse (or fine) bandwidths; a cell
+        lists the kernels whose support meets it. 0.5: the fastest queries
+        measured (0.35-1.0 tried); cells grow when the region is large.
     mode : {"sum", "max"}
         Density as a sum of kernels, or the largest kernel (Nuklei's "max").
         Sum won: 15/20 and 16/20 against 13/20 and 12/20 for max.
     n_proposals : int
-        Pair proposals drawn (2048 lost 2 of 20 synthetic cases).
+        Pair proposals drawn.
     propose_h : float
-        Proposals are ranked at this many times the coarse bandwidth: a
-        proposal is only roughly aligned, and a wide kernel still credits it.
-        1.0: 2.5 and 4 did not help (14/20, 11/20 synthetic).
+        Proposals are ranked at this many times the coarse bandwidth (1.0:
+        2.5 and 4 did not help).
     proposal_samples : int
-        Template points each proposal is scored on.
-    block : int
-        Samples scored between early-rejection checks.
+        Template points each proposal is scored on (the same points as the
+        first refinement stage when its sample count is equal).
+    proposal_first : float
+        Exact top-K selection of the proposals (K = ``stages[0][0]``): the
+        ``proposal_first * K`` of highest upper bound are scored first, then
+        only those whose bound beats the K-th best of them.
     pair2_fraction : float
         Share of the proposals made from two oriented-point pairs (a scene pair
         and a template pair with the same quantised distance and normal
@@ -81,15 +115,16 @@ class AlignConfig:
     stages : tuple of (chains, steps, samples)
         Refinement: the best ``chains`` poses so far each run ``steps``
         annealed MH steps scored on ``samples`` template points; stages run in
-        turn, each on the best chains of the one before. Refining 1024
-        proposals briefly first won: raw proposal scores rank roughly aligned
-        proposals badly (synthetic 14/20 -> 16/20).
+        turn, each on the best chains of the one before.
     step_t : (float, float)
         First and last MH translation step over all stages, multiples of the coarse h.
     step_r : (float, float)
         First and last MH rotation step, radians.
     temperature : (float, float)
         First and last MH temperature of the normalised score.
+    rank_samples : int
+        The refined chains are ranked on this many template points (drawn by
+        weight), or on every point of smaller templates, before the polish.
     n_polish : int
         Distinct maxima polished at the fine bandwidth (at least n_results).
     polish_steps, polish_samples : int
@@ -114,21 +149,26 @@ class AlignConfig:
     h_fine: float | None = None
     h_fine_factor: float = 0.03
     h_min_spacing: float = 1.5
+    h_ladder: int = 4
     sigma: float = 0.4
-    voxel_factor: float = 0.5
+    voxel_factor: float = 1.0
+    voxel_factor_fine: float = 1.0
+    cell_factor: float = 1.0
     mode: str = "sum"
-    n_proposals: int = 4096
+    n_proposals: int = 3072
     propose_h: float = 1.0
     proposal_samples: int = 32
-    block: int = 8
+    proposal_first: float = 2.0
     pair2_fraction: float = 0.5
     pair2_table: int = 20000
     pair2_distance_bin: float = 0.04
     pair2_angle_bins: int = 5
-    stages: tuple = ((1024, 4, 32), (128, 12, 48), (32, 20, 64))
+    stages: tuple = ((768, 4, 32), (128, 12, 48), (32, 20, 64))
     step_t: tuple = (0.5, 0.05)
     step_r: tuple = (0.15, 0.01)
     temperature: tuple = (0.02, 0.001)
+    rank_samples: int = 1024
+    rerank: bool = True
     n_polish: int = 4
     polish_steps: int = 40
     polish_samples: int = 160
@@ -158,14 +198,14 @@ class Alignment:
     normaliser : float
         The divisor of ``raw_scores``.
     h : float
-        Position bandwidth used, metres.
+        Position bandwidth of the scores, metres.
     n_proposals, n_constraint_rejected, n_early_rejected, n_refined : int
-        Proposals drawn; dropped for missing the part's box; dropped by early
-        rejection; refined by MH chains.
+        Proposals drawn; dropped for missing the part's box; proposals and MH
+        moves dropped by early rejection; chains refined.
     n_accepted : int
         MH moves accepted over all chains.
     seconds : dict
-        Wall time per phase (prepare, propose, refine, rescore, total).
+        Wall time per phase (prepare, propose, refine, polish, total).
     reason : str
         Why the result is empty (empty string otherwise).
     """
@@ -206,13 +246,27 @@ def _spacing(points, rng, n=500):
     from scipy.spatial import cKDTree
 
     sub = points if len(points) <= n else points[rng.choice(len(points), n, replace=False)]
-    d, _ = cKDTree(points).query(sub, k=2)
+    tree = cKDTree(points, leafsize=32, balanced_tree=False, compact_nodes=False)
+    d, _ = tree.query(sub, k=2)
     return float(np.median(d[:, 1]))
 
 
 def _box_arrays(box):
-    return (np.ascontiguousarray(box.centre), np.ascontiguousarray(box.rotation),
-            np.ascontiguousarray(box.extents / 2.0))
+    return (np.ascontiguousarray(box.centre, dtype=np.float64),
+            np.ascontiguousarray(box.rotation, dtype=np.float64),
+            np.ascontiguousarray(box.extents / 2.0, dtype=np.float64))
+
+
+def _snap(x, ladder):
+    """x rounded to the nearest 2 ** (k / ladder); x itself when ladder is 0."""
+    if ladder <= 0:
+        return float(x)
+    return float(2.0 ** (round(math.log2(x) * ladder) / ladder))
+
+
+def _snap_up(x, ladder=2):
+    """The smallest 2 ** (k / ladder) at least x."""
+    return float(2.0 ** (math.ceil(math.log2(max(x, 1e-9)) * ladder - 1e-9) / ladder))
 
 
 def _check(template, scene, part, config):
@@ -220,7 +274,9 @@ def _check(template, scene, part, config):
 
     for name, d in (("template", template), ("scene", scene)):
         if not isinstance(d, SurfaceDistribution):
-            raise InputError(f"Expected the {name} as a SurfaceDistribution, got {type(d).__name__}")
+            raise InputError(f"Expected the {name} as a SurfaceDistribution"
+                             f"{' or a PreparedAlignScene' if name == 'scene' else ''}, "
+                             f"got {type(d).__name__}")
     if template.kind != scene.kind:
         raise InputError(f"Template kind {template.kind!r} differs from scene kind {scene.kind!r}; "
                          "build both with the same kind=")
@@ -238,6 +294,230 @@ def _check(template, scene, part, config):
         raise InputError(f"Unknown mode {config.mode!r}; use 'sum' or 'max'")
 
 
+# ------------------------------------------------------------ the prepared scene
+def _voxel_merge(dist, voxel):
+    """The distribution with its points merged per voxel of side ``voxel`` metres.
+
+    Same result as SurfaceDistribution.voxel_downsample up to the order of
+    points (compiled, with a one-dimensional key: several times faster).
+    """
+    from graspmatch.native import search as _search
+
+    inf = np.full(3, np.inf)
+    pos, nrm, w = _search.crop_merge(dist.positions, dist.orientations, dist.weights,
+                                     float(voxel), -inf, inf, dist.kind == "s2p")
+    return dist.replace(positions=pos, orientations=nrm, weights=w)
+
+
+class _Level:
+    """The scene at one bandwidth around one part: cropped, merged, indexed, normalised.
+
+    The scene is cropped to whole voxels around the region a template can
+    reach (the part's box grown by ``margin``; everything when there is no
+    part), so each kept voxel holds all of its points and merges exactly as
+    in the whole scene. ``index`` is the search index over the region,
+    ``inside`` the merged points inside the part (the proposal anchors) and
+    ``norm`` the scene's mean density at up to 1000 of them. ``index`` is
+    None when the part's box holds no point.
+    """
+
+    def __init__(self, scene, h, sigma, voxel_factor, spacing, part, margin, mode,
+                 cell_factor):
+        from graspmatch.native import search as _search
+        from graspmatch.surface import concentration
+
+        self.h = float(h)
+        self.kappa = float(concentration(sigma, scene.kind))
+        self.triangle = scene.position_kernel == "triangle"
+        self.support = (2.0 if self.triangle else 3.0) * self.h
+        self.directed = scene.kind == "s2"
+        voxel = voxel_factor * h if voxel_factor > 0 and voxel_factor * h > spacing else 0.0
+        clo = np.full(3, -np.inf)
+        chi = np.full(3, np.inf)
+        if part is not None:
+            corners = part.corners()
+            lo = corners.min(axis=0) - margin
+            hi = corners.max(axis=0) + margin
+            # every kernel within the support of the region, in whole voxels
+            clo, chi = lo - self.support, hi + self.support
+            if voxel > 0:
+                clo = np.floor(clo / voxel) * voxel
+                chi = (np.floor(chi / voxel) + 1.0) * voxel
+        pos, nrm, w = _search.crop_merge(scene.positions, scene.orientations, scene.weights,
+                                         float(voxel), clo, chi, scene.kind == "s2p")
+        self.positions = np.ascontiguousarray(pos, dtype=np.float64)
+        self.normals = np.ascontiguousarray(nrm, dtype=np.float64)
+        self.weights = np.ascontiguousarray(w, dtype=np.float64)  # the whole scene's weights
+        self.index = None
+        self.norm = 1.0
+        self.mode = int(mode)
+        if part is None:
+            self.inside = np.arange(len(self.positions))
+        else:
+            self.inside = np.flatnonzero(part.contains(self.positions))
+        if self.inside.size == 0:
+            return
+        klo = self.positions.min(axis=0) - self.support
+        khi = self.positions.max(axis=0) + self.support
+        if part is not None:
+            klo, khi = np.maximum(klo, lo), np.minimum(khi, hi)
+        self.index = self._index(klo, khi, cell_factor)
+        self.norm = self._normaliser(mode)
+
+    def _index(self, lo, hi, cell_factor):
+        from graspmatch.native import density as _density
+        from graspmatch.native import search as _search
+
+        cell = max(float(cell_factor), 1e-3) * self.h
+        # kernels are listed where they reach a cell, with a little slack for rounding
+        reach = self.support * (1.0 + BOUND_SLACK)
+        while True:
+            dims = np.maximum(np.ceil((hi - lo) / cell).astype(np.int64), 1)
+            if float(np.prod(dims.astype(np.float64))) > MAX_CELLS:
+                cell *= 1.25
+                continue
+            counts = np.zeros(int(np.prod(dims)), dtype=np.int64)
+            n_items = _search.count_cell_items(self.positions, lo, dims, cell, reach, counts)
+            if n_items <= MAX_ITEMS:
+                break
+            cell *= 1.5
+        start = np.zeros(counts.size + 1, dtype=np.int32)
+        np.cumsum(counts, out=start[1:])
+        items = np.empty(int(start[-1]), dtype=np.int32)
+        bound = np.zeros(counts.size)
+        _search.fill_cell_items(self.positions, self.weights, lo, dims, cell, reach, self.h,
+                                np.int64(0 if self.triangle else 1), np.int64(self.mode), start,
+                                items, bound)
+        bound *= 1.0 + BOUND_SLACK
+        return _search.SearchIndex(
+            self.positions, self.normals, self.weights, np.ascontiguousarray(lo), dims,
+            float(cell), start, items, bound, np.int64(self.mode), self.h, self.support,
+            self.kappa, np.int64(0 if self.triangle else 1), np.int64(1 if self.directed else 0),
+            _density.make_table())
+
+    def _normaliser(self, mode, n=1000):
+        """The scene's mean density at up to n of its own points (inside the part, if any).
+
+        The probe points come from a fixed generator: the normaliser is a
+        property of the scene, not of an alignment's seed.
+        """
+        from graspmatch.native import search as _search
+
+        inside = self.inside
+        rng = np.random.default_rng(0)
+        probe = inside if inside.size <= n else np.sort(rng.choice(inside, n, replace=False))
+        own = np.empty(probe.size)
+        _search.evaluate(self.index, np.ascontiguousarray(self.positions[probe]),
+                         np.ascontiguousarray(self.normals[probe]), int(mode), own)
+        mean = float(own.mean()) if own.size else 0.0
+        return mean if mean > 0 else 1.0
+
+
+class PreparedAlignScene:
+    """A scene with what :func:`align` derives from it alone, built once and reused.
+
+    Pass it to :func:`align` in place of the scene (or let :func:`align` keep
+    it: see :func:`prepare_scene`). It holds the scene's point spacing and
+    diagonal, and builds on first use, then keeps, per bandwidth and part
+    box: the voxel-merged scene around the part, its search index, the
+    normaliser and the proposal anchors. Nothing in it depends on an
+    alignment's seed, so a prepared and a fresh scene give identical
+    alignments.
+
+    Parameters
+    ----------
+    scene : SurfaceDistribution
+        The scene, metres, kind ``"s2p"`` or ``"s2"``.
+
+    Attributes
+    ----------
+    scene : SurfaceDistribution
+    spacing : float
+        Median nearest-neighbour distance of the scene's points, metres.
+    diagonal : float
+        Diagonal of the scene's bounding box, metres.
+    """
+
+    def __init__(self, scene):
+        from graspmatch.surface import SurfaceDistribution
+
+        if not isinstance(scene, SurfaceDistribution):
+            raise InputError(f"Expected the scene as a SurfaceDistribution, got "
+                             f"{type(scene).__name__}")
+        if len(scene) < 3:
+            raise InputError(f"The scene has {len(scene)} points; alignment needs at least 3")
+        self.scene = scene
+        self.spacing = _spacing(scene.positions, np.random.default_rng(0))
+        self.diagonal = _diagonal(scene.positions)
+        self._levels = OrderedDict()
+        self._lock = threading.Lock()
+
+    def __repr__(self):
+        return (f"PreparedAlignScene({len(self.scene)} points, spacing {self.spacing:.3g} m, "
+                f"{len(self._levels)} levels kept)")
+
+    def level(self, h, sigma, voxel_factor, part=None, margin=0.0, mode=0,
+              cell_factor=1.0) -> _Level:
+        """The scene at bandwidth h (metres) around a part's box grown by margin (metres)."""
+        key = (round(float(h), 12), round(float(sigma), 12), float(voxel_factor),
+               None if part is None else (part.centre.tobytes(), part.rotation.tobytes(),
+                                          part.extents.tobytes(), float(margin)),
+               int(mode), float(cell_factor))
+        with self._lock:
+            lev = self._levels.get(key)
+            if lev is None:
+                lev = _Level(self.scene, float(h), float(sigma), float(voxel_factor),
+                             self.spacing, part, float(margin), int(mode), float(cell_factor))
+                self._levels[key] = lev
+                while len(self._levels) > LEVELS_PER_SCENE:
+                    self._levels.popitem(last=False)
+            else:
+                self._levels.move_to_end(key)
+            return lev
+
+
+_SCENES = OrderedDict()
+_SCENES_LOCK = threading.Lock()
+
+
+def prepare_scene(scene) -> PreparedAlignScene:
+    """The scene prepared for :func:`align` (see :class:`PreparedAlignScene`).
+
+    The last :data:`SCENE_CACHE_SIZE` scenes are kept: calling this, or
+    :func:`align`, again with the same scene object returns the same
+    prepared scene. A prepared scene is returned as it is.
+    """
+    if isinstance(scene, PreparedAlignScene):
+        return scene
+    with _SCENES_LOCK:
+        hit = _SCENES.get(id(scene))
+        if hit is not None and hit.scene is scene:
+            _SCENES.move_to_end(id(scene))
+            return hit
+    prepared = PreparedAlignScene(scene)
+    with _SCENES_LOCK:
+        _SCENES[id(scene)] = prepared
+        while len(_SCENES) > SCENE_CACHE_SIZE:
+            _SCENES.popitem(last=False)
+    return prepared
+
+
+def clear_scene_cache():
+    """Forget the scenes :func:`align` keeps prepared (frees their memory)."""
+    with _SCENES_LOCK:
+        _SCENES.clear()
+
+
+# --------------------------------------------------------------------- align
+def _bandwidths(diag, spacing, config):
+    floor = config.h_min_spacing * spacing
+    h = (config.h if config.h is not None
+         else _snap(max(config.h_factor * diag, floor), config.h_ladder))
+    h_fine = (config.h_fine if config.h_fine is not None
+              else _snap(max(config.h_fine_factor * diag, floor), config.h_ladder))
+    return float(h), float(h_fine)
+
+
 def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Alignment:
     """Find the poses of a template in a scene.
 
@@ -245,15 +525,17 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
     ----------
     template : SurfaceDistribution
         The template, in its own frame (metres).
-    scene : SurfaceDistribution
-        The scene, same orientation kind.
+    scene : SurfaceDistribution or PreparedAlignScene
+        The scene, same orientation kind. A SurfaceDistribution is prepared
+        (:func:`prepare_scene`) and kept for the next calls with the same object.
     part : OrientedBox, optional
         A selected part, in the scene frame: poses whose template box misses it
         are never accepted, and proposals anchor on scene points inside it.
     n_results : int
         How many distinct local maxima to return at most (best first).
     seed : int or numpy Generator, optional
-        The same seed gives the same answer, whatever the thread count.
+        The same seed gives the same answer, whatever the thread count and
+        whether the scene was prepared before.
     config : AlignConfig, optional
 
     Returns
@@ -267,68 +549,61 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
         On a template with too few points, mismatched kinds, or sizes that
         suggest mismatched units.
     """
-    from graspmatch.native import density as _density
     from graspmatch.native import search as _search
+    from graspmatch.surface import SurfaceDistribution
 
     config = AlignConfig() if config is None else config
-    _check(template, scene, part, config)
+    t0 = time.perf_counter()
+    if not isinstance(scene, (SurfaceDistribution, PreparedAlignScene)):
+        _check(template, scene, part, config)  # raises the type error
+    raw_scene = scene.scene if isinstance(scene, PreparedAlignScene) else scene
+    _check(template, raw_scene, part, config)
     n_results = int(n_results)
     if n_results < 1:
         raise InputError(f"n_results must be at least 1, got {n_results}")
+    prep = prepare_scene(scene)
     rng = np.random.default_rng(seed)
-    t0 = time.perf_counter()
     seconds = {}
 
     # ----------------------------------------------------------- prepare
     t_pos = template.positions
+    t_nrm = template.orientations
+    t_w = template.weights
     diag = _diagonal(t_pos)
-    scene_diag = _diagonal(scene.positions)
-    spacing = _spacing(scene.positions, rng)
-    if diag > 10.0 * scene_diag:
-        raise InputError(f"The template spans {diag:.3g} m, {diag / scene_diag:.0f} times the "
-                         f"scene's {scene_diag:.3g} m: check the units of both files "
+    if diag > 10.0 * prep.diagonal:
+        raise InputError(f"The template spans {diag:.3g} m, {diag / prep.diagonal:.0f} times "
+                         f"the scene's {prep.diagonal:.3g} m: check the units of both files "
                          "(units='mm' for millimetre files)")
-    if diag < 2.0 * spacing:
+    if diag < 2.0 * prep.spacing:
         raise InputError(f"The template spans {diag:.3g} m, less than two scene point spacings "
-                         f"({spacing:.3g} m): check the units of both files (units='mm' for "
-                         "millimetre files) or use a denser scene")
-    floor = config.h_min_spacing * spacing
-    h = config.h if config.h is not None else max(config.h_factor * diag, floor)
-    h_fine = config.h_fine if config.h_fine is not None else max(config.h_fine_factor * diag,
-                                                                  floor)
-    coarse = _Level(scene, h, config, spacing)
-    wide = coarse if config.propose_h == 1.0 else _Level(scene, config.propose_h * h, config,
-                                                         spacing)
-    fine = coarse if h_fine == h else _Level(scene, h_fine, config, spacing)
+                         f"({prep.spacing:.3g} m): check the units of both files (units='mm' "
+                         "for millimetre files) or use a denser scene")
+    h, h_fine = _bandwidths(diag, prep.spacing, config)
     mode = _MODE[config.mode]
-    tmpl = template
-    t_pos = tmpl.positions
-    t_nrm = tmpl.orientations
-    t_w = tmpl.weights
-    pivot = np.ascontiguousarray(t_pos.T @ t_w)
-    s_pos = coarse.dist.positions
-    s_nrm = coarse.dist.orientations
-
     box_t = OrientedBox.from_points(t_pos, config.obb_method)
     bt = _box_arrays(box_t)
-    if part is not None:
-        inside = np.flatnonzero(part.contains(s_pos))
-        if inside.size == 0:
-            raw_inside = int(part.contains(scene.positions).sum())
-            return _empty(f"The part's box holds no scene point ({raw_inside} before voxel "
-                          "merging); check its frame and units", h=h_fine,
-                          seconds={"total": time.perf_counter() - t0})
-        bp = _box_arrays(part)
-    else:
-        inside = np.arange(len(s_pos))
-        bp = _box_arrays(OrientedBox(np.zeros(3), np.eye(3), np.zeros(3)))
-    coarse.normalise(inside if part is not None else None, mode, rng)
-    if wide is not coarse:
-        wide.normalise(np.flatnonzero(part.contains(wide.dist.positions)) if part is not None
-                       else None, mode, rng)
-    if fine is not coarse:
-        fine.normalise(np.flatnonzero(part.contains(fine.dist.positions)) if part is not None
-                       else None, mode, rng)
+    use_part = part is not None
+    bp = _box_arrays(part if use_part else OrientedBox(np.zeros(3), np.eye(3), np.zeros(3)))
+    margin = _snap_up(float(np.linalg.norm(box_t.extents)) * (1.0 + 1e-6))
+    cf = float(config.cell_factor)
+    rc = prep.level(h, config.sigma, config.voxel_factor, part, margin, mode, cf)
+    if rc.index is None:
+        raw_inside = int(part.contains(raw_scene.positions).sum()) if use_part else 0
+        return _empty(f"The part's box holds no scene point ({raw_inside} before voxel "
+                      "merging); check its frame and units", h=h_fine,
+                      seconds={"total": time.perf_counter() - t0})
+    rw = rc if config.propose_h == 1.0 else prep.level(config.propose_h * h, config.sigma,
+                                                       config.voxel_factor, part, margin,
+                                                       mode, cf)
+    rf = prep.level(h_fine, config.sigma, config.voxel_factor_fine, part, margin, mode, cf)
+    if rf.index is None:  # the fine level's merge left no point in the part: score coarse
+        rf = rc
+    if rw.index is None:
+        rw = rc
+    pivot = np.ascontiguousarray(t_pos.T @ t_w)
+    s_pos = rc.positions
+    s_nrm = rc.normals
+    inside = rc.inside
     seconds["prepare"] = time.perf_counter() - t0
 
     # ----------------------------------------------------------- propose
@@ -336,45 +611,32 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
     P = int(config.n_proposals)
     ti = rng.choice(len(t_pos), size=P, p=t_w)
     sj = inside[rng.integers(inside.size, size=P)]
-    flip = np.where(rng.random(P) < 0.5, -1.0, 1.0) if tmpl.kind == "s2p" else np.ones(P)
+    flip = (np.where(rng.random(P) < 0.5, -1.0, 1.0) if template.kind == "s2p"
+            else np.ones(P))
     spin = rng.uniform(0.0, 2.0 * np.pi, P)
     T = np.empty((P, 4, 4))
     _search.pair_proposals(t_pos, t_nrm, s_pos, s_nrm, ti, sj, flip, spin, T)
     n2 = int(round(P * float(config.pair2_fraction)))
     if n2 > 0:
-        T2, ok2 = _pair2(tmpl, s_pos, s_nrm, inside, sj[:n2], diag, config, rng)
+        T2, ok2 = _pair2(template, s_pos, s_nrm, inside, sj[:n2], diag, config, rng)
         T[:n2][ok2] = T2[ok2]  # where no template pair matches, the one-point pose stays
-    n_constraint = 0
-    if part is not None:
-        ok = np.empty(P, dtype=np.bool_)
-        _search.constraint_mask(T, *bt, *bp, ok)
-        alive = np.flatnonzero(ok)
-        n_constraint = P - alive.size
-    else:
-        alive = np.arange(P)
-    if alive.size == 0:
-        return _empty("No pair proposal puts the template's box on the part's box", h=h_fine,
-                      n_proposals=P, n_constraint_rejected=n_constraint,
-                      seconds={**seconds, "total": time.perf_counter() - t0})
     m = int(config.proposal_samples)
     sel = rng.choice(len(t_pos), size=m, p=t_w)
     sp = np.ascontiguousarray(t_pos[sel])
     so = np.ascontiguousarray(t_nrm[sel])
+    ub = np.empty(P)
+    _search.bound_poses(rw.index, T, sp, mode, use_part, *bt, *bp, ub)
+    alive = np.flatnonzero(ub >= 0.0)
+    n_constraint = P - alive.size
+    if alive.size == 0:
+        return _empty("No pair proposal puts the template's box on the part's box", h=h_fine,
+                      n_proposals=P, n_constraint_rejected=n_constraint,
+                      seconds={**seconds, "total": time.perf_counter() - t0})
     K = min(int(config.stages[0][0]), alive.size)
-    partial = np.zeros(P)
-    n_early = 0
-    for b in range(0, m, int(config.block)):
-        e = min(m, b + int(config.block))
-        _search.score_block(wide.idx, T, alive, sp, so, mode, b, e, partial)
-        if e < m and alive.size > K:
-            # drop proposals that cannot reach the K-th best even if every
-            # remaining sample scored the largest density there is
-            kth = np.partition(partial[alive], alive.size - K)[alive.size - K]
-            keep = partial[alive] + (m - e) * wide.best_possible >= kth
-            n_early += int(alive.size - keep.sum())
-            alive = alive[keep]
-    order = alive[np.argsort(-partial[alive], kind="stable")[:K]]
-    poses = np.ascontiguousarray(T[order])
+    top, top_scores, n_early = _top_proposals(rw.index, T, ub, alive, sp, so, mode, K,
+                                              float(config.proposal_first))
+    poses = np.ascontiguousarray(T[top])
+    start = top_scores if rw is rc else None
     seconds["propose"] = time.perf_counter() - t1
 
     # ------------------------------------------------------------ refine
@@ -384,27 +646,47 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
     step_r = _geometric(*config.step_r, total_steps)
     temp = _geometric(*config.temperature, total_steps)
     n_acc = 0
-    n_early_mh = 0
     done = 0
     scores = None
-    for chains, steps, samples in config.stages:
+    samples_prev = (sp, so)
+    for k, (chains, steps, samples) in enumerate(config.stages):
         chains = min(int(chains), len(poses))
+        if k == 0 and int(samples) == m:
+            sample_pos, sample_nrm = samples_prev
+        else:
+            sample_pos, sample_nrm = _draw(template, int(samples), rng)
+            start = None
         if scores is not None:
-            best = np.argsort(-scores, kind="stable")[:chains]
+            if config.rerank and len(poses) > chains:
+                # a chain's own score is the best of many noisy estimates on its
+                # stage's samples: rank every chain afresh on the next stage's
+                scores = np.empty(len(poses))
+                _search.score_some(rc.index, poses, np.arange(len(poses)), sample_pos,
+                                   sample_nrm, mode, scores)
+                best = np.argsort(-scores, kind="stable")[:chains]
+                start = scores[best]
+            else:
+                best = np.argsort(-scores, kind="stable")[:chains]
+                start = None
             poses = np.ascontiguousarray(poses[best])
+        else:
+            poses = poses[:chains]
+            start = None if start is None else start[:chains]
         sl = slice(done, done + int(steps))
-        poses, scores, acc, early = _run_chains(coarse, poses, tmpl, int(samples), pivot,
-                                                step_t[sl], step_r[sl], temp[sl], config,
-                                                mode, part is not None, bt, bp, rng)
+        poses, scores, acc, early = _run_chains(rc, poses, start, sample_pos, sample_nrm,
+                                                pivot, step_t[sl], step_r[sl], temp[sl], mode,
+                                                use_part, bt, bp, rng)
         n_acc += acc
-        n_early_mh += early
+        n_early += early
         done += int(steps)
     seconds["refine"] = time.perf_counter() - t2
 
     # ------------------------------------------------------------ polish
     t3 = time.perf_counter()
-    # rank the chains on every template point before choosing which to polish
-    scores = _full_scores(coarse, poses, tmpl, mode)
+    # rank the chains on many template points before choosing which to polish
+    rank_pos, rank_nrm, rank_w = _rank_samples(template, int(config.rank_samples), rng)
+    scores = np.empty(len(poses))
+    _search.score_poses(rc.index, poses, rank_pos, rank_nrm, rank_w, mode, scores)
     order = np.argsort(-scores, kind="stable")
     n_pol = max(int(config.n_polish), n_results)
     keep = _suppress(poses[order], pivot, config.nms_translation * diag, config.nms_rotation,
@@ -414,34 +696,60 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
     if ps > 0:
         pt = _geometric(config.polish_t[0] * h_fine, config.polish_t[1] * h_fine, ps)
         pr = _geometric(*config.polish_r, ps)
-        poses, _, acc, early = _run_chains(fine, poses, tmpl, int(config.polish_samples), pivot,
-                                           pt, pr, np.full(ps, 1e-12), config, mode,
-                                           part is not None, bt, bp, rng)
+        pol_pos, pol_nrm = _draw(template, int(config.polish_samples), rng)
+        poses, _, acc, early = _run_chains(rf, poses, None, pol_pos, pol_nrm, pivot, pt, pr,
+                                           np.full(ps, 1e-12), mode, use_part, bt, bp, rng)
         n_acc += acc
-        n_early_mh += early
-    raw = _full_scores(fine, poses, tmpl, mode)
+        n_early += early
+    raw = np.empty(len(poses))
+    _search.score_poses(rf.index, poses, t_pos, t_nrm, t_w, mode, raw)
     order = np.argsort(-raw, kind="stable")
     keep = order[_suppress(poses[order], pivot, config.nms_translation * diag,
                            config.nms_rotation, n_results)]
     seconds["polish"] = time.perf_counter() - t3
     seconds["total"] = time.perf_counter() - t0
-    return Alignment(poses[keep], raw[keep] / fine.norm, raw[keep], fine.norm, h_fine, P,
-                     n_constraint, n_early + n_early_mh, int(config.stages[0][0]), n_acc,
-                     seconds, "" if keep.size else "No pose survived refinement")
+    return Alignment(poses[keep], raw[keep] / rf.norm, raw[keep], rf.norm, rf.h, P,
+                     n_constraint, n_early, K, n_acc, seconds,
+                     "" if keep.size else "No pose survived refinement")
 
 
-def _pair_features(pos, nrm, a, b, q_dist, n_bins):
-    """Quantised features of oriented point pairs: distance, |cos| of both normals
-    with the joining line and with each other. Returns (keys, distances)."""
-    d = pos[b] - pos[a]
-    dist = np.linalg.norm(d, axis=1)
-    u = d / np.maximum(dist, 1e-12)[:, None]
-    c1 = np.abs(np.sum(nrm[a] * u, axis=1))
-    c2 = np.abs(np.sum(nrm[b] * u, axis=1))
-    c3 = np.abs(np.sum(nrm[a] * nrm[b], axis=1))
-    k = [np.minimum((c * n_bins).astype(np.int64), n_bins - 1) for c in (c1, c2, c3)]
-    kd = (dist / q_dist).astype(np.int64)
-    return ((kd * n_bins + k[0]) * n_bins + k[1]) * n_bins + k[2], dist
+def _top_proposals(index, T, ub, alive, positions, normals, mode, k, first_factor):
+    """The k best poses T[alive] by their sample sums, found exactly with few evaluations.
+
+    ``ub`` bounds each pose's sum from above (:func:`bound_poses`). The
+    ``first_factor * k`` poses of highest bound are scored first (one
+    parallel pass), then only those whose bound beats the k-th best score so
+    far. Returns (indices into T, best first; their sums; poses never scored).
+    """
+    from graspmatch.native import search as _search
+
+    order = np.ascontiguousarray(alive[np.argsort(-ub[alive], kind="stable")])
+    exact = np.full(len(T), -1.0)
+    first = order[:min(order.size, max(int(math.ceil(first_factor * k)), k))]
+    _search.score_some(index, T, first, positions, normals, mode, exact)
+    kth = np.partition(exact[first], first.size - k)[first.size - k] if first.size >= k else -1.0
+    rest = order[first.size:]
+    rest = np.ascontiguousarray(rest[ub[rest] > kth])
+    if rest.size:
+        _search.score_some(index, T, rest, positions, normals, mode, exact)
+    cand = np.concatenate([first, rest])
+    top = cand[np.argsort(-exact[cand], kind="stable")[:k]]
+    return top, exact[top], int(alive.size - cand.size)
+
+
+def _draw(template, n, rng):
+    """n template points drawn by weight: (positions (n, 3), normals (n, 3))."""
+    sel = rng.choice(len(template), size=n, p=template.weights)
+    return (np.ascontiguousarray(template.positions[sel]),
+            np.ascontiguousarray(template.orientations[sel]))
+
+
+def _rank_samples(template, n, rng):
+    """Every template point with its weight, or n points drawn by weight (weights 1/n)."""
+    if len(template) <= n:
+        return template.positions, template.orientations, template.weights
+    p, o = _draw(template, n, rng)
+    return p, o, np.full(n, 1.0 / n)
 
 
 def _pair2(tmpl, s_pos, s_nrm, inside, sj, diag, config, rng):
@@ -453,55 +761,23 @@ def _pair2(tmpl, s_pos, s_nrm, inside, sj, diag, config, rng):
     d_lo, d_hi = 0.15 * diag, 0.7 * diag
     q = config.pair2_distance_bin * diag
     nb = int(config.pair2_angle_bins)
-    # template pair table, sorted by feature key
     m = int(config.pair2_table)
     ta = rng.choice(len(tmpl), size=m, p=tmpl.weights)
     tb = rng.choice(len(tmpl), size=m, p=tmpl.weights)
-    tk, td = _pair_features(tmpl.positions, tmpl.orientations, ta, tb, q, nb)
-    keep = (td >= d_lo) & (td <= d_hi)
-    ta, tb, tk = ta[keep], tb[keep], tk[keep]
-    order = np.argsort(tk, kind="stable")
-    ta, tb, tk = ta[order], tb[order], tk[order]
-    # scene partners: the first of a few random candidates at a fitting distance
     cand = inside[rng.integers(inside.size, size=(n, 16))]
-    dist = np.linalg.norm(s_pos[cand] - s_pos[sj][:, None], axis=2)
-    fits = (dist >= d_lo) & (dist <= d_hi)
-    has = fits.any(axis=1)
-    sb = cand[np.arange(n), np.argmax(fits, axis=1)]
-    sk, _ = _pair_features(s_pos, s_nrm, sj, sb, q, nb)
-    lo = np.searchsorted(tk, sk, "left")
-    hi = np.searchsorted(tk, sk, "right")
-    has &= hi > lo
-    pick = lo + (rng.random(n) * np.maximum(hi - lo, 1)).astype(np.int64)
-    pick = np.minimum(pick, max(len(ta) - 1, 0))
-    if len(ta) == 0:
-        return np.empty((n, 4, 4)), np.zeros(n, dtype=bool)
+    u = rng.random(n)
+    t_a = np.empty(n, dtype=np.int64)
+    t_b = np.empty(n, dtype=np.int64)
+    s_b = np.empty(n, dtype=np.int64)
+    has = np.empty(n, dtype=np.bool_)
+    sj = np.ascontiguousarray(sj)
+    _search.match_pairs(tmpl.positions, tmpl.orientations, ta, tb, s_pos, s_nrm, sj, cand, u,
+                        d_lo, d_hi, q, nb, t_a, t_b, s_b, has)
     T2 = np.empty((n, 4, 4))
     ok = np.empty(n, dtype=np.bool_)
-    _search.pair2_proposals(tmpl.positions, tmpl.orientations, s_pos, s_nrm,
-                            np.ascontiguousarray(ta[pick]), np.ascontiguousarray(tb[pick]),
-                            np.ascontiguousarray(sj), np.ascontiguousarray(sb), T2, ok)
+    _search.pair2_proposals(tmpl.positions, tmpl.orientations, s_pos, s_nrm, t_a, t_b, sj, s_b,
+                            T2, ok)
     return T2, ok & has
-
-
-def _full_scores(level, poses, tmpl, mode):
-    """Mean density (weighted by the template's weights) at every template point, per pose."""
-    from graspmatch.native import density as _density
-
-    raw = np.empty(len(poses))
-    poses = np.ascontiguousarray(poses)
-    t_w = tmpl.weights
-    if np.allclose(t_w, t_w[0]):
-        _density.correlate(level.idx, poses, tmpl.positions, tmpl.orientations, mode, raw)
-        return raw
-    for k in range(len(poses)):  # correlate weighs points alike: weigh them here
-        v = np.empty(len(t_w))
-        Tk = poses[k]
-        _density.evaluate(level.idx,
-                          np.ascontiguousarray(tmpl.positions @ Tk[:3, :3].T + Tk[:3, 3]),
-                          np.ascontiguousarray(tmpl.orientations @ Tk[:3, :3].T), mode, v)
-        raw[k] = float(v @ t_w)
-    return raw
 
 
 def _geometric(a, b, n):
@@ -509,88 +785,22 @@ def _geometric(a, b, n):
     return np.ascontiguousarray(a * (b / a) ** frac)
 
 
-def _voxel_merge(dist, voxel):
-    """The distribution with its points merged per voxel of side ``voxel`` metres.
-
-    Each occupied voxel keeps one kernel at the weighted mean position, the
-    weighted mean normal (signs aligned first for axial normals) and the summed
-    weight. Same result as SurfaceDistribution.voxel_downsample up to the
-    order of points, with a one-dimensional key (several times faster).
-    """
-    cells = np.floor(dist.positions / voxel).astype(np.int64)
-    cells -= cells.min(axis=0)
-    span = cells.max(axis=0) + 1
-    key = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    first = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
-    inverse = np.empty(len(key), dtype=np.int64)
-    inverse[order] = np.cumsum(np.r_[False, ks[1:] != ks[:-1]])
-    k = len(first)
-    w = dist.weights
-    wsum = np.bincount(inverse, weights=w, minlength=k)
-    pos = np.stack([np.bincount(inverse, weights=w * dist.positions[:, i], minlength=k)
-                    for i in range(3)], axis=1) / wsum[:, None]
-    ori = dist.orientations
-    if dist.kind == "s2p":
-        ref = ori[order[first]][inverse]
-        ori = np.where((np.sum(ori * ref, axis=1) < 0)[:, None], -ori, ori)
-    osum = np.stack([np.bincount(inverse, weights=w * ori[:, i], minlength=k)
-                     for i in range(3)], axis=1)
-    bad = np.linalg.norm(osum, axis=1) < 1e-12
-    osum[bad] = ori[order[first[bad]]]
-    return dist.replace(positions=pos, orientations=osum, weights=wsum)
-
-
-class _Level:
-    """The scene at one bandwidth: merged into voxels, indexed, with its normaliser."""
-
-    def __init__(self, scene, h, config, spacing):
-        dist = scene.replace(h=h, sigma=config.sigma)
-        if config.voxel_factor > 0 and config.voxel_factor * h > spacing:
-            dist = _voxel_merge(dist, config.voxel_factor * h)
-        self.dist = dist
-        self.h = h
-        self.idx = dist.index
-        self.norm = 1.0
-        self.best_possible = 0.0
-
-    def normalise(self, inside, mode, rng, n=1000):
-        """The scene's mean density at its own points (those in the part, if any).
-
-        Also sets ``best_possible``, the largest density found at those
-        points: the density peaks at its kernels, so this is the most one
-        sample can score, for early rejection.
-        """
-        from graspmatch.native import density as _density
-
-        pool = np.arange(len(self.dist)) if inside is None or inside.size == 0 else inside
-        probe = pool if pool.size <= n else np.sort(rng.choice(pool, n, replace=False))
-        own = np.empty(probe.size)
-        _density.evaluate(self.idx, np.ascontiguousarray(self.dist.positions[probe]),
-                          np.ascontiguousarray(self.dist.orientations[probe]), mode, own)
-        self.norm = float(own.mean())
-        self.best_possible = float(own.max())
-
-
-def _run_chains(level, poses, tmpl, samples, pivot, step_t, step_r, temp, config, mode,
+def _run_chains(region, poses, start, positions, normals, pivot, step_t, step_r, temp, mode,
                 use_part, bt, bp, rng):
+    """Refine each pose by one annealed MH chain on the given samples (see refine_chains)."""
     from graspmatch.native import search as _search
 
     C = len(poses)
     S = len(step_t)
-    # one subset for every chain: chains are then ranked on the same points
-    row = rng.choice(len(tmpl), size=samples, p=tmpl.weights).astype(np.int64)
-    sample_index = np.ascontiguousarray(np.broadcast_to(row, (C, samples)))
     noise = rng.standard_normal((C, S, 6))
     log_u = np.log(rng.random((C, S)) + 1e-300)
     T_best = np.empty((C, 4, 4))
     score_best = np.empty(C)
     n_acc = np.zeros(C, dtype=np.int64)
     n_early = np.zeros(C, dtype=np.int64)
-    _search.refine_chains(level.idx, np.ascontiguousarray(poses), tmpl.positions,
-                          tmpl.orientations, sample_index, pivot, noise, log_u, step_t, step_r,
-                          temp, level.norm, level.best_possible, int(config.block), mode,
+    s0 = np.full(C, -1.0) if start is None else np.ascontiguousarray(start, dtype=np.float64)
+    _search.refine_chains(region.index, np.ascontiguousarray(poses), s0, positions, normals,
+                          pivot, noise, log_u, step_t, step_r, temp, region.norm, mode,
                           use_part, *bt, *bp, T_best, score_best, n_acc, n_early)
     return T_best, score_best, int(n_acc.sum()), int(n_early.sum())
 
@@ -601,19 +811,9 @@ def _suppress(T_sorted, pivot, d_max, a_max, k):
     Two poses are duplicates when the pivot moves less than d_max metres between
     them and their rotations differ by less than a_max radians.
     """
-    from graspmatch.poses import rotation_angle
+    from graspmatch.native import search as _search
 
-    centres = T_sorted[:, :3, :3] @ pivot + T_sorted[:, :3, 3]
-    kept = []
-    for i in range(len(T_sorted)):
-        dup = False
-        for j in kept:
-            if (np.linalg.norm(centres[i] - centres[j]) < d_max
-                    and rotation_angle(T_sorted[i, :3, :3], T_sorted[j, :3, :3]) < a_max):
-                dup = True
-                break
-        if not dup:
-            kept.append(i)
-            if len(kept) == k:
-                break
-    return np.array(kept, dtype=np.int64)
+    out = np.empty(max(int(k), 0), dtype=np.int64)
+    n = _search.select_distinct(np.ascontiguousarray(T_sorted), np.ascontiguousarray(pivot),
+                                float(d_max), float(math.cos(a_max)), int(k), out)
+    return out[:n]

@@ -1,6 +1,13 @@
-"""The compiled core of template alignment: pair proposals, scoring with early
-rejection, and annealed Metropolis-Hastings refinement, each parallel over
-poses or chains.
+"""The compiled core of template alignment: a search index of the scene's
+density, pair proposals, pose scoring with exact early rejection, and
+annealed Metropolis-Hastings refinement, each parallel over poses or chains.
+
+The search index (:class:`SearchIndex`) stores, for each cell of a dense grid
+over the region the template can reach, the list of the scene's kernels whose
+support meets the cell, and an upper bound of the density anywhere in the
+cell. A query reads one cell's list (no neighbour cells, few kernels beyond
+the support), and the bound lets a pose be rejected from the cells its
+samples fall into before any kernel is evaluated.
 
 Every random number is drawn beforehand by the caller (from one seeded
 generator) and passed in, and every output slot depends on its own inputs
@@ -10,14 +17,398 @@ Kernels trust their inputs: contiguous float64 arrays of the documented
 shapes, unit normals, rigid transforms.
 """
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 
-from ._flags import JIT, JIT_PARALLEL
-from .density import pose_score
+from ._flags import JIT, JIT_PARALLEL, MODE_MAX, POSITION_TRIANGLE
+from .fastexp import fast_exp
 from .obb import moved_box_intersects
 
 
+class SearchIndex(NamedTuple):
+    """The scene's kernels gridded for the search (see the module docstring).
+
+    positions (N, 3) metres, normals (N, 3) unit, weights (N,) summing to at
+    most 1; the grid: ``origin`` (3,) metres, ``dims`` (3,) cells per axis,
+    ``cell`` side in metres; cell ``(ix * ny + iy) * nz + iz`` lists kernels
+    ``items[start[c]:start[c + 1]]`` (indices into positions); ``bound``
+    (ncell,) bounds the density at any point of the cell, whatever the query
+    normal (the summed kernels, or the largest, as the index's ``mode``). Then the
+    kernel parameters: ``h`` metres, ``support`` metres (2h triangle, 3h
+    Gaussian), ``kappa``, ``position_kernel`` (0 triangle, 1 Gaussian),
+    ``directed`` (1 for directed normals, 0 for axial) and fastexp's table.
+    """
+
+    positions: np.ndarray
+    normals: np.ndarray
+    weights: np.ndarray
+    origin: np.ndarray
+    dims: np.ndarray
+    cell: float
+    start: np.ndarray
+    items: np.ndarray
+    bound: np.ndarray
+    mode: np.int64
+    h: float
+    support: float
+    kappa: float
+    position_kernel: np.int64
+    directed: np.int64
+    exp_table: np.ndarray
+
+
+# ------------------------------------------------------------------ the index
+@numba.njit(**JIT)
+def crop_merge(positions, normals, weights, voxel, lo, hi, axial):
+    """The points inside the box [lo, hi) merged per voxel of side ``voxel`` (0: no merging).
+
+    Each occupied voxel (cells ``floor(p / voxel)``) keeps one kernel at the
+    weighted mean position, the weighted mean normal (signs first aligned
+    with the voxel's first point when ``axial``), normalised, and the summed
+    weight; voxels come in the order of their cell key, points in a voxel in
+    their input order. Returns (positions (K, 3), normals (K, 3), weights (K,)).
+    """
+    n = positions.shape[0]
+    sel = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        inside = True
+        for r in range(3):
+            if not (positions[i, r] >= lo[r] and positions[i, r] < hi[r]):
+                inside = False
+        if inside:
+            sel[m] = i
+            m += 1
+    if voxel <= 0.0:
+        pos = np.empty((m, 3))
+        nrm = np.empty((m, 3))
+        w = np.empty(m)
+        for a in range(m):
+            i = sel[a]
+            for r in range(3):
+                pos[a, r] = positions[i, r]
+                nrm[a, r] = normals[i, r]
+            w[a] = weights[i]
+        return pos, nrm, w
+    cells = np.empty((m, 3), dtype=np.int64)
+    cmin = np.full(3, np.iinfo(np.int64).max)
+    cmax = np.full(3, np.iinfo(np.int64).min)
+    for a in range(m):
+        i = sel[a]
+        for r in range(3):
+            c = np.int64(np.floor(positions[i, r] / voxel))
+            cells[a, r] = c
+            cmin[r] = min(cmin[r], c)
+            cmax[r] = max(cmax[r], c)
+    keys = np.empty(m, dtype=np.int64)
+    sy = cmax[1] - cmin[1] + 1
+    sz = cmax[2] - cmin[2] + 1
+    for a in range(m):
+        keys[a] = ((cells[a, 0] - cmin[0]) * sy + (cells[a, 1] - cmin[1])) * sz + (
+            cells[a, 2] - cmin[2])
+    if float(cmax[0] - cmin[0] + 1) * sy * sz * m < 4e18:
+        # unique composite keys: the fast unstable sort keeps input order within a voxel
+        for a in range(m):
+            keys[a] = keys[a] * m + a
+        order = np.argsort(keys)
+        for a in range(m):
+            keys[a] = keys[a] // m
+    else:
+        order = np.argsort(keys, kind="mergesort")
+    k = 0
+    for b in range(m):
+        if b == 0 or keys[order[b]] != keys[order[b - 1]]:
+            k += 1
+    pos = np.zeros((k, 3))
+    osum = np.zeros((k, 3))
+    w = np.zeros(k)
+    ref = np.empty(3)
+    v = -1
+    for b in range(m):
+        a = order[b]
+        i = sel[a]
+        if b == 0 or keys[a] != keys[order[b - 1]]:
+            v += 1
+            for r in range(3):
+                ref[r] = normals[i, r]
+        wi = weights[i]
+        w[v] += wi
+        sgn = 1.0
+        if axial:
+            if normals[i, 0] * ref[0] + normals[i, 1] * ref[1] + normals[i, 2] * ref[2] < 0.0:
+                sgn = -1.0
+        for r in range(3):
+            pos[v, r] += wi * positions[i, r]
+            osum[v, r] += wi * (sgn * normals[i, r])
+    v = -1
+    for b in range(m):
+        a = order[b]
+        if b == 0 or keys[a] != keys[order[b - 1]]:
+            v += 1
+            i = sel[a]
+            for r in range(3):
+                pos[v, r] /= w[v]
+            nn = np.sqrt(osum[v, 0] ** 2 + osum[v, 1] ** 2 + osum[v, 2] ** 2)
+            if nn < 1e-12:  # opposite normals cancelled: keep the first point's
+                for r in range(3):
+                    osum[v, r] = normals[i, r]
+            else:
+                for r in range(3):
+                    osum[v, r] /= nn
+    return pos, osum, w
+
+
+@numba.njit(**JIT)
+def _axis_gap(p, lo, cell, i):
+    """Distance along one axis from coordinate p to cell i's interval."""
+    a = lo + i * cell
+    b = a + cell
+    if p < a:
+        return a - p
+    if p > b:
+        return p - b
+    return 0.0
+
+
+@numba.njit(**JIT)
+def _cell_range(p, lo, cell, support, n):
+    i0 = np.int64(np.floor((p - support - lo) / cell))
+    i1 = np.int64(np.floor((p + support - lo) / cell))
+    return max(i0, 0), min(i1, n - 1)
+
+
+@numba.njit(**JIT)
+def count_cell_items(positions, origin, dims, cell, support, counts):
+    """counts[c] += number of kernels whose support meets cell c (counts (ncell,) int64).
+
+    A kernel at p meets a cell when the distance from p to the cell's box is
+    below ``support`` (the kernels vanish at the support radius).
+    """
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    r2 = support * support
+    for j in range(positions.shape[0]):
+        x0, x1 = _cell_range(positions[j, 0], origin[0], cell, support, nx)
+        y0, y1 = _cell_range(positions[j, 1], origin[1], cell, support, ny)
+        z0, z1 = _cell_range(positions[j, 2], origin[2], cell, support, nz)
+        for ix in range(x0, x1 + 1):
+            gx = _axis_gap(positions[j, 0], origin[0], cell, ix)
+            for iy in range(y0, y1 + 1):
+                gy = _axis_gap(positions[j, 1], origin[1], cell, iy)
+                gxy = gx * gx + gy * gy
+                if gxy >= r2:
+                    continue
+                base = (ix * ny + iy) * nz
+                for iz in range(z0, z1 + 1):
+                    gz = _axis_gap(positions[j, 2], origin[2], cell, iz)
+                    if gxy + gz * gz < r2:
+                        counts[base + iz] += 1
+    return counts.sum()
+
+
+@numba.njit(**JIT)
+def fill_cell_items(positions, weights, origin, dims, cell, support, h, position_kernel,
+                    mode, start, items, bound):
+    """Write each cell's kernel list (ascending kernel index) and its density bound.
+
+    ``start`` (ncell + 1,) int32 is the prefix sum of :func:`count_cell_items`;
+    ``items`` (start[-1],) int32; ``bound`` (ncell,) zeroed. A kernel's bound
+    in a cell is its weight times its position kernel at the cell's nearest
+    point (the orientation kernel is at most 1); the cell's bound is their
+    sum (mode 0) or their largest (mode 1).
+    """
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    r2 = support * support
+    fill = start[:-1].copy()
+    g = -0.5 / (h * h)
+    for j in range(positions.shape[0]):
+        x0, x1 = _cell_range(positions[j, 0], origin[0], cell, support, nx)
+        y0, y1 = _cell_range(positions[j, 1], origin[1], cell, support, ny)
+        z0, z1 = _cell_range(positions[j, 2], origin[2], cell, support, nz)
+        w = weights[j]
+        for ix in range(x0, x1 + 1):
+            gx = _axis_gap(positions[j, 0], origin[0], cell, ix)
+            for iy in range(y0, y1 + 1):
+                gy = _axis_gap(positions[j, 1], origin[1], cell, iy)
+                gxy = gx * gx + gy * gy
+                if gxy >= r2:
+                    continue
+                base = (ix * ny + iy) * nz
+                for iz in range(z0, z1 + 1):
+                    gz = _axis_gap(positions[j, 2], origin[2], cell, iz)
+                    d2 = gxy + gz * gz
+                    if d2 < r2:
+                        c = base + iz
+                        items[fill[c]] = j
+                        fill[c] += 1
+                        if position_kernel == POSITION_TRIANGLE:
+                            v = w * (1.0 - np.sqrt(d2) / (2.0 * h))
+                        else:
+                            v = w * np.exp(g * d2)
+                        if mode == MODE_MAX:
+                            bound[c] = max(bound[c], v)
+                        else:
+                            bound[c] += v
+
+
+# -------------------------------------------------------------------- queries
+@numba.njit(inline="always", **JIT)
+def cell_index(si, x, y, z):
+    """Cell of a point, or -1 outside the grid."""
+    inv = 1.0 / si.cell
+    fx = (x - si.origin[0]) * inv
+    fy = (y - si.origin[1]) * inv
+    fz = (z - si.origin[2]) * inv
+    if fx < 0.0 or fy < 0.0 or fz < 0.0:
+        return -1
+    ix = np.int64(fx)
+    iy = np.int64(fy)
+    iz = np.int64(fz)
+    if ix >= si.dims[0] or iy >= si.dims[1] or iz >= si.dims[2]:
+        return -1
+    return (ix * si.dims[1] + iy) * si.dims[2] + iz
+
+
+@numba.njit(inline="always", **JIT)
+def density_in_cell(si, c, x, y, z, n0, n1, n2, mode):
+    """Density at (x, y, z) with normal (n0, n1, n2) from cell c's list (c >= 0).
+
+    mode 0: weighted sum of kernels; 1: the largest weighted kernel.
+    """
+    r2 = si.support * si.support
+    inv_two_h = 0.5 / si.h
+    kappa = si.kappa
+    pos = si.positions
+    nrm = si.normals
+    w = si.weights
+    items = si.items
+    table = si.exp_table
+    total = 0.0
+    peak = 0.0
+    b = si.start[c]
+    e = si.start[c + 1]
+    if mode != MODE_MAX and si.position_kernel == POSITION_TRIANGLE and not si.directed:
+        # the common case, in its own loop: triangle kernel, axial normals, sum
+        for k in range(b, e):
+            j = items[k]
+            ex = pos[j, 0] - x
+            ey = pos[j, 1] - y
+            ez = pos[j, 2] - z
+            d2 = ex * ex + ey * ey + ez * ez
+            if d2 < r2:
+                dot = abs(nrm[j, 0] * n0 + nrm[j, 1] * n1 + nrm[j, 2] * n2)
+                total += (w[j] * (1.0 - np.sqrt(d2) * inv_two_h)
+                          * fast_exp(kappa * (dot - 1.0), table))
+        return total
+    tri = si.position_kernel == POSITION_TRIANGLE
+    g = -0.5 / (si.h * si.h)
+    a = 0.0 if si.directed else 1.0
+    for k in range(b, e):
+        j = items[k]
+        ex = pos[j, 0] - x
+        ey = pos[j, 1] - y
+        ez = pos[j, 2] - z
+        d2 = ex * ex + ey * ey + ez * ez
+        if d2 < r2:
+            if tri:
+                kp = 1.0 - np.sqrt(d2) * inv_two_h
+            else:
+                kp = fast_exp(g * d2, table)
+            dot = nrm[j, 0] * n0 + nrm[j, 1] * n1 + nrm[j, 2] * n2
+            dot = a * abs(dot) + (1.0 - a) * dot
+            v = w[j] * kp * fast_exp(kappa * (dot - 1.0), table)
+            total += v
+            peak = max(peak, v)
+    return peak if mode == MODE_MAX else total
+
+
+@numba.njit(**JIT_PARALLEL)
+def evaluate(si, positions, normals, mode, out):
+    """out[i] = density at positions[i] (Q, 3) with normals[i] (Q, 3); 0 outside the grid."""
+    for i in numba.prange(positions.shape[0]):
+        x = positions[i, 0]
+        y = positions[i, 1]
+        z = positions[i, 2]
+        c = cell_index(si, x, y, z)
+        out[i] = 0.0 if c < 0 else density_in_cell(si, c, x, y, z, normals[i, 0],
+                                                   normals[i, 1], normals[i, 2], mode)
+
+
+@numba.njit(**JIT)
+def _pose_score(si, T, positions, normals, weights, mode):
+    total = 0.0
+    for k in range(positions.shape[0]):
+        px = positions[k, 0]
+        py = positions[k, 1]
+        pz = positions[k, 2]
+        x = T[0, 0] * px + T[0, 1] * py + T[0, 2] * pz + T[0, 3]
+        y = T[1, 0] * px + T[1, 1] * py + T[1, 2] * pz + T[1, 3]
+        z = T[2, 0] * px + T[2, 1] * py + T[2, 2] * pz + T[2, 3]
+        c = cell_index(si, x, y, z)
+        if c < 0:
+            continue
+        qx = normals[k, 0]
+        qy = normals[k, 1]
+        qz = normals[k, 2]
+        n0 = T[0, 0] * qx + T[0, 1] * qy + T[0, 2] * qz
+        n1 = T[1, 0] * qx + T[1, 1] * qy + T[1, 2] * qz
+        n2 = T[2, 0] * qx + T[2, 1] * qy + T[2, 2] * qz
+        total += weights[k] * density_in_cell(si, c, x, y, z, n0, n1, n2, mode)
+    return total
+
+
+@numba.njit(**JIT_PARALLEL)
+def score_poses(si, T, positions, normals, weights, mode, out):
+    """out[p] = sum_k weights[k] * density at T[p] applied to sample k.
+
+    T (P, 4, 4); positions, normals (M, 3), template frame; weights (M,).
+    """
+    for p in numba.prange(T.shape[0]):
+        out[p] = _pose_score(si, T[p], positions, normals, weights, mode)
+
+
+@numba.njit(**JIT)
+def _pose_bound(si, T, positions, bound):
+    total = 0.0
+    for k in range(positions.shape[0]):
+        px = positions[k, 0]
+        py = positions[k, 1]
+        pz = positions[k, 2]
+        c = cell_index(si, T[0, 0] * px + T[0, 1] * py + T[0, 2] * pz + T[0, 3],
+                       T[1, 0] * px + T[1, 1] * py + T[1, 2] * pz + T[1, 3],
+                       T[2, 0] * px + T[2, 1] * py + T[2, 2] * pz + T[2, 3])
+        if c >= 0:
+            total += bound[c]
+    return total
+
+
+@numba.njit(**JIT_PARALLEL)
+def bound_poses(si, T, positions, mode, use_part, box_t_centre, box_t_rot, box_t_half,
+                box_p_centre, box_p_rot, box_p_half, out):
+    """out[p] = an upper bound of sum_k density at T[p] applied to sample k (unweighted).
+
+    -1 where ``use_part`` and the template box moved by T[p] misses the part box.
+    """
+    bound = si.bound
+    for p in numba.prange(T.shape[0]):
+        if use_part and not moved_box_intersects(box_t_centre, box_t_rot, box_t_half, T[p],
+                                                 box_p_centre, box_p_rot, box_p_half):
+            out[p] = -1.0
+        else:
+            out[p] = _pose_bound(si, T[p], positions, bound)
+
+
+@numba.njit(**JIT_PARALLEL)
+def score_some(si, T, order, positions, normals, mode, out):
+    """out[order[a]] = the unweighted sum over the M samples of the density at T[order[a]]."""
+    w = np.ones(positions.shape[0])
+    for a in numba.prange(order.shape[0]):
+        p = order[a]
+        out[p] = _pose_score(si, T[p], positions, normals, w, mode)
+
+
+# ---------------------------------------------------------------- proposals
 @numba.njit(**JIT)
 def frame_of_normal(n, sign, F):
     """A rotation F (3, 3) whose third column is sign * n (n unit, (3,))."""
@@ -82,181 +473,104 @@ def pair_proposals(t_pos, t_nrm, s_pos, s_nrm, t_index, s_index, flip, spin, out
         T[3, 3] = 1.0
 
 
-@numba.njit(**JIT_PARALLEL)
-def constraint_mask(T, box_t_centre, box_t_rot, box_t_half, box_p_centre, box_p_rot,
-                    box_p_half, out):
-    """out[p] = the template box moved by T[p] meets the part box (half side lengths)."""
-    for p in numba.prange(T.shape[0]):
-        out[p] = moved_box_intersects(box_t_centre, box_t_rot, box_t_half, T[p],
-                                      box_p_centre, box_p_rot, box_p_half)
+@numba.njit(**JIT)
+def pair_features(pos, nrm, a, b, q_dist, n_bins, keys, dist):
+    """Quantised features of the oriented point pairs (a[i], b[i]).
 
-
-@numba.njit(**JIT_PARALLEL)
-def score_block(idx, T, alive, positions, orientations, mode, begin, end, partial):
-    """partial[alive[a]] += density sum of samples begin..end at pose T[alive[a]].
-
-    One round of early rejection: the caller scores every live proposal on
-    the next block of samples, then drops those whose partial sum plus the
-    best possible remainder is below the k-th best partial sum.
+    keys[i] combines the distance bin (``dist / q_dist``) with ``n_bins`` bins
+    of each of |cos| between either normal and the joining line and between
+    the normals; dist[i] is the distance (metres).
     """
-    for a in numba.prange(alive.shape[0]):
-        p = alive[a]
-        s, _ = pose_score(idx, T[p], positions, orientations, mode, begin, end)
-        partial[p] += s
+    for i in range(a.shape[0]):
+        p = a[i]
+        q = b[i]
+        dx = pos[q, 0] - pos[p, 0]
+        dy = pos[q, 1] - pos[p, 1]
+        dz = pos[q, 2] - pos[p, 2]
+        d = np.sqrt(dx * dx + dy * dy + dz * dz)
+        inv = 1.0 / max(d, 1e-12)
+        ux = dx * inv
+        uy = dy * inv
+        uz = dz * inv
+        c1 = abs(nrm[p, 0] * ux + nrm[p, 1] * uy + nrm[p, 2] * uz)
+        c2 = abs(nrm[q, 0] * ux + nrm[q, 1] * uy + nrm[q, 2] * uz)
+        c3 = abs(nrm[p, 0] * nrm[q, 0] + nrm[p, 1] * nrm[q, 1] + nrm[p, 2] * nrm[q, 2])
+        k1 = min(np.int64(c1 * n_bins), n_bins - 1)
+        k2 = min(np.int64(c2 * n_bins), n_bins - 1)
+        k3 = min(np.int64(c3 * n_bins), n_bins - 1)
+        kd = np.int64(d / q_dist)
+        keys[i] = ((kd * n_bins + k1) * n_bins + k2) * n_bins + k3
+        dist[i] = d
 
 
 @numba.njit(**JIT)
-def _rotvec_matrix(wx, wy, wz, R):
-    th = np.sqrt(wx * wx + wy * wy + wz * wz)
-    if th < 1e-12:
-        R[0, 0] = 1.0
-        R[0, 1] = -wz
-        R[0, 2] = wy
-        R[1, 0] = wz
-        R[1, 1] = 1.0
-        R[1, 2] = -wx
-        R[2, 0] = -wy
-        R[2, 1] = wx
-        R[2, 2] = 1.0
-        return
-    kx = wx / th
-    ky = wy / th
-    kz = wz / th
-    c = np.cos(th)
-    s = np.sin(th)
-    v = 1.0 - c
-    R[0, 0] = c + kx * kx * v
-    R[0, 1] = kx * ky * v - kz * s
-    R[0, 2] = kx * kz * v + ky * s
-    R[1, 0] = ky * kx * v + kz * s
-    R[1, 1] = c + ky * ky * v
-    R[1, 2] = ky * kz * v - kx * s
-    R[2, 0] = kz * kx * v - ky * s
-    R[2, 1] = kz * ky * v + kx * s
-    R[2, 2] = c + kz * kz * v
+def match_pairs(t_pos, t_nrm, ta, tb, s_pos, s_nrm, sj, cand, u, d_lo, d_hi, q_dist, n_bins,
+                t_a, t_b, s_b, ok):
+    """Template point pairs with the features of scene point pairs, for two-point proposals.
 
-
-@numba.njit(**JIT)
-def perturb(T, pivot, dt, dw, out):
-    """out = a rotation by rotation vector dw about the moved pivot, then a shift dt.
-
-    pivot is a point of the template frame (3,), dt and dw are (3,).
+    The template pairs (ta[i], tb[i]) whose distance is within [d_lo, d_hi]
+    form a table sorted by feature key (:func:`pair_features`). Scene point
+    sj[p] is paired with the first of its candidates cand[p] (C,) at a
+    fitting distance, and with the table entry at fraction u[p] (in [0, 1))
+    of the entries sharing that pair's key. Writes (t_a[p], t_b[p], s_b[p]);
+    ok[p] is False where no candidate fits or no table entry matches.
     """
-    D = np.empty((3, 3))
-    _rotvec_matrix(dw[0], dw[1], dw[2], D)
-    c = np.empty(3)
-    for r in range(3):
-        c[r] = T[r, 0] * pivot[0] + T[r, 1] * pivot[1] + T[r, 2] * pivot[2] + T[r, 3]
-    for r in range(3):
-        for k in range(3):
-            out[r, k] = D[r, 0] * T[0, k] + D[r, 1] * T[1, k] + D[r, 2] * T[2, k]
-        # new t = D (t - c) + c + dt
-        out[r, 3] = (D[r, 0] * (T[0, 3] - c[0]) + D[r, 1] * (T[1, 3] - c[1])
-                     + D[r, 2] * (T[2, 3] - c[2]) + c[r] + dt[r])
-        out[3, r] = 0.0
-    out[3, 3] = 1.0
-
-
-@numba.njit(**JIT)
-def reorthonormalise(T):
-    """Gram-Schmidt on the rotation columns of T (keeps long chains rigid)."""
-    for k in range(3):
-        for m in range(k):
-            d = T[0, k] * T[0, m] + T[1, k] * T[1, m] + T[2, k] * T[2, m]
-            for r in range(3):
-                T[r, k] -= d * T[r, m]
-        nrm = np.sqrt(T[0, k] * T[0, k] + T[1, k] * T[1, k] + T[2, k] * T[2, k])
-        for r in range(3):
-            T[r, k] /= nrm
-
-
-@numba.njit(**JIT_PARALLEL)
-def refine_chains(idx, T_start, positions, orientations, sample_index, pivot, noise, log_u,
-                  step_t, step_r, temperature, norm, best_possible, block, mode, use_part,
-                  box_t_centre, box_t_rot, box_t_half, box_p_centre, box_p_rot, box_p_half,
-                  T_best, score_best, n_accept, n_early):
-    """Annealed Metropolis-Hastings, one chain per starting pose.
-
-    Parameters (C chains, S steps, M samples per chain)
-    ----------
-    T_start : (C, 4, 4) starting poses.
-    positions, orientations : template points (N, 3), (N, D).
-    sample_index : (C, M) int64, the template points each chain scores on.
-    pivot : (3,) template-frame point the rotation steps turn about.
-    noise : (C, S, 6) standard normals (translation, rotation vector).
-    log_u : (C, S) logs of uniform draws for the acceptance test.
-    step_t, step_r, temperature : (S,) the schedule: step sizes (metres,
-        radians) and the temperature of the normalised score.
-    norm : the score divisor (mean density at a perfect fit).
-    best_possible : the largest density one sample can add.
-    block : samples scored between early-rejection checks.
-    use_part : whether a move must keep the template box meeting the part box.
-
-    A move is accepted when ``score' > score + temperature * log u`` (the MH
-    test). That threshold is known before scoring, so scoring stops as soon as
-    the partial sum plus ``best_possible`` for every remaining sample cannot
-    reach it. Writes the best pose seen per chain into T_best, its normalised
-    score into score_best, accepted moves into n_accept and early-rejected
-    moves into n_early.
-    """
-    n_chain = T_start.shape[0]
-    m = sample_index.shape[1]
-    n_steps = noise.shape[1]
-    d = orientations.shape[1]
-    for c in numba.prange(n_chain):
-        pos = np.empty((m, 3))
-        ori = np.empty((m, d))
-        for k in range(m):
-            i = sample_index[c, k]
-            for r in range(3):
-                pos[k, r] = positions[i, r]
-            for r in range(d):
-                ori[k, r] = orientations[i, r]
-        T = T_start[c].copy()
-        Tn = np.empty((4, 4))
-        dt = np.empty(3)
-        dw = np.empty(3)
-        scale = 1.0 / (m * norm)
-        s, _ = pose_score(idx, T, pos, ori, mode, 0, m)
-        cur = s * scale
-        best = cur
-        T_best[c] = T
-        acc = 0
-        early = 0
-        for st in range(n_steps):
-            for r in range(3):
-                dt[r] = noise[c, st, r] * step_t[st]
-                dw[r] = noise[c, st, 3 + r] * step_r[st]
-            perturb(T, pivot, dt, dw, Tn)
-            if use_part and not moved_box_intersects(box_t_centre, box_t_rot, box_t_half, Tn,
-                                                     box_p_centre, box_p_rot, box_p_half):
-                continue
-            need = (cur + temperature[st] * log_u[c, st]) / scale  # raw sum to beat
-            total = 0.0
-            b = 0
-            dropped = False
-            while b < m:
-                e = min(m, b + block)
-                s, _ = pose_score(idx, Tn, pos, ori, mode, b, e)
-                total += s
-                if total + (m - e) * best_possible <= need:
-                    dropped = e < m
-                    break
-                b = e
-            if dropped:
-                early += 1
-                continue
-            if total > need:
-                T[:, :] = Tn
-                cur = total * scale
-                acc += 1
-                if cur > best:
-                    best = cur
-                    T_best[c] = T
-        reorthonormalise(T_best[c])
-        score_best[c] = best
-        n_accept[c] = acc
-        n_early[c] = early
+    m = ta.shape[0]
+    keys = np.empty(m, dtype=np.int64)
+    dist = np.empty(m)
+    pair_features(t_pos, t_nrm, ta, tb, q_dist, n_bins, keys, dist)
+    n_keep = 0
+    for i in range(m):
+        if dist[i] >= d_lo and dist[i] <= d_hi:
+            n_keep += 1
+    kk = np.empty(n_keep, dtype=np.int64)
+    ka = np.empty(n_keep, dtype=np.int64)
+    kb = np.empty(n_keep, dtype=np.int64)
+    j = 0
+    for i in range(m):
+        if dist[i] >= d_lo and dist[i] <= d_hi:
+            kk[j] = keys[i]
+            ka[j] = ta[i]
+            kb[j] = tb[i]
+            j += 1
+    order = np.argsort(kk, kind="mergesort")
+    kk = kk[order]
+    ka = ka[order]
+    kb = kb[order]
+    one_a = np.empty(1, dtype=np.int64)
+    one_b = np.empty(1, dtype=np.int64)
+    one_k = np.empty(1, dtype=np.int64)
+    one_d = np.empty(1)
+    for p in range(sj.shape[0]):
+        ok[p] = False
+        t_a[p] = 0
+        t_b[p] = 0
+        s_b[p] = sj[p]
+        a = sj[p]
+        for c in range(cand.shape[1]):
+            b = cand[p, c]
+            dx = s_pos[b, 0] - s_pos[a, 0]
+            dy = s_pos[b, 1] - s_pos[a, 1]
+            dz = s_pos[b, 2] - s_pos[a, 2]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            if d >= d_lo and d <= d_hi:
+                s_b[p] = b
+                ok[p] = True
+                break
+        if not ok[p] or n_keep == 0:
+            ok[p] = False
+            continue
+        one_a[0] = a
+        one_b[0] = s_b[p]
+        pair_features(s_pos, s_nrm, one_a, one_b, q_dist, n_bins, one_k, one_d)
+        lo = np.searchsorted(kk, one_k[0], side="left")
+        hi = np.searchsorted(kk, one_k[0], side="right")
+        if hi <= lo:
+            ok[p] = False
+            continue
+        pick = min(lo + np.int64(u[p] * (hi - lo)), hi - 1)
+        t_a[p] = ka[pick]
+        t_b[p] = kb[pick]
 
 
 @numba.njit(**JIT)
@@ -325,3 +639,237 @@ def pair2_proposals(t_pos, t_nrm, s_pos, s_nrm, t_a, t_b, s_a, s_b, out, ok):
         for r in range(3):
             T[r, 3] = s_pos[j, r] - (T[r, 0] * t_pos[i, 0] + T[r, 1] * t_pos[i, 1]
                                      + T[r, 2] * t_pos[i, 2])
+
+
+@numba.njit(**JIT_PARALLEL)
+def constraint_mask(T, box_t_centre, box_t_rot, box_t_half, box_p_centre, box_p_rot,
+                    box_p_half, out):
+    """out[p] = the template box moved by T[p] meets the part box (half side lengths)."""
+    for p in numba.prange(T.shape[0]):
+        out[p] = moved_box_intersects(box_t_centre, box_t_rot, box_t_half, T[p],
+                                      box_p_centre, box_p_rot, box_p_half)
+
+
+# ------------------------------------------------------------- refinement
+@numba.njit(**JIT)
+def _rotvec_matrix(wx, wy, wz, R):
+    th = np.sqrt(wx * wx + wy * wy + wz * wz)
+    if th < 1e-12:
+        R[0, 0] = 1.0
+        R[0, 1] = -wz
+        R[0, 2] = wy
+        R[1, 0] = wz
+        R[1, 1] = 1.0
+        R[1, 2] = -wx
+        R[2, 0] = -wy
+        R[2, 1] = wx
+        R[2, 2] = 1.0
+        return
+    kx = wx / th
+    ky = wy / th
+    kz = wz / th
+    c = np.cos(th)
+    s = np.sin(th)
+    v = 1.0 - c
+    R[0, 0] = c + kx * kx * v
+    R[0, 1] = kx * ky * v - kz * s
+    R[0, 2] = kx * kz * v + ky * s
+    R[1, 0] = ky * kx * v + kz * s
+    R[1, 1] = c + ky * ky * v
+    R[1, 2] = ky * kz * v - kx * s
+    R[2, 0] = kz * kx * v - ky * s
+    R[2, 1] = kz * ky * v + kx * s
+    R[2, 2] = c + kz * kz * v
+
+
+@numba.njit(**JIT)
+def perturb(T, pivot, dt, dw, out):
+    """out = a rotation by rotation vector dw about the moved pivot, then a shift dt.
+
+    pivot is a point of the template frame (3,), dt and dw are (3,).
+    """
+    D = np.empty((3, 3))
+    _rotvec_matrix(dw[0], dw[1], dw[2], D)
+    c = np.empty(3)
+    for r in range(3):
+        c[r] = T[r, 0] * pivot[0] + T[r, 1] * pivot[1] + T[r, 2] * pivot[2] + T[r, 3]
+    for r in range(3):
+        for k in range(3):
+            out[r, k] = D[r, 0] * T[0, k] + D[r, 1] * T[1, k] + D[r, 2] * T[2, k]
+        # new t = D (t - c) + c + dt
+        out[r, 3] = (D[r, 0] * (T[0, 3] - c[0]) + D[r, 1] * (T[1, 3] - c[1])
+                     + D[r, 2] * (T[2, 3] - c[2]) + c[r] + dt[r])
+        out[3, r] = 0.0
+    out[3, 3] = 1.0
+
+
+@numba.njit(**JIT)
+def reorthonormalise(T):
+    """Gram-Schmidt on the rotation columns of T (keeps long chains rigid)."""
+    for k in range(3):
+        for m in range(k):
+            d = T[0, k] * T[0, m] + T[1, k] * T[1, m] + T[2, k] * T[2, m]
+            for r in range(3):
+                T[r, k] -= d * T[r, m]
+        nrm = np.sqrt(T[0, k] * T[0, k] + T[1, k] * T[1, k] + T[2, k] * T[2, k])
+        for r in range(3):
+            T[r, k] /= nrm
+
+
+@numba.njit(**JIT)
+def _move_score(si, T, positions, normals, mode, bound, need, cells, rest):
+    """Sum over samples of the density at T, or -1 as soon as it provably stays <= need.
+
+    ``cells`` (M,) int64 and ``rest`` (M + 1,) are scratch: the samples' cells
+    and the suffix sums of their cell bounds. Returns (sum or -1, rejected early).
+    """
+    m = positions.shape[0]
+    for k in range(m):
+        px = positions[k, 0]
+        py = positions[k, 1]
+        pz = positions[k, 2]
+        cells[k] = cell_index(si, T[0, 0] * px + T[0, 1] * py + T[0, 2] * pz + T[0, 3],
+                              T[1, 0] * px + T[1, 1] * py + T[1, 2] * pz + T[1, 3],
+                              T[2, 0] * px + T[2, 1] * py + T[2, 2] * pz + T[2, 3])
+    rest[m] = 0.0
+    for k in range(m - 1, -1, -1):
+        rest[k] = rest[k + 1] + (bound[cells[k]] if cells[k] >= 0 else 0.0)
+    if rest[0] <= need:
+        return -1.0, True
+    total = 0.0
+    for k in range(m):
+        c = cells[k]
+        if c >= 0:
+            px = positions[k, 0]
+            py = positions[k, 1]
+            pz = positions[k, 2]
+            qx = normals[k, 0]
+            qy = normals[k, 1]
+            qz = normals[k, 2]
+            total += density_in_cell(
+                si, c,
+                T[0, 0] * px + T[0, 1] * py + T[0, 2] * pz + T[0, 3],
+                T[1, 0] * px + T[1, 1] * py + T[1, 2] * pz + T[1, 3],
+                T[2, 0] * px + T[2, 1] * py + T[2, 2] * pz + T[2, 3],
+                T[0, 0] * qx + T[0, 1] * qy + T[0, 2] * qz,
+                T[1, 0] * qx + T[1, 1] * qy + T[1, 2] * qz,
+                T[2, 0] * qx + T[2, 1] * qy + T[2, 2] * qz, mode)
+        if total + rest[k + 1] <= need:
+            return -1.0, k < m - 1
+    return total, False
+
+
+@numba.njit(**JIT_PARALLEL)
+def refine_chains(si, T_start, score_start, positions, normals, pivot, noise, log_u, step_t,
+                  step_r, temperature, norm, mode, use_part, box_t_centre, box_t_rot,
+                  box_t_half, box_p_centre, box_p_rot, box_p_half, T_best, score_best,
+                  n_accept, n_early):
+    """Annealed Metropolis-Hastings, one chain per starting pose, all on the same samples.
+
+    Parameters (C chains, S steps, M samples)
+    ----------
+    T_start : (C, 4, 4) starting poses.
+    score_start : (C,) their unweighted sample sums when known, or any
+        negative value to have them scored here.
+    positions, normals : (M, 3) the template samples every chain scores on.
+    pivot : (3,) template-frame point the rotation steps turn about.
+    noise : (C, S, 6) standard normals (translation, rotation vector).
+    log_u : (C, S) logs of uniform draws for the acceptance test.
+    step_t, step_r, temperature : (S,) the schedule: step sizes (metres,
+        radians) and the temperature of the normalised score.
+    norm : the score divisor (mean density at a perfect fit).
+    use_part : whether a move must keep the template box meeting the part box.
+
+    A move is accepted when ``score' > score + temperature * log u`` (the MH
+    test). That threshold is known before scoring, so a move is dropped as
+    soon as its partial sum plus the cell bounds of the remaining samples
+    cannot reach it (exact: the same moves are accepted as without it).
+    Writes the best pose seen per chain into T_best, its normalised score
+    into score_best, accepted moves into n_accept and early-rejected moves
+    into n_early.
+    """
+    n_chain = T_start.shape[0]
+    m = positions.shape[0]
+    n_steps = noise.shape[1]
+    bound = si.bound
+    w = np.ones(m)
+    scale = 1.0 / (m * norm)
+    for c in numba.prange(n_chain):
+        cells = np.empty(m, dtype=np.int64)
+        rest = np.empty(m + 1)
+        T = T_start[c].copy()
+        Tn = np.empty((4, 4))
+        dt = np.empty(3)
+        dw = np.empty(3)
+        s0 = score_start[c]
+        if s0 < 0.0:
+            s0 = _pose_score(si, T, positions, normals, w, mode)
+        cur = s0 * scale
+        best = cur
+        T_best[c] = T
+        acc = 0
+        early = 0
+        for st in range(n_steps):
+            for r in range(3):
+                dt[r] = noise[c, st, r] * step_t[st]
+                dw[r] = noise[c, st, 3 + r] * step_r[st]
+            perturb(T, pivot, dt, dw, Tn)
+            if use_part and not moved_box_intersects(box_t_centre, box_t_rot, box_t_half, Tn,
+                                                     box_p_centre, box_p_rot, box_p_half):
+                continue
+            need = (cur + temperature[st] * log_u[c, st]) / scale  # raw sum to beat
+            total, dropped = _move_score(si, Tn, positions, normals, mode, bound, need, cells,
+                                         rest)
+            if dropped:
+                early += 1
+            if total > need:
+                T[:, :] = Tn
+                cur = total * scale
+                acc += 1
+                if cur > best:
+                    best = cur
+                    T_best[c] = T
+        reorthonormalise(T_best[c])
+        score_best[c] = best
+        n_accept[c] = acc
+        n_early[c] = early
+
+
+@numba.njit(**JIT)
+def select_distinct(T_sorted, pivot, d_max, cos_max, k, out):
+    """Greedy non-maximum suppression over poses sorted best first.
+
+    Keeps a pose unless an already kept one moves the template-frame point
+    ``pivot`` (3,) less than d_max metres away and turns by an angle whose
+    cosine exceeds cos_max. Writes the kept indices (at most k) into out and
+    returns how many.
+    """
+    n = T_sorted.shape[0]
+    c = np.empty((n, 3))
+    for i in range(n):
+        for r in range(3):
+            c[i, r] = (T_sorted[i, r, 0] * pivot[0] + T_sorted[i, r, 1] * pivot[1]
+                       + T_sorted[i, r, 2] * pivot[2] + T_sorted[i, r, 3])
+    d2max = d_max * d_max
+    kept = 0
+    for i in range(n):
+        dup = False
+        for a in range(kept):
+            j = out[a]
+            dx = c[i, 0] - c[j, 0]
+            dy = c[i, 1] - c[j, 1]
+            dz = c[i, 2] - c[j, 2]
+            if dx * dx + dy * dy + dz * dz < d2max:
+                tr = 0.0
+                for r in range(3):
+                    for s in range(3):
+                        tr += T_sorted[i, r, s] * T_sorted[j, r, s]
+                if (tr - 1.0) * 0.5 > cos_max:
+                    dup = True
+                    break
+        if not dup:
+            out[kept] = i
+            kept += 1
+            if kept == k:
+                break
+    return kept

@@ -101,3 +101,86 @@ def pair_proposals(t_pos, t_nrm, s_pos, s_nrm, t_index, s_index, flip, spin):
         out[p, :3, :3] = R
         out[p, :3, 3] = s_pos[j] - R @ t_pos[i]
     return out
+
+
+def pair_features(pos, nrm, a, b, q_dist, n_bins):
+    """Quantised pair features written out: (keys, distances) of the pairs (a[i], b[i])."""
+    d = pos[b] - pos[a]
+    dist = np.linalg.norm(d, axis=1)
+    u = d / np.maximum(dist, 1e-12)[:, None]
+    cos = [np.abs(np.sum(nrm[a] * u, axis=1)), np.abs(np.sum(nrm[b] * u, axis=1)),
+           np.abs(np.sum(nrm[a] * nrm[b], axis=1))]
+    k = [np.minimum((c * n_bins).astype(np.int64), n_bins - 1) for c in cos]
+    kd = (dist / q_dist).astype(np.int64)
+    return ((kd * n_bins + k[0]) * n_bins + k[1]) * n_bins + k[2], dist
+
+
+def rotvec_matrix(w):
+    """Rotation matrix of a rotation vector (Rodrigues), first order below 1e-12 rad."""
+    th = np.linalg.norm(w)
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-12:
+        return np.eye(3) + K
+    K /= th
+    return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * K @ K
+
+
+def refine_chains(scene_args, T_start, positions, normals, pivot, noise, log_u, step_t, step_r,
+                  temperature, norm, kind, mode="sum", box_test=None):
+    """Annealed MH written out, every move scored on every sample (no early rejection).
+
+    scene_args: density()'s first seven args. box_test(T) -> bool, when given,
+    must hold for a move to be scored. Returns (T_best, score_best, n_accept).
+    """
+    C, S = log_u.shape
+    m = len(positions)
+    T_best = np.empty((C, 4, 4))
+    score_best = np.empty(C)
+    n_acc = np.zeros(C, dtype=np.int64)
+
+    def score(T):
+        p = positions @ T[:3, :3].T + T[:3, 3]
+        o = normals @ T[:3, :3].T
+        return density(*scene_args, p, o, mode).sum() / (m * norm)
+
+    for c in range(C):
+        T = T_start[c].copy()
+        cur = best = score(T)
+        T_best[c] = T
+        for st in range(S):
+            D = rotvec_matrix(noise[c, st, 3:] * step_r[st])
+            centre = T[:3, :3] @ pivot + T[:3, 3]
+            Tn = np.eye(4)
+            Tn[:3, :3] = D @ T[:3, :3]
+            Tn[:3, 3] = D @ (T[:3, 3] - centre) + centre + noise[c, st, :3] * step_t[st]
+            if box_test is not None and not box_test(Tn):
+                continue
+            s = score(Tn)
+            if s > cur + temperature[st] * log_u[c, st]:
+                T, cur = Tn, s
+                n_acc[c] += 1
+                if cur > best:
+                    best = cur
+                    T_best[c] = T
+        score_best[c] = best
+    return T_best, score_best, n_acc
+
+
+def suppress(T_sorted, pivot, d_max, a_max, k):
+    """Greedy non-maximum suppression written out (indices kept, best first)."""
+    from scipy.spatial.transform import Rotation
+
+    centres = T_sorted[:, :3, :3] @ pivot + T_sorted[:, :3, 3]
+    kept = []
+    for i in range(len(T_sorted)):
+        dup = False
+        for j in kept:
+            rel = Rotation.from_matrix(T_sorted[i, :3, :3].T @ T_sorted[j, :3, :3])
+            if np.linalg.norm(centres[i] - centres[j]) < d_max and rel.magnitude() < a_max:
+                dup = True
+                break
+        if not dup:
+            kept.append(i)
+            if len(kept) == k:
+                break
+    return np.array(kept, dtype=np.int64)

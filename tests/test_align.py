@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 
 import naive
-from graspmatch.align import AlignConfig, _voxel_merge, align
+from graspmatch.align import (AlignConfig, PreparedAlignScene, _voxel_merge, align,
+                              clear_scene_cache, prepare_scene)
 from graspmatch.exceptions import InputError
 from graspmatch.obb import OrientedBox, obb_intersects
-from graspmatch.poses import invert, random_transforms, rotation_angle
+from graspmatch.poses import random_transforms, rotation_angle
 from graspmatch.surface import SurfaceDistribution
 
 
@@ -123,6 +124,194 @@ def test_voxel_merge_equals_voxel_downsample(rng):
                                atol=1e-9)
 
 
+def _cloud(rng, n=400, kind="s2p", position_kernel="triangle", h=0.012):
+    p = rng.uniform(-0.1, 0.1, (n, 3))
+    nrm = rng.normal(size=(n, 3))
+    return SurfaceDistribution(p, nrm, rng.uniform(0.5, 2.0, n), kind=kind, h=h,
+                               position_kernel=position_kernel)
+
+
+def _level(dist, part=None, margin=0.0, mode=0, cell_factor=1.0, voxel_factor=0.0):
+    from graspmatch.align import _Level
+
+    return _Level(dist, dist.h, dist.sigma, voxel_factor, 1e-3, part, margin, mode, cell_factor)
+
+
+def _queries(rng, dist, n=300):
+    q = dist.positions[rng.integers(len(dist), size=n)] + rng.normal(0, dist.h, (n, 3))
+    o = rng.normal(size=(n, 3))
+    return q, o / np.linalg.norm(o, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("kind,position_kernel,mode", [
+    ("s2p", "triangle", "sum"), ("s2p", "triangle", "max"), ("s2", "triangle", "sum"),
+    ("s2p", "gaussian", "sum"), ("s2", "gaussian", "max")])
+@pytest.mark.parametrize("cell_factor", [0.4, 1.0, 2.5])
+def test_search_index_density_matches_naive_twin(rng, kind, position_kernel, mode, cell_factor):
+    from graspmatch.native import search
+
+    d = _cloud(rng, kind=kind, position_kernel=position_kernel)
+    m = {"sum": 0, "max": 1}[mode]
+    lev = _level(d, mode=m, cell_factor=cell_factor)
+    q, o = _queries(rng, d)
+    q[:20] += 0.5  # outside every kernel's support (and the grid)
+    got = np.empty(len(q))
+    search.evaluate(lev.index, q, o, m, got)
+    want = naive.density(d.positions, d.orientations, d.weights, d.h, d.sigma, kind,
+                         position_kernel, q, o, mode)
+    np.testing.assert_allclose(got, want, rtol=1e-8, atol=1e-300)
+    assert np.all(got[:20] == 0) and np.count_nonzero(got[20:]) > 200
+
+
+def test_cell_bounds_bound_the_density_whatever_the_normal(rng):
+    from graspmatch.native import search
+
+    d = _cloud(rng, n=600)
+    si = _level(d, cell_factor=1.0).index
+    q, o = _queries(rng, d, 2000)
+    cells = np.floor((q - si.origin) / si.cell).astype(np.int64)
+    ok = np.all((cells >= 0) & (cells < si.dims), axis=1)
+    q, o, cells = q[ok], o[ok], cells[ok]
+    c = (cells[:, 0] * si.dims[1] + cells[:, 1]) * si.dims[2] + cells[:, 2]
+    for m in (0, 1):
+        si = _level(d, mode=m, cell_factor=1.0).index
+        got = np.empty(len(q))
+        search.evaluate(si, q, o, m, got)
+        assert np.all(got <= si.bound[c])
+    # where every normal agrees, the bound is the position kernels at the cell's nearest
+    # point: within a small factor of the density itself
+    flat = d.replace(orientations=np.tile([0.0, 0.0, 1.0], (len(d), 1)))
+    si = _level(flat, cell_factor=1.0).index
+    got = np.empty(len(q))
+    search.evaluate(si, q, np.tile([0.0, 0.0, 1.0], (len(q), 1)), 0, got)
+    reached = si.bound[c] > 0
+    ratio = got[reached] / si.bound[c][reached]
+    assert reached.mean() > 0.9 and np.all(ratio <= 1.0) and np.median(ratio) > 0.2
+
+
+def test_part_level_equals_the_whole_scene_around_the_part(rng):
+    """Cropping the scene to whole voxels around the part changes no density there."""
+    from graspmatch.native import search
+
+    d = _cloud(rng, n=3000, h=0.008)
+    part = OrientedBox(np.array([0.02, -0.01, 0.0]), random_transforms(1, rng)[0][:3, :3],
+                       np.array([0.05, 0.03, 0.04]))
+    margin = 0.03
+    whole = _level(d, voxel_factor=0.7)
+    near = _level(d, part, margin, voxel_factor=0.7)
+    assert len(near.positions) < len(whole.positions)
+    corners = part.corners()
+    q = rng.uniform(corners.min(0) - margin, corners.max(0) + margin, (2000, 3))
+    o = rng.normal(size=(2000, 3))
+    o /= np.linalg.norm(o, axis=1, keepdims=True)
+    a, b = np.empty(len(q)), np.empty(len(q))
+    search.evaluate(whole.index, q, o, 0, a)
+    search.evaluate(near.index, q, o, 0, b)
+    np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-300)
+    assert np.count_nonzero(a) > 100
+    # the merged kernels inside the part are the same ones
+    a_in = whole.positions[part.contains(whole.positions)]
+    b_in = near.positions[near.inside]
+    np.testing.assert_allclose(b_in[np.lexsort(b_in.T)], a_in[np.lexsort(a_in.T)], atol=1e-15)
+
+
+@pytest.mark.parametrize("use_part", [False, True])
+def test_refine_chains_match_naive_twin_early_rejection_is_exact(rng, use_part):
+    from graspmatch.align import _box_arrays
+    from graspmatch.native import search
+
+    d = _cloud(rng, n=500, h=0.015)
+    lev = _level(d)
+    C, S, M = 6, 25, 24
+    tp = rng.uniform(-0.03, 0.03, (M, 3))
+    tn = rng.normal(size=(M, 3))
+    tn /= np.linalg.norm(tn, axis=1, keepdims=True)
+    T0 = random_transforms(C, rng, 0.03)
+    pivot = tp.mean(0)
+    noise = rng.standard_normal((C, S, 6))
+    log_u = np.log(rng.random((C, S)))
+    step_t = np.linspace(0.01, 0.002, S)
+    step_r = np.linspace(0.2, 0.02, S)
+    temp = np.linspace(0.05, 0.001, S)
+    norm = 0.5 * float(np.mean(d.evaluate(d.positions, d.orientations)))
+    box_t = OrientedBox.from_points(tp)
+    part = OrientedBox(np.zeros(3), np.eye(3), np.array([0.08, 0.08, 0.08]))
+    bt, bp = _box_arrays(box_t), _box_arrays(part)
+    T_best = np.empty((C, 4, 4))
+    best = np.empty(C)
+    acc = np.zeros(C, dtype=np.int64)
+    early = np.zeros(C, dtype=np.int64)
+    search.refine_chains(lev.index, T0, np.full(C, -1.0), tp, tn, pivot, noise, log_u, step_t,
+                         step_r, temp, norm, 0, use_part, *bt, *bp, T_best, best, acc, early)
+    box_test = (lambda T: bool(obb_intersects(box_t, T[None], part)[0])) if use_part else None
+    args = (d.positions, d.orientations, d.weights, d.h, d.sigma, d.kind, d.position_kernel)
+    T_n, best_n, acc_n = naive.refine_chains(args, T0, tp, tn, pivot, noise, log_u, step_t,
+                                             step_r, temp, norm, d.kind, box_test=box_test)
+    np.testing.assert_array_equal(acc, acc_n)
+    np.testing.assert_allclose(best, best_n, rtol=1e-9)
+    np.testing.assert_allclose(T_best, T_n, atol=1e-9)
+    assert acc.sum() > 0
+    if use_part:  # every accepted pose keeps the template's box on the part's box
+        assert obb_intersects(box_t, T_best, part).all()
+    else:  # some moves were cut short by the cell bounds
+        assert early.sum() > 0
+
+
+def test_top_proposals_are_the_exact_top_k(rng):
+    from graspmatch.align import _top_proposals
+    from graspmatch.native import search
+
+    d = _cloud(rng, n=800, h=0.01)
+    lev = _level(d)
+    P, M, K = 600, 20, 50
+    T = random_transforms(P, rng, 0.05)
+    sp = rng.uniform(-0.04, 0.04, (M, 3))
+    so = rng.normal(size=(M, 3))
+    so /= np.linalg.norm(so, axis=1, keepdims=True)
+    ub = np.empty(P)
+    z = np.zeros(3)
+    search.bound_poses(lev.index, T, sp, 0, False, z, np.eye(3), z, z, np.eye(3), z, ub)
+    full = np.empty(P)
+    search.score_poses(lev.index, T, sp, so, np.ones(M), 0, full)
+    assert np.all(full <= ub)
+    alive = np.arange(P)
+    top, scores, n_skipped = _top_proposals(lev.index, T, ub, alive, sp, so, 0, K, 2.0)
+    np.testing.assert_allclose(scores, np.sort(full)[::-1][:K], rtol=1e-12)
+    np.testing.assert_allclose(full[top], scores, rtol=1e-12)
+    assert n_skipped > 0  # the bound saved some evaluations
+
+
+def test_pair_features_match_naive_twin(rng):
+    from graspmatch.native import search
+
+    p = rng.normal(0, 0.05, (100, 3))
+    n = rng.normal(size=(100, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    a, b = rng.integers(100, size=500), rng.integers(100, size=500)
+    keys, dist = np.empty(500, dtype=np.int64), np.empty(500)
+    search.pair_features(p, n, a, b, 0.01, 5, keys, dist)
+    k2, d2 = naive.pair_features(p, n, a, b, 0.01, 5)
+    np.testing.assert_array_equal(keys, k2)
+    np.testing.assert_allclose(dist, d2, rtol=1e-12)
+
+
+def test_non_maximum_suppression_matches_naive_twin(rng):
+    from graspmatch.align import _suppress
+
+    from scipy.spatial.transform import Rotation
+
+    base = random_transforms(10, rng, 0.05)
+    near = np.tile(np.eye(4), (30, 1, 1))
+    near[:, :3, :3] = Rotation.from_rotvec(rng.normal(0, 0.15, (30, 3))).as_matrix()
+    near[:, :3, 3] = rng.normal(0, 0.004, (30, 3))
+    T = np.concatenate([base, base[np.arange(30) % 10] @ near])
+    pivot = np.array([0.01, 0.0, 0.02])
+    for k in (3, 8, 40):
+        got = _suppress(T, pivot, 0.01, 0.3, k)
+        np.testing.assert_array_equal(got, naive.suppress(T, pivot, 0.01, 0.3, k))
+    assert len(_suppress(T, pivot, 0.01, 0.3, 40)) < len(T)
+
+
 # ----------------------------------------------------------- the search
 @pytest.fixture(scope="module")
 def synthetic_cases():
@@ -140,7 +329,9 @@ def test_synthetic_one_sided_views_at_least_95_percent(synthetic_cases):
         res = align(template, scene, seed=k)
         assert len(res) == 1 and res.reason == ""
         ok += add_error(template, res.best, T_true) < 0.01
-    # measured 16 of 20 with the defaults (docs/alignment.md): the target is 19
+    # measured 16 of 20 with the defaults, 80 of 100 over five seeds per case, the
+    # misses split between search failures and poses that score above the truth
+    # (docs/alignment.md): the target is 19
     assert ok >= 15, f"{ok} of 20 synthetic alignments within 10 mm"
 
 
@@ -169,6 +360,27 @@ def test_moving_the_scene_moves_the_answer(synthetic_cases, rng):
     assert add_error(template, G @ a.best, b.best) < 0.01
 
 
+@pytest.mark.parametrize("with_part", [False, True])
+def test_a_prepared_scene_gives_the_same_answer_as_a_fresh_one(synthetic_cases, rng, with_part):
+    T_true, template, scene = synthetic_cases[4]
+    part = (OrientedBox(T_true[:3, 3], np.eye(3), np.array([0.12, 0.12, 0.12])) if with_part
+            else None)
+    clear_scene_cache()
+    a = align(template, scene, part=part, seed=2, n_results=2)  # prepares and keeps the scene
+    kept = prepare_scene(scene)
+    assert prepare_scene(scene) is kept and isinstance(kept, PreparedAlignScene)
+    other = template.subset(np.arange(0, len(template), 2))
+    align(other, scene, part=part, seed=3)  # another template on the kept scene
+    b = align(template, scene, part=part, seed=2, n_results=2)
+    c = align(template, PreparedAlignScene(scene), part=part, seed=2, n_results=2)
+    for r in (b, c):
+        np.testing.assert_array_equal(r.T_scene_template, a.T_scene_template)
+        np.testing.assert_array_equal(r.scores, a.scores)
+    assert b.seconds["prepare"] < a.seconds["prepare"] or b.seconds["prepare"] < 0.005
+    moved = scene.transform(random_transforms(1, rng, 0.1)[0])
+    assert prepare_scene(moved) is not kept
+
+
 def test_results_are_distinct_sorted_and_normalised(synthetic_cases):
     T_true, template, scene = synthetic_cases[2]
     cfg = AlignConfig()
@@ -177,7 +389,8 @@ def test_results_are_distinct_sorted_and_normalised(synthetic_cases):
     assert np.all(np.diff(res.scores) <= 0)
     np.testing.assert_allclose(res.scores * res.normaliser, res.raw_scores)
     diag = np.linalg.norm(np.ptp(template.positions, axis=0))
-    c = res.T_scene_template[:, :3, :3] @ template.positions.mean(0) + res.T_scene_template[:, :3, 3]
+    T = res.T_scene_template
+    c = T[:, :3, :3] @ template.positions.mean(0) + T[:, :3, 3]
     for i in range(len(res)):
         for j in range(i):
             far = np.linalg.norm(c[i] - c[j]) >= cfg.nms_translation * diag
@@ -292,22 +505,23 @@ def _correct(model, T, T_ref):
     return d, a
 
 
-@pytest.mark.parametrize("key,model_file,scene_file,need", [
-    ("bottle_in_tabletop", "bottle.xyz", "tabletop.xyz", 8),
-    ("spray_in_spray_view", "spray.ply", "spray_view.pcd", 8),
+@pytest.mark.parametrize("key,model_file,scene_file", [
+    ("bottle_in_tabletop", "bottle.xyz", "tabletop.xyz"),
+    ("spray_in_spray_view", "spray.ply", "spray_view.pcd"),
 ])
-def test_real_sensor_data(nuklei_dir, key, model_file, scene_file, need):
-    """5 seeds on the scene as recorded and 5 on the scene moved by a random rigid transform.
+def test_real_sensor_data(nuklei_dir, key, model_file, scene_file):
+    """The issue's requirement: at least 19 of 20 seeds find Nuklei's reference pose
+    (centroid within 10 mm, long axis within 10 degrees), 10 on the scene as
+    recorded and 10 on the scene moved by random rigid transforms.
 
-    ``need`` is the measured reliability against Nuklei's reference pose
-    (centroid within 10 mm, long axis within 10 degrees): see docs/alignment.md
-    for why the bottle falls short of it.
+    Over 150 seeds the bottle failed 2 times and the spray can 1 time in 100
+    (docs/alignment.md): 19 of 20 leaves room for one such failure.
     """
     model, scene, T_ref = _reference(nuklei_dir, key, model_file, scene_file)
     rng = np.random.default_rng(11)
     ok = 0
     near = 0
-    for seed in range(10):
+    for seed in range(20):
         if seed % 2:
             G = random_transforms(1, rng, 0.5)[0]
             s, Tr = scene.transform(G), G @ T_ref
@@ -317,5 +531,5 @@ def test_real_sensor_data(nuklei_dir, key, model_file, scene_file, need):
         d, a = _correct(model, res.best, Tr)
         ok += d < 0.010 and a < 10
         near += d < 0.030 and a < 10
-    assert ok >= need, f"{ok} of 10 within 10 mm and 10 degrees"
-    assert near >= 9, f"{near} of 10 within 30 mm and 10 degrees"
+    assert ok >= 19, f"{ok} of 20 within 10 mm and 10 degrees"
+    assert near == 20, f"{near} of 20 within 30 mm and 10 degrees"
