@@ -171,7 +171,7 @@ class AlignConfig:
     rerank: bool = True
     n_polish: int = 4
     polish_steps: int = 40
-    polish_samples: int = 160
+    polish_samples: int = 320
     polish_t: tuple = (0.2, 0.03)
     polish_r: tuple = (0.04, 0.004)
     nms_translation: float = 0.1
@@ -312,13 +312,16 @@ def _voxel_merge(dist, voxel):
 class _Level:
     """The scene at one bandwidth around one part: cropped, merged, indexed, normalised.
 
-    The scene is cropped to whole voxels around the region a template can
-    reach (the part's box grown by ``margin``; everything when there is no
-    part), so each kept voxel holds all of its points and merges exactly as
-    in the whole scene. ``index`` is the search index over the region,
-    ``inside`` the merged points inside the part (the proposal anchors) and
-    ``norm`` the scene's mean density at up to 1000 of them. ``index`` is
-    None when the part's box holds no point.
+    The region a template can reach is the part's box grown by ``margin``
+    (the whole scene when there is no part). Its grid cells lie on the
+    lattice ``floor(p / cell)``, and the scene is cropped to every whole voxel
+    within reach of those cells, so each kept voxel merges exactly as in the
+    whole scene and each cell lists every kernel that reaches it: a level
+    built for a wider region holds the same lists, hence the same densities
+    bit for bit, in the cells of a narrower one. ``index`` is the search
+    index, ``inside`` the merged points inside the part (the proposal
+    anchors) and ``norm`` the scene's mean density at up to 1000 of them.
+    ``index`` is None when the part's box holds no point.
     """
 
     def __init__(self, scene, h, sigma, voxel_factor, spacing, part, margin, mode,
@@ -331,68 +334,74 @@ class _Level:
         self.triangle = scene.position_kernel == "triangle"
         self.support = (2.0 if self.triangle else 3.0) * self.h
         self.directed = scene.kind == "s2"
+        self.mode = int(mode)
+        self.index = None
+        self.regular = False  # whether its cells are the lattice of cell_factor * h
+        self.norm = 1.0
         voxel = voxel_factor * h if voxel_factor > 0 and voxel_factor * h > spacing else 0.0
-        clo = np.full(3, -np.inf)
-        chi = np.full(3, np.inf)
-        if part is not None:
+        # kernels are listed where they reach a cell, with a little slack for rounding
+        reach = self.support * (1.0 + BOUND_SLACK)
+        cell = max(float(cell_factor), 1e-3) * self.h
+        if part is None:
+            lo = scene.positions.min(axis=0) - reach
+            hi = scene.positions.max(axis=0) + reach
+        else:
             corners = part.corners()
             lo = corners.min(axis=0) - margin
             hi = corners.max(axis=0) + margin
-            # every kernel within the support of the region, in whole voxels
-            clo, chi = lo - self.support, hi + self.support
-            if voxel > 0:
-                clo = np.floor(clo / voxel) * voxel
-                chi = (np.floor(chi / voxel) + 1.0) * voxel
-        pos, nrm, w = _search.crop_merge(scene.positions, scene.orientations, scene.weights,
-                                         float(voxel), clo, chi, scene.kind == "s2p")
-        self.positions = np.ascontiguousarray(pos, dtype=np.float64)
-        self.normals = np.ascontiguousarray(nrm, dtype=np.float64)
-        self.weights = np.ascontiguousarray(w, dtype=np.float64)  # the whole scene's weights
-        self.index = None
-        self.norm = 1.0
-        self.mode = int(mode)
-        if part is None:
-            self.inside = np.arange(len(self.positions))
-        else:
-            self.inside = np.flatnonzero(part.contains(self.positions))
-        if self.inside.size == 0:
-            return
-        klo = self.positions.min(axis=0) - self.support
-        khi = self.positions.max(axis=0) + self.support
-        if part is not None:
-            klo, khi = np.maximum(klo, lo), np.minimum(khi, hi)
-        self.index = self._index(klo, khi, cell_factor)
-        self.norm = self._normaliser(mode)
-
-    def _index(self, lo, hi, cell_factor):
-        from graspmatch.native import density as _density
-        from graspmatch.native import search as _search
-
-        cell = max(float(cell_factor), 1e-3) * self.h
-        # kernels are listed where they reach a cell, with a little slack for rounding
-        reach = self.support * (1.0 + BOUND_SLACK)
         while True:
-            dims = np.maximum(np.ceil((hi - lo) / cell).astype(np.int64), 1)
+            offset = np.floor(lo / cell).astype(np.int64)
+            dims = np.floor(hi / cell).astype(np.int64) - offset + 1
             if float(np.prod(dims.astype(np.float64))) > MAX_CELLS:
                 cell *= 1.25
                 continue
+            # every whole voxel within reach of the grid's cells
+            clo = offset * cell - 2.0 * reach
+            chi = (offset + dims) * cell + 2.0 * reach
+            pos, nrm, w = _search.crop_merge(scene.positions, scene.orientations,
+                                             scene.weights, float(voxel), clo, chi,
+                                             scene.kind == "s2p")
+            if part is None:
+                self.inside = np.arange(len(pos))
+            else:
+                self.inside = np.flatnonzero(part.contains(pos))
+            if self.inside.size == 0:
+                break
+            # cells beyond every kernel's reach stay empty: leave them out
+            first = np.maximum(offset, np.floor((pos.min(axis=0) - reach) / cell).astype(np.int64))
+            last = np.minimum(offset + dims - 1,
+                              np.floor((pos.max(axis=0) + reach) / cell).astype(np.int64))
+            offset, dims = first, np.maximum(last - first + 1, 1)
             counts = np.zeros(int(np.prod(dims)), dtype=np.int64)
-            n_items = _search.count_cell_items(self.positions, lo, dims, cell, reach, counts)
+            n_items = _search.count_cell_items(pos, offset, dims, cell, reach, counts)
             if n_items <= MAX_ITEMS:
                 break
             cell *= 1.5
+        self.positions = np.ascontiguousarray(pos, dtype=np.float64)
+        self.normals = np.ascontiguousarray(nrm, dtype=np.float64)
+        self.weights = np.ascontiguousarray(w, dtype=np.float64)  # the whole scene's weights
+        if self.inside.size == 0:
+            return
+        self.index = self._index(offset, dims, cell, counts, reach)
+        self.regular = cell == max(float(cell_factor), 1e-3) * self.h
+        self.norm = self._normaliser(mode)
+
+    def _index(self, offset, dims, cell, counts, reach):
+        from graspmatch.native import density as _density
+        from graspmatch.native import search as _search
+
         start = np.zeros(counts.size + 1, dtype=np.int32)
         np.cumsum(counts, out=start[1:])
         items = np.empty(int(start[-1]), dtype=np.int32)
         bound = np.zeros(counts.size)
-        _search.fill_cell_items(self.positions, self.weights, lo, dims, cell, reach, self.h,
+        _search.fill_cell_items(self.positions, self.weights, offset, dims, cell, reach, self.h,
                                 np.int64(0 if self.triangle else 1), np.int64(self.mode), start,
                                 items, bound)
         bound *= 1.0 + BOUND_SLACK
         return _search.SearchIndex(
-            self.positions, self.normals, self.weights, np.ascontiguousarray(lo), dims,
-            float(cell), start, items, bound, np.int64(self.mode), self.h, self.support,
-            self.kappa, np.int64(0 if self.triangle else 1), np.int64(1 if self.directed else 0),
+            self.positions, self.normals, self.weights, offset, dims, float(cell), start, items,
+            bound, np.int64(self.mode), self.h, self.support, self.kappa,
+            np.int64(0 if self.triangle else 1), np.int64(1 if self.directed else 0),
             _density.make_table())
 
     def _normaliser(self, mode, n=1000):
@@ -458,21 +467,30 @@ class PreparedAlignScene:
 
     def level(self, h, sigma, voxel_factor, part=None, margin=0.0, mode=0,
               cell_factor=1.0) -> _Level:
-        """The scene at bandwidth h (metres) around a part's box grown by margin (metres)."""
-        key = (round(float(h), 12), round(float(sigma), 12), float(voxel_factor),
-               None if part is None else (part.centre.tobytes(), part.rotation.tobytes(),
-                                          part.extents.tobytes(), float(margin)),
-               int(mode), float(cell_factor))
+        """The scene at bandwidth h (metres) around a part's box grown by margin (metres).
+
+        A level kept for the same part with a larger margin serves too: its cells
+        lie on the same lattice and hold the same kernels in the same order, so
+        every density inside the smaller region is the same, bit for bit.
+        """
+        base = (round(float(h), 12), round(float(sigma), 12), float(voxel_factor),
+                None if part is None else (part.centre.tobytes(), part.rotation.tobytes(),
+                                           part.extents.tobytes()),
+                int(mode), float(cell_factor))
+        margin = 0.0 if part is None else float(margin)
         with self._lock:
-            lev = self._levels.get(key)
-            if lev is None:
-                lev = _Level(self.scene, float(h), float(sigma), float(voxel_factor),
-                             self.spacing, part, float(margin), int(mode), float(cell_factor))
-                self._levels[key] = lev
-                while len(self._levels) > LEVELS_PER_SCENE:
-                    self._levels.popitem(last=False)
-            else:
-                self._levels.move_to_end(key)
+            hit = (base, margin) if (base, margin) in self._levels else None
+            for key, lev in self._levels.items():
+                if hit is None and key[0] == base and key[1] >= margin and lev.regular:
+                    hit = key
+            if hit is not None:
+                self._levels.move_to_end(hit)
+                return self._levels[hit]
+            lev = _Level(self.scene, float(h), float(sigma), float(voxel_factor),
+                         self.spacing, part, margin, int(mode), float(cell_factor))
+            self._levels[(base, margin)] = lev
+            while len(self._levels) > LEVELS_PER_SCENE:
+                self._levels.popitem(last=False)
             return lev
 
 
@@ -729,11 +747,12 @@ def _top_proposals(index, T, ub, alive, positions, normals, mode, k, first_facto
     _search.score_some(index, T, first, positions, normals, mode, exact)
     kth = np.partition(exact[first], first.size - k)[first.size - k] if first.size >= k else -1.0
     rest = order[first.size:]
-    rest = np.ascontiguousarray(rest[ub[rest] > kth])
+    rest = np.ascontiguousarray(rest[ub[rest] >= kth])
     if rest.size:
         _search.score_some(index, T, rest, positions, normals, mode, exact)
     cand = np.concatenate([first, rest])
-    top = cand[np.argsort(-exact[cand], kind="stable")[:k]]
+    # best score first, ties by index: the same k whatever the bounds' visiting order
+    top = cand[np.lexsort((cand, -exact[cand]))[:k]]
     return top, exact[top], int(alive.size - cand.size)
 
 

@@ -31,8 +31,10 @@ class SearchIndex(NamedTuple):
     """The scene's kernels gridded for the search (see the module docstring).
 
     positions (N, 3) metres, normals (N, 3) unit, weights (N,) summing to at
-    most 1; the grid: ``origin`` (3,) metres, ``dims`` (3,) cells per axis,
-    ``cell`` side in metres; cell ``(ix * ny + iy) * nz + iz`` lists kernels
+    most 1; the grid: cells of side ``cell`` metres on the lattice
+    ``floor(p / cell)``, ``offset`` (3,) the lattice cell of the grid's first
+    cell, ``dims`` (3,) cells per axis; cell ``(ix * ny + iy) * nz + iz``
+    (counted from the offset) lists kernels
     ``items[start[c]:start[c + 1]]`` (indices into positions); ``bound``
     (ncell,) bounds the density at any point of the cell, whatever the query
     normal (the summed kernels, or the largest, as the index's ``mode``). Then the
@@ -44,7 +46,7 @@ class SearchIndex(NamedTuple):
     positions: np.ndarray
     normals: np.ndarray
     weights: np.ndarray
-    origin: np.ndarray
+    offset: np.ndarray
     dims: np.ndarray
     cell: float
     start: np.ndarray
@@ -62,13 +64,15 @@ class SearchIndex(NamedTuple):
 # ------------------------------------------------------------------ the index
 @numba.njit(**JIT)
 def crop_merge(positions, normals, weights, voxel, lo, hi, axial):
-    """The points inside the box [lo, hi) merged per voxel of side ``voxel`` (0: no merging).
+    """The voxels meeting the box [lo, hi], merged (voxel side ``voxel``; 0: the points in it).
 
-    Each occupied voxel (cells ``floor(p / voxel)``) keeps one kernel at the
-    weighted mean position, the weighted mean normal (signs first aligned
-    with the voxel's first point when ``axial``), normalised, and the summed
-    weight; voxels come in the order of their cell key, points in a voxel in
-    their input order. Returns (positions (K, 3), normals (K, 3), weights (K,)).
+    Voxels are the cells ``floor(p / voxel)``; every point of a voxel that
+    meets the box is kept, so a voxel merges the same whatever the box. Each
+    kept voxel gives one kernel at the weighted mean position, the weighted
+    mean normal (signs first aligned with the voxel's first point when
+    ``axial``), normalised, and the summed weight; voxels come in the
+    lexicographic order of their cells, points in a voxel in their input
+    order. Returns (positions (K, 3), normals (K, 3), weights (K,)).
     """
     n = positions.shape[0]
     sel = np.empty(n, dtype=np.int64)
@@ -76,7 +80,12 @@ def crop_merge(positions, normals, weights, voxel, lo, hi, axial):
     for i in range(n):
         inside = True
         for r in range(3):
-            if not (positions[i, r] >= lo[r] and positions[i, r] < hi[r]):
+            p = positions[i, r]
+            if voxel > 0.0:
+                c = np.floor(p / voxel)
+                if not (c >= np.floor(lo[r] / voxel) and c <= np.floor(hi[r] / voxel)):
+                    inside = False
+            elif not (p >= lo[r] and p <= hi[r]):
                 inside = False
         if inside:
             sel[m] = i
@@ -161,10 +170,10 @@ def crop_merge(positions, normals, weights, voxel, lo, hi, axial):
 
 
 @numba.njit(**JIT)
-def _axis_gap(p, lo, cell, i):
-    """Distance along one axis from coordinate p to cell i's interval."""
-    a = lo + i * cell
-    b = a + cell
+def _axis_gap(p, cell, k):
+    """Distance along one axis from coordinate p to lattice cell k's interval."""
+    a = k * cell
+    b = (k + 1) * cell
     if p < a:
         return a - p
     if p > b:
@@ -173,14 +182,14 @@ def _axis_gap(p, lo, cell, i):
 
 
 @numba.njit(**JIT)
-def _cell_range(p, lo, cell, support, n):
-    i0 = np.int64(np.floor((p - support - lo) / cell))
-    i1 = np.int64(np.floor((p + support - lo) / cell))
+def _cell_range(p, off, cell, support, n):
+    i0 = np.int64(np.floor((p - support) / cell)) - off
+    i1 = np.int64(np.floor((p + support) / cell)) - off
     return max(i0, 0), min(i1, n - 1)
 
 
 @numba.njit(**JIT)
-def count_cell_items(positions, origin, dims, cell, support, counts):
+def count_cell_items(positions, offset, dims, cell, support, counts):
     """counts[c] += number of kernels whose support meets cell c (counts (ncell,) int64).
 
     A kernel at p meets a cell when the distance from p to the cell's box is
@@ -189,26 +198,26 @@ def count_cell_items(positions, origin, dims, cell, support, counts):
     nx, ny, nz = dims[0], dims[1], dims[2]
     r2 = support * support
     for j in range(positions.shape[0]):
-        x0, x1 = _cell_range(positions[j, 0], origin[0], cell, support, nx)
-        y0, y1 = _cell_range(positions[j, 1], origin[1], cell, support, ny)
-        z0, z1 = _cell_range(positions[j, 2], origin[2], cell, support, nz)
+        x0, x1 = _cell_range(positions[j, 0], offset[0], cell, support, nx)
+        y0, y1 = _cell_range(positions[j, 1], offset[1], cell, support, ny)
+        z0, z1 = _cell_range(positions[j, 2], offset[2], cell, support, nz)
         for ix in range(x0, x1 + 1):
-            gx = _axis_gap(positions[j, 0], origin[0], cell, ix)
+            gx = _axis_gap(positions[j, 0], cell, offset[0] + ix)
             for iy in range(y0, y1 + 1):
-                gy = _axis_gap(positions[j, 1], origin[1], cell, iy)
+                gy = _axis_gap(positions[j, 1], cell, offset[1] + iy)
                 gxy = gx * gx + gy * gy
                 if gxy >= r2:
                     continue
                 base = (ix * ny + iy) * nz
                 for iz in range(z0, z1 + 1):
-                    gz = _axis_gap(positions[j, 2], origin[2], cell, iz)
+                    gz = _axis_gap(positions[j, 2], cell, offset[2] + iz)
                     if gxy + gz * gz < r2:
                         counts[base + iz] += 1
     return counts.sum()
 
 
 @numba.njit(**JIT)
-def fill_cell_items(positions, weights, origin, dims, cell, support, h, position_kernel,
+def fill_cell_items(positions, weights, offset, dims, cell, support, h, position_kernel,
                     mode, start, items, bound):
     """Write each cell's kernel list (ascending kernel index) and its density bound.
 
@@ -223,20 +232,20 @@ def fill_cell_items(positions, weights, origin, dims, cell, support, h, position
     fill = start[:-1].copy()
     g = -0.5 / (h * h)
     for j in range(positions.shape[0]):
-        x0, x1 = _cell_range(positions[j, 0], origin[0], cell, support, nx)
-        y0, y1 = _cell_range(positions[j, 1], origin[1], cell, support, ny)
-        z0, z1 = _cell_range(positions[j, 2], origin[2], cell, support, nz)
+        x0, x1 = _cell_range(positions[j, 0], offset[0], cell, support, nx)
+        y0, y1 = _cell_range(positions[j, 1], offset[1], cell, support, ny)
+        z0, z1 = _cell_range(positions[j, 2], offset[2], cell, support, nz)
         w = weights[j]
         for ix in range(x0, x1 + 1):
-            gx = _axis_gap(positions[j, 0], origin[0], cell, ix)
+            gx = _axis_gap(positions[j, 0], cell, offset[0] + ix)
             for iy in range(y0, y1 + 1):
-                gy = _axis_gap(positions[j, 1], origin[1], cell, iy)
+                gy = _axis_gap(positions[j, 1], cell, offset[1] + iy)
                 gxy = gx * gx + gy * gy
                 if gxy >= r2:
                     continue
                 base = (ix * ny + iy) * nz
                 for iz in range(z0, z1 + 1):
-                    gz = _axis_gap(positions[j, 2], origin[2], cell, iz)
+                    gz = _axis_gap(positions[j, 2], cell, offset[2] + iz)
                     d2 = gxy + gz * gz
                     if d2 < r2:
                         c = base + iz
@@ -255,17 +264,17 @@ def fill_cell_items(positions, weights, origin, dims, cell, support, h, position
 # -------------------------------------------------------------------- queries
 @numba.njit(inline="always", **JIT)
 def cell_index(si, x, y, z):
-    """Cell of a point, or -1 outside the grid."""
+    """Cell of a point, or -1 outside the grid.
+
+    The lattice cell ``floor(p / cell)`` comes from the point alone, so a point
+    falls in the same cell of every index on the same lattice.
+    """
     inv = 1.0 / si.cell
-    fx = (x - si.origin[0]) * inv
-    fy = (y - si.origin[1]) * inv
-    fz = (z - si.origin[2]) * inv
-    if fx < 0.0 or fy < 0.0 or fz < 0.0:
-        return -1
-    ix = np.int64(fx)
-    iy = np.int64(fy)
-    iz = np.int64(fz)
-    if ix >= si.dims[0] or iy >= si.dims[1] or iz >= si.dims[2]:
+    ix = np.int64(np.floor(x * inv)) - si.offset[0]
+    iy = np.int64(np.floor(y * inv)) - si.offset[1]
+    iz = np.int64(np.floor(z * inv)) - si.offset[2]
+    if (ix < 0 or iy < 0 or iz < 0 or ix >= si.dims[0] or iy >= si.dims[1]
+            or iz >= si.dims[2]):
         return -1
     return (ix * si.dims[1] + iy) * si.dims[2] + iz
 

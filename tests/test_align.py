@@ -169,7 +169,7 @@ def test_cell_bounds_bound_the_density_whatever_the_normal(rng):
     d = _cloud(rng, n=600)
     si = _level(d, cell_factor=1.0).index
     q, o = _queries(rng, d, 2000)
-    cells = np.floor((q - si.origin) / si.cell).astype(np.int64)
+    cells = np.floor(q / si.cell).astype(np.int64) - si.offset
     ok = np.all((cells >= 0) & (cells < si.dims), axis=1)
     q, o, cells = q[ok], o[ok], cells[ok]
     c = (cells[:, 0] * si.dims[1] + cells[:, 1]) * si.dims[2] + cells[:, 2]
@@ -209,6 +209,11 @@ def test_part_level_equals_the_whole_scene_around_the_part(rng):
     search.evaluate(near.index, q, o, 0, b)
     np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-300)
     assert np.count_nonzero(a) > 100
+    # a wider region holds the same densities inside the narrower one, bit for bit
+    wider = _level(d, part, 2 * margin, voxel_factor=0.7)
+    c = np.empty(len(q))
+    search.evaluate(wider.index, q, o, 0, c)
+    np.testing.assert_array_equal(c, b)
     # the merged kernels inside the part are the same ones
     a_in = whole.positions[part.contains(whole.positions)]
     b_in = near.positions[near.inside]
