@@ -163,7 +163,7 @@ class AlignConfig:
     pair2_table: int = 20000
     pair2_distance_bin: float = 0.04
     pair2_angle_bins: int = 5
-    stages: tuple = ((768, 4, 32), (128, 12, 48), (32, 20, 64))
+    stages: tuple = ((768, 4, 32), (128, 12, 48), (32, 20, 128))
     step_t: tuple = (0.5, 0.05)
     step_r: tuple = (0.15, 0.01)
     temperature: tuple = (0.02, 0.001)
@@ -627,7 +627,7 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
     # ----------------------------------------------------------- propose
     t1 = time.perf_counter()
     P = int(config.n_proposals)
-    ti = rng.choice(len(t_pos), size=P, p=t_w)
+    ti = _by_weight(template, P, rng)
     sj = inside[rng.integers(inside.size, size=P)]
     flip = (np.where(rng.random(P) < 0.5, -1.0, 1.0) if template.kind == "s2p"
             else np.ones(P))
@@ -639,7 +639,7 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
         T2, ok2 = _pair2(template, s_pos, s_nrm, inside, sj[:n2], diag, config, rng)
         T[:n2][ok2] = T2[ok2]  # where no template pair matches, the one-point pose stays
     m = int(config.proposal_samples)
-    sel = rng.choice(len(t_pos), size=m, p=t_w)
+    sel = _by_weight(template, m, rng)
     sp = np.ascontiguousarray(t_pos[sel])
     so = np.ascontiguousarray(t_nrm[sel])
     ub = np.empty(P)
@@ -756,9 +756,17 @@ def _top_proposals(index, T, ub, alive, positions, normals, mode, k, first_facto
     return top, exact[top], int(alive.size - cand.size)
 
 
+def _by_weight(template, n, rng):
+    """n indices of template points drawn by weight (uniformly when the weights are equal)."""
+    w = template.weights
+    if w[0] == w[-1] and np.all(w == w[0]):
+        return rng.integers(len(w), size=n)
+    return rng.choice(len(w), size=n, p=w)
+
+
 def _draw(template, n, rng):
     """n template points drawn by weight: (positions (n, 3), normals (n, 3))."""
-    sel = rng.choice(len(template), size=n, p=template.weights)
+    sel = _by_weight(template, n, rng)
     return (np.ascontiguousarray(template.positions[sel]),
             np.ascontiguousarray(template.orientations[sel]))
 
@@ -781,8 +789,8 @@ def _pair2(tmpl, s_pos, s_nrm, inside, sj, diag, config, rng):
     q = config.pair2_distance_bin * diag
     nb = int(config.pair2_angle_bins)
     m = int(config.pair2_table)
-    ta = rng.choice(len(tmpl), size=m, p=tmpl.weights)
-    tb = rng.choice(len(tmpl), size=m, p=tmpl.weights)
+    ta = _by_weight(tmpl, m, rng)
+    tb = _by_weight(tmpl, m, rng)
     cand = inside[rng.integers(inside.size, size=(n, 16))]
     u = rng.random(n)
     t_a = np.empty(n, dtype=np.int64)

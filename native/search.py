@@ -189,20 +189,33 @@ def _cell_range(p, off, cell, support, n):
 
 
 @numba.njit(**JIT)
+def _x_ranges(positions, offset, cell, support, nx):
+    n = positions.shape[0]
+    lo = np.empty(n, dtype=np.int64)
+    hi = np.empty(n, dtype=np.int64)
+    for j in range(n):
+        lo[j], hi[j] = _cell_range(positions[j, 0], offset[0], cell, support, nx)
+    return lo, hi
+
+
+@numba.njit(**JIT_PARALLEL)
 def count_cell_items(positions, offset, dims, cell, support, counts):
-    """counts[c] += number of kernels whose support meets cell c (counts (ncell,) int64).
+    """counts[c] = number of kernels whose support meets cell c (counts (ncell,) int64, zeroed).
 
     A kernel at p meets a cell when the distance from p to the cell's box is
-    below ``support`` (the kernels vanish at the support radius).
+    below ``support`` (the kernels vanish at the support radius). Parallel
+    over planes of cells (fixed x): each plane's cells are its own.
     """
     nx, ny, nz = dims[0], dims[1], dims[2]
     r2 = support * support
-    for j in range(positions.shape[0]):
-        x0, x1 = _cell_range(positions[j, 0], offset[0], cell, support, nx)
-        y0, y1 = _cell_range(positions[j, 1], offset[1], cell, support, ny)
-        z0, z1 = _cell_range(positions[j, 2], offset[2], cell, support, nz)
-        for ix in range(x0, x1 + 1):
+    xlo, xhi = _x_ranges(positions, offset, cell, support, nx)
+    for ix in numba.prange(nx):
+        for j in range(positions.shape[0]):
+            if ix < xlo[j] or ix > xhi[j]:
+                continue
             gx = _axis_gap(positions[j, 0], cell, offset[0] + ix)
+            y0, y1 = _cell_range(positions[j, 1], offset[1], cell, support, ny)
+            z0, z1 = _cell_range(positions[j, 2], offset[2], cell, support, nz)
             for iy in range(y0, y1 + 1):
                 gy = _axis_gap(positions[j, 1], cell, offset[1] + iy)
                 gxy = gx * gx + gy * gy
@@ -216,7 +229,7 @@ def count_cell_items(positions, offset, dims, cell, support, counts):
     return counts.sum()
 
 
-@numba.njit(**JIT)
+@numba.njit(**JIT_PARALLEL)
 def fill_cell_items(positions, weights, offset, dims, cell, support, h, position_kernel,
                     mode, start, items, bound):
     """Write each cell's kernel list (ascending kernel index) and its density bound.
@@ -225,19 +238,23 @@ def fill_cell_items(positions, weights, offset, dims, cell, support, h, position
     ``items`` (start[-1],) int32; ``bound`` (ncell,) zeroed. A kernel's bound
     in a cell is its weight times its position kernel at the cell's nearest
     point (the orientation kernel is at most 1); the cell's bound is their
-    sum (mode 0) or their largest (mode 1).
+    sum (mode 0) or their largest (mode 1). Parallel over planes of cells.
     """
     nx, ny, nz = dims[0], dims[1], dims[2]
     r2 = support * support
-    fill = start[:-1].copy()
     g = -0.5 / (h * h)
-    for j in range(positions.shape[0]):
-        x0, x1 = _cell_range(positions[j, 0], offset[0], cell, support, nx)
-        y0, y1 = _cell_range(positions[j, 1], offset[1], cell, support, ny)
-        z0, z1 = _cell_range(positions[j, 2], offset[2], cell, support, nz)
-        w = weights[j]
-        for ix in range(x0, x1 + 1):
+    xlo, xhi = _x_ranges(positions, offset, cell, support, nx)
+    fill = np.empty(nx * ny * nz, dtype=np.int64)  # each cell's next free slot
+    for c in range(fill.shape[0]):
+        fill[c] = start[c]
+    for ix in numba.prange(nx):
+        for j in range(positions.shape[0]):
+            if ix < xlo[j] or ix > xhi[j]:
+                continue
+            w = weights[j]
             gx = _axis_gap(positions[j, 0], cell, offset[0] + ix)
+            y0, y1 = _cell_range(positions[j, 1], offset[1], cell, support, ny)
+            z0, z1 = _cell_range(positions[j, 2], offset[2], cell, support, nz)
             for iy in range(y0, y1 + 1):
                 gy = _axis_gap(positions[j, 1], cell, offset[1] + iy)
                 gxy = gx * gx + gy * gy
