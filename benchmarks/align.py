@@ -20,6 +20,9 @@ object. It reports the time per template over the whole query (levels built
 on first use included) and two quality figures: the best pose on the target's
 surface (median point distance below 3 mm) and its score at least 0.97 of
 the score at the true pose (the search found a maximum as good as the truth).
+The patches are centred on surface points that face the camera, and the
+second figure counts only templates whose true pose scores above 0.3 (in
+view). Both the default AlignConfig and AlignConfig.for_parts() are run.
 
 Compile time is measured apart. The machine's load average is printed and
 stored beside the figures (the 2 cores are shared). Writes JSON (--json-out).
@@ -42,6 +45,7 @@ from _common import machine_info, write_json  # noqa: E402
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "nuklei"
 CASES = [("bottle_in_tabletop", "bottle.xyz", "tabletop.xyz", 3.5),
          ("spray_in_spray_view", "spray.ply", "spray_view.pcd", 4.7)]
+VISIBLE_SCORE = 0.3  # normalised score of the true pose above which its patch is in view
 ENGINE_SCENES = [("mug-tall", "handle"), ("mug-tall", "body"), ("container", "body"),
                  ("container", "rim")]
 
@@ -160,12 +164,13 @@ def nuklei_part(args, ref):
     return out
 
 
-def wrist_templates(obj, part, n, rng, roi=0.08, back=0.06):
+def wrist_templates(obj, part, n, rng, eye_obj, roi=0.08, back=0.06):
     """n template patches of a part, each in a wrist-like frame: (SurfaceDistribution, T_obj_wrist).
 
-    The wrist looks along -normal at a random surface point of the part from
-    ``back`` metres; the patch is the cube of side ``roi`` (wrist axes) around
-    that point, cut from an even 4000-point sample of the object's mesh.
+    The wrist looks along -normal at a random surface point of the part that
+    faces the camera at ``eye_obj`` (object frame), from ``back`` metres; the
+    patch is the cube of side ``roi`` (wrist axes) around that point, cut from
+    an even 4000-point sample of the object's mesh.
     """
     import trimesh
 
@@ -173,7 +178,8 @@ def wrist_templates(obj, part, n, rng, roi=0.08, back=0.06):
 
     pts, face = trimesh.sample.sample_surface_even(obj.mesh, 4000, seed=int(rng.integers(1 << 30)))
     nrm = obj.mesh.face_normals[face]
-    on_part = np.flatnonzero(obj.face_parts[face] == obj.part_index(part))
+    facing = np.sum(nrm * (eye_obj - pts), axis=1) > 0
+    on_part = np.flatnonzero((obj.face_parts[face] == obj.part_index(part)) & facing)
     out = []
     for _ in range(n):
         i = rng.choice(on_part)
@@ -194,6 +200,19 @@ def wrist_templates(obj, part, n, rng, roi=0.08, back=0.06):
 
 
 def engine_part(args):
+    from graspmatch.align import AlignConfig, clear_scene_cache
+
+    out = {}
+    for name, cfg in (("default", AlignConfig()), ("for_parts", AlignConfig.for_parts())):
+        clear_scene_cache()
+        print(f"\nengine-like queries, AlignConfig{'.for_parts' if name != 'default' else ''}(): "
+              f"{args.templates} templates per query, part box, n_results=8, one scene object "
+              "per query")
+        out[name] = _engine_queries(args, cfg)
+    return out
+
+
+def _engine_queries(args, cfg):
     import trimesh
     from scipy.spatial import cKDTree
 
@@ -205,8 +224,6 @@ def engine_part(args):
     from graspmatch.surface import SurfaceDistribution
 
     queries = []
-    print(f"\nengine-like queries: {args.templates} templates per query, part box, "
-          "n_results=8, one scene object per query")
     print(f"{'scene':28} {'points':>7} {'first s':>8} {'median s':>9} {'mean s':>7} "
           f"{'on surface':>10} {'>=0.97 truth':>12}")
     for q, (target, part) in enumerate(ENGINE_SCENES[:args.engine_scenes]):
@@ -217,13 +234,14 @@ def engine_part(args):
         points, _, _ = view.cloud()
         dist = SurfaceDistribution.from_arrays(points, viewpoint=T_world_camera[:3, 3])
         box = OrientedBox.from_points(view.part_points(0, part))
-        templates = wrist_templates(sc.target, part, args.templates, rng)
+        eye_obj = np.linalg.inv(sc.T_world_obj[0]) @ np.r_[T_world_camera[:3, 3], 1.0]
+        templates = wrist_templates(sc.target, part, args.templates, rng, eye_obj[:3])
         surface = cKDTree(trimesh.sample.sample_surface_even(sc.object_mesh_world(0), 30000,
                                                              seed=1)[0])
         rows = []
         for k, (tmpl, T_obj_wrist) in enumerate(templates):
             t = time.perf_counter()
-            res = align(tmpl, dist, part=box, n_results=8, seed=1000 * q + k)
+            res = align(tmpl, dist, part=box, n_results=8, seed=1000 * q + k, config=cfg)
             dt = time.perf_counter() - t
             T_true = sc.T_world_obj[0] @ T_obj_wrist
             moved = tmpl.positions @ res.best[:3, :3].T + res.best[:3, 3]
@@ -241,19 +259,27 @@ def engine_part(args):
                          "true_score": float(true_raw[0] / res.normaliser)})
         t = np.array([r["seconds"] for r in rows])
         on = sum(r["on_surface_mm"] < 3.0 for r in rows)
-        good = sum(r["score"] >= 0.97 * r["true_score"] for r in rows)
+        # a true pose is visible when its score is that of a one-sided view at least
+        visible = [r for r in rows if r["true_score"] > VISIBLE_SCORE]
+        good = sum(r["score"] >= 0.97 * r["true_score"] for r in visible)
         name = f"{target}/{part}"
         print(f"{name:28} {len(dist):7d} {t[0]:8.3f} {np.median(t):9.3f} {t.mean():7.3f} "
-              f"{on:>6}/{len(rows):<3} {good:>8}/{len(rows):<3}")
+              f"{on:>6}/{len(rows):<3} {good:>8}/{len(visible):<3}")
         queries.append({"scene": name, "points": len(dist), "part_extents_m": box.extents.tolist(),
                         "rows": rows, "first_seconds": float(t[0]),
                         "median_seconds": float(np.median(t)), "mean_seconds": float(t.mean()),
-                        "on_surface": on, "as_good_as_truth": good, "of": len(rows)})
+                        "on_surface": on, "as_good_as_truth": good, "visible": len(visible),
+                        "of": len(rows)})
     allt = np.array([r["seconds"] for qq in queries for r in qq["rows"]])
     summary = {"median_seconds_per_template": float(np.median(allt)),
-               "mean_seconds_per_template": float(allt.mean())}
+               "mean_seconds_per_template": float(allt.mean()),
+               "on_surface": sum(qq["on_surface"] for qq in queries),
+               "as_good_as_truth": sum(qq["as_good_as_truth"] for qq in queries),
+               "visible": sum(qq["visible"] for qq in queries),
+               "of": sum(qq["of"] for qq in queries)}
     print(f"{'all':28} {'':7} {'':8} {summary['median_seconds_per_template']:9.3f} "
-          f"{summary['mean_seconds_per_template']:7.3f}")
+          f"{summary['mean_seconds_per_template']:7.3f} {summary['on_surface']:>6}/"
+          f"{summary['of']:<3} {summary['as_good_as_truth']:>8}/{summary['visible']:<3}")
     return {"queries": queries, **summary}
 
 

@@ -179,6 +179,23 @@ class AlignConfig:
     obb_method: str = "pca"
     min_template_points: int = 10
 
+    @classmethod
+    def for_parts(cls, **changes) -> "AlignConfig":
+        """A search half the default's size, for queries that pass a part box.
+
+        The box confines the poses (the template's box must meet it, proposals
+        anchor inside it), so fewer proposals and chains find the same maxima:
+        on the engine-like benchmark (benchmarks/align.py) every template whose
+        true pose is visible ends at least as good as the truth with this
+        search as with the default, in about 60% of the time. Without a part
+        keep the default (the Nuklei bottle missed 11 of 150 seeds with a
+        search of this size, 1 of 150 with the default). ``changes`` override
+        any field.
+        """
+        base = dict(n_proposals=1536, stages=((384, 4, 32), (64, 12, 48), (16, 20, 128)))
+        base.update(changes)
+        return cls(**base)
+
 
 @dataclass(frozen=True)
 class Alignment:
