@@ -33,8 +33,20 @@ def serial_run(tiny_library):
                               executor=bench.SerialExecutor())
 
 
+def _rounded(value):
+    """Floats to 12 significant digits: a worker process runs numba with fewer threads,
+    and a parallel sum's order moves the last bit of a score."""
+    if isinstance(value, float):
+        return float(f"{value:.12g}")
+    if isinstance(value, dict):
+        return {k: _rounded(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_rounded(v) for v in value]
+    return value
+
+
 def _outcomes(result):
-    return [s.outcome() for s in result.trials]
+    return [_rounded(s.outcome()) for s in result.trials]
 
 
 # ------------------------------------------------------------------ executors
@@ -44,7 +56,7 @@ def test_process_executor_gives_the_serial_results(tiny_library, serial_run):
     par = bench.run_transfer(tiny_library, "franka", ["box"], "body", scenes=2, seed=7,
                              executor=bench.ProcessExecutor(workers=2))
     assert _outcomes(par) == _outcomes(serial_run)
-    assert par.summary == serial_run.summary
+    assert _rounded(par.summary) == _rounded(serial_run.summary)
     assert par.settings["executor"]["executor"] == "process"
 
 
