@@ -70,27 +70,32 @@ class AlignConfig:
         overlap their neighbours for the density to be a surface).
     h_ladder : int
         Computed bandwidths are rounded to the nearest ``2 ** (k / h_ladder)``
-        metres (8: within 4.4% of the rule), so that templates of similar
-        size share the scene's prepared levels; 0 keeps them as computed.
+        metres (4: within 9% of the rule), so that templates of similar size
+        share the scene's prepared levels; 0 keeps them as computed. 4 missed
+        the Nuklei bottle 2 times in 150 seeds, 8 three times.
     sigma : float
         Orientation bandwidth, radians (0.4 beat Nuklei's 0.2 with sum
         evaluation on both real cases).
     voxel_factor : float
         The scene is merged into voxels of ``voxel_factor * h`` at the coarse
         bandwidth of the search; 0 keeps every point. 1.0: a quarter of the
-        kernels of 0.5, no loss of reliability on the real cases.
+        kernels of 0.5, the same reliability on the real cases (bottle 3/150
+        misses against 4/150 at 0.5).
     voxel_factor_fine : float
         The same at the fine bandwidth of the polish and the final scores
-        (0.5: the scores stay within about 1% of the unmerged scene's).
+        (1.0: 4/150 bottle misses against 3/150 at 0.5, and the coarse and
+        fine levels of templates of different sizes can be shared).
     cell_factor : float
-        Cell side of the search index in coarse (or fine) bandwidths; a cell
-        lists the kernels whose support meets it. 0.5: the fastest queries
-        measured (0.35-1.0 tried); cells grow when the region is large.
+        Cell side of the search index in bandwidths; a cell lists the kernels
+        whose support meets it. 1.0: queries as fast as at 0.5 and 12% faster
+        than at 1.5 on a 100k-point sensor scene, with a fifth of 0.5's
+        lists; cells grow when the region is large.
     mode : {"sum", "max"}
         Density as a sum of kernels, or the largest kernel (Nuklei's "max").
         Sum won: 15/20 and 16/20 against 13/20 and 12/20 for max.
     n_proposals : int
-        Pair proposals drawn.
+        Pair proposals drawn (3072 with 768 first-stage chains missed the
+        bottle 3 times in 150, like 4096 with 1024; 2048 with 512: 11 times).
     propose_h : float
         Proposals are ranked at this many times the coarse bandwidth (1.0:
         2.5 and 4 did not help).
@@ -100,7 +105,7 @@ class AlignConfig:
     proposal_first : float
         Exact top-K selection of the proposals (K = ``stages[0][0]``): the
         ``proposal_first * K`` of highest upper bound are scored first, then
-        only those whose bound beats the K-th best of them.
+        only those whose bound reaches the K-th best of them.
     pair2_fraction : float
         Share of the proposals made from two oriented-point pairs (a scene pair
         and a template pair with the same quantised distance and normal
@@ -115,7 +120,14 @@ class AlignConfig:
     stages : tuple of (chains, steps, samples)
         Refinement: the best ``chains`` poses so far each run ``steps``
         annealed MH steps scored on ``samples`` template points; stages run in
-        turn, each on the best chains of the one before.
+        turn, each on the best chains of the one before. 128 points in the
+        last stage: on 64 it stopped 4-8 mm short of the maximum of a
+        2200-point patch.
+    rerank : bool
+        Rank every chain on the next stage's points before choosing the
+        survivors (a chain's own score is the best of many noisy estimates):
+        halved the synthetic search failures (16 to 8 of 100) and the bottle
+        misses (4 to 2 of 150).
     step_t : (float, float)
         First and last MH translation step over all stages, multiples of the coarse h.
     step_r : (float, float)
@@ -124,11 +136,14 @@ class AlignConfig:
         First and last MH temperature of the normalised score.
     rank_samples : int
         The refined chains are ranked on this many template points (drawn by
-        weight), or on every point of smaller templates, before the polish.
+        weight), or on every point of smaller templates, before the polish
+        (256 instead of every point missed the bottle 4 times in 20).
     n_polish : int
         Distinct maxima polished at the fine bandwidth (at least n_results).
     polish_steps, polish_samples : int
-        Greedy steps and template points of the polish.
+        Greedy steps and template points of the polish (320 points: a wrist
+        0.1 m from its patch lands within 2.7 mm of a demonstrated pose on 8
+        of 8 seeds, up to 5.4 mm off on 160; fewer than 40 steps lose it).
     polish_t : (float, float)
         First and last polish translation step, multiples of the fine h.
     polish_r : (float, float)
