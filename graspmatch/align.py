@@ -32,7 +32,7 @@ _MODE = {"sum": 0, "max": 1}
 #: scenes :func:`align` keeps prepared (most recent first out last), each with its levels
 SCENE_CACHE_SIZE = 2
 #: levels (one bandwidth around one part) kept per prepared scene
-LEVELS_PER_SCENE = 24
+LEVELS_PER_SCENE = 8
 #: grid limits of a search index: cells, and kernel entries over all cell lists
 MAX_CELLS = 1 << 22
 MAX_ITEMS = 1 << 25
