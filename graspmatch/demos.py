@@ -653,14 +653,10 @@ class Demonstration:
     @classmethod
     def load(cls, path) -> "Demonstration":
         """Read a demonstration JSON file (docs/library.md)."""
+        from graspmatch.pointio import read_json
+
         path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except OSError as exc:
-            raise FileFormatError(f"{path}: cannot read ({exc.strerror})") from None
-        except json.JSONDecodeError as exc:
-            raise FileFormatError(f"{path}: not valid JSON ({exc})") from None
-        return cls.from_json(d, path.parent, path.name)
+        return cls.from_json(read_json(path), path.parent, path.name)
 
 
 def load_demonstrations(paths) -> list:

@@ -210,13 +210,10 @@ class OrientedBox:
     @classmethod
     def load(cls, path, units="m") -> "OrientedBox":
         """Read a JSON box (see :meth:`from_dict`); ``units`` applies when the file names none."""
+        from graspmatch.pointio import read_json
+
         path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except OSError as exc:
-            raise FileFormatError(f"{path}: cannot read ({exc.strerror})") from None
-        except json.JSONDecodeError as exc:
-            raise FileFormatError(f"{path}: not JSON ({exc})") from None
+        d = read_json(path)
         try:
             return cls.from_dict(d, units)
         except (FileFormatError, InputError) as exc:

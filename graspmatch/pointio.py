@@ -67,6 +67,19 @@ def _pcd_viewpoint(path: Path):
     return None
 
 
+def read_json(path):
+    """Parse a JSON file; FileFormatError names the file when it cannot be read or parsed."""
+    import json
+
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except OSError as exc:
+        raise FileFormatError(f"{path}: cannot read ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise FileFormatError(f"{path}: not valid JSON ({exc})") from None
+
+
 def read_points(path) -> PointFile:
     """Read a point file. Raises FileFormatError on an unknown or unreadable file."""
     path = Path(path)

@@ -203,7 +203,7 @@ def test_bad_boxes(tmp_path):
     with pytest.raises(FileFormatError, match="missing"):
         OrientedBox.load(p)
     p.write_text("not json")
-    with pytest.raises(FileFormatError, match="not JSON"):
+    with pytest.raises(FileFormatError, match="not valid JSON"):
         OrientedBox.load(p)
     with pytest.raises(FileFormatError, match="cannot read"):
         OrientedBox.load(tmp_path / "absent.json")
