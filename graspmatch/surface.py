@@ -113,16 +113,23 @@ class SurfaceDistribution:
         ``max(0, 1 - d / 2h)`` (Nuklei's) or ``exp(-d^2 / 2h^2)`` truncated at 3h.
     units : {"m", "cm", "mm"}
         Unit of ``positions`` (and of ``h`` when ``h_in_units`` is True).
+    viewpoint : array-like (3,), optional
+        The sensor position, in the unit of ``positions``, when the cloud is
+        one depth view: alignment then also scores what the sensor saw
+        through (free space). Leave it out for merged views, meshes and
+        clouds whose sensor position is unknown. Kept as :attr:`viewpoint`
+        (metres) and moved by :meth:`transform`.
 
     Rows holding NaN or inf are dropped (depth sensors produce them) and
     counted in :attr:`cleaning`.
     """
 
     __slots__ = ("positions", "orientations", "weights", "kind", "h", "sigma",
-                 "position_kernel", "cleaning", "_index")
+                 "position_kernel", "cleaning", "viewpoint", "_index")
 
     def __init__(self, positions, orientations, weights=None, *, kind="s2p", h=None,
-                 sigma=0.4, position_kernel="triangle", units="m", h_in_units=False):
+                 sigma=0.4, position_kernel="triangle", units="m", h_in_units=False,
+                 viewpoint=None):
         _check_kind(kind)
         if position_kernel not in POSITION_KERNELS:
             raise InputError(f"Unknown position_kernel {position_kernel!r}; use one of {POSITION_KERNELS}")
@@ -180,6 +187,13 @@ class SurfaceDistribution:
         self.h = h
         self.sigma = sigma
         self.position_kernel = position_kernel
+        if viewpoint is not None:
+            vp = np.asarray(viewpoint, dtype=np.float64)
+            if vp.shape != (3,) or not np.isfinite(vp).all():
+                raise InputError(f"Expected viewpoint as 3 finite numbers, got {viewpoint!r}")
+            viewpoint = vp * scale
+            viewpoint.setflags(write=False)
+        self.viewpoint = viewpoint
         self._index = None
 
     # ----------------------------------------------------------------- basics
@@ -201,10 +215,11 @@ class SurfaceDistribution:
         return (2.0 if self.position_kernel == "triangle" else 3.0) * self.h
 
     def replace(self, **changes) -> "SurfaceDistribution":
-        """A copy with some of positions, orientations, weights, kind, h, sigma, position_kernel changed."""
+        """A copy with some of positions, orientations, weights, kind, h, sigma,
+        position_kernel, viewpoint (metres) changed."""
         args = dict(positions=self.positions, orientations=self.orientations, weights=self.weights,
                     kind=self.kind, h=self.h, sigma=self.sigma,
-                    position_kernel=self.position_kernel)
+                    position_kernel=self.position_kernel, viewpoint=self.viewpoint)
         args.update(changes)
         pos = args.pop("positions")
         ori = args.pop("orientations")
@@ -218,7 +233,7 @@ class SurfaceDistribution:
                             weights=self.weights[sel])
 
     def transform(self, T_new_old) -> "SurfaceDistribution":
-        """The distribution moved by a rigid transform T_new_old (4, 4), metres."""
+        """The distribution (and its viewpoint) moved by a rigid transform T_new_old (4, 4), metres."""
         from graspmatch.poses import as_transform, matrix_to_quat_wxyz, quat_multiply
 
         T = as_transform(T_new_old, "T_new_old")
@@ -227,7 +242,8 @@ class SurfaceDistribution:
             ori = quat_multiply(matrix_to_quat_wxyz(T[:3, :3])[None], self.orientations)
         else:
             ori = self.orientations @ T[:3, :3].T
-        return self.replace(positions=pos, orientations=ori)
+        vp = None if self.viewpoint is None else T[:3, :3] @ self.viewpoint + T[:3, 3]
+        return self.replace(positions=pos, orientations=ori, viewpoint=vp)
 
     def voxel_downsample(self, voxel: float) -> "SurfaceDistribution":
         """Merge points per voxel of side ``voxel`` metres.
@@ -313,19 +329,21 @@ class SurfaceDistribution:
     # ---------------------------------------------------------- constructors
     @classmethod
     def from_arrays(cls, positions, orientations=None, weights=None, *, kind="s2p",
-                    viewpoint=(0.0, 0.0, 0.0), normal_neighbours=20, **kwargs):
+                    viewpoint=None, normal_neighbours=20, **kwargs):
         """From arrays; normals are estimated (Open3D) where ``orientations`` is None.
 
-        Estimated normals are axial unless ``kind="s2"``, in which case they
-        are oriented towards ``viewpoint`` (same unit as positions; the sensor
-        origin by default); they are always oriented towards it.
+        Estimated normals are oriented towards ``viewpoint`` (same unit as
+        positions; the origin when it is None), which matters for
+        ``kind="s2"``. A given ``viewpoint`` is also kept as the sensor
+        position of a depth view (see the class).
         """
         if orientations is None:
             if kind == "so3":
                 raise InputError('Quaternions cannot be estimated from points; pass orientations '
                                  'or use kind="s2p"')
-            positions, orientations = estimate_normals(positions, viewpoint, normal_neighbours)
-        return cls(positions, orientations, weights, kind=kind, **kwargs)
+            positions, orientations = estimate_normals(
+                positions, (0.0, 0.0, 0.0) if viewpoint is None else viewpoint, normal_neighbours)
+        return cls(positions, orientations, weights, kind=kind, viewpoint=viewpoint, **kwargs)
 
     @classmethod
     def from_file(cls, path, *, units="m", kind=None, viewpoint=None, **kwargs):
@@ -339,8 +357,10 @@ class SurfaceDistribution:
         kind : str, optional
             Default: "so3" for 7-column files, "s2p" otherwise.
         viewpoint : array-like (3,), optional
-            Where normals are oriented towards when they must be estimated,
-            in file units; default the file's VIEWPOINT (.pcd) or the origin.
+            The sensor position in file units: normals are oriented towards
+            it when they must be estimated, and it is kept as the depth
+            view's viewpoint (see the class). Default the file's VIEWPOINT
+            (.pcd), else none (normals then face the origin).
         kwargs
             Passed to the constructor (h, sigma, position_kernel, ...). ``h``
             is in metres unless ``h_in_units=True``.
@@ -365,11 +385,10 @@ class SurfaceDistribution:
         kind = kind or "s2p"
         if kind == "so3":
             raise InputError(f"{path} holds no quaternions; use kind='s2p' or 's2'")
+        vp = viewpoint if viewpoint is not None else pf.viewpoint
         if pf.normals is not None and np.isfinite(pf.normals).all() and \
                 np.any(np.linalg.norm(pf.normals, axis=1) > 0):
-            return cls(pf.positions, pf.normals, kind=kind, units=units, **kwargs)
-        vp = viewpoint if viewpoint is not None else (pf.viewpoint if pf.viewpoint is not None
-                                                     else np.zeros(3))
+            return cls(pf.positions, pf.normals, kind=kind, units=units, viewpoint=vp, **kwargs)
         return cls.from_arrays(pf.positions, None, kind=kind, viewpoint=vp, units=units, **kwargs)
 
     @classmethod

@@ -101,6 +101,33 @@ def test_pcd_normals_face_the_sensor(nuklei_dir):
     assert np.all(np.sum(dist.orientations * to_sensor, axis=1) >= -1e-9)
 
 
+def test_viewpoint_is_kept_only_when_known(tmp_path, rng):
+    p = rng.normal(0, 50.0, (300, 3)) + (0.0, 0.0, 800.0)  # millimetres, sensor 0.8 m away
+    d = SurfaceDistribution.from_arrays(p, units="mm")
+    assert d.viewpoint is None  # normals face the origin, but nothing says a sensor sat there
+    d = SurfaceDistribution.from_arrays(p, viewpoint=(10.0, 0.0, 0.0), units="mm")
+    np.testing.assert_allclose(d.viewpoint, [0.01, 0.0, 0.0])
+    np.testing.assert_array_equal(d.subset(np.arange(10)).viewpoint, d.viewpoint)
+    assert d.replace(viewpoint=None).viewpoint is None
+    T = np.eye(4)
+    T[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    T[:3, 3] = (1.0, 2.0, 3.0)
+    np.testing.assert_allclose(d.transform(T).viewpoint, [1.0, 2.01, 3.0])
+    # a .pcd file records its sensor pose; an .xyz file does not
+    lines = ["# .PCD v.7", "VERSION .7", "FIELDS x y z", "SIZE 4 4 4", "TYPE F F F",
+             "COUNT 1 1 1", f"WIDTH {len(p)}", "HEIGHT 1", "VIEWPOINT 5 6 7 1 0 0 0",
+             f"POINTS {len(p)}", "DATA ascii"] + [f"{a} {b} {c}" for a, b, c in p]
+    (tmp_path / "v.pcd").write_text("\n".join(lines) + "\n")
+    np.savetxt(tmp_path / "v.xyz", p)
+    np.testing.assert_allclose(SurfaceDistribution.from_file(tmp_path / "v.pcd", units="mm")
+                               .viewpoint, [0.005, 0.006, 0.007])
+    assert SurfaceDistribution.from_file(tmp_path / "v.xyz", units="mm").viewpoint is None
+    given = SurfaceDistribution.from_file(tmp_path / "v.xyz", units="mm", viewpoint=(0, 0, 1))
+    np.testing.assert_allclose(given.viewpoint, [0.0, 0.0, 0.001])
+    with pytest.raises(InputError, match="viewpoint"):
+        SurfaceDistribution(p, -p, viewpoint=(0.0, np.nan, 0.0))
+
+
 def test_file_formats_roundtrip(tmp_path, rng):
     p, o, _ = random_cloud(rng, 50, "s2p")
     np.savetxt(tmp_path / "a.xyz", np.hstack([p, o]))
