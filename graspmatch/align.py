@@ -12,6 +12,12 @@ each bandwidth, the search index, the normaliser, the proposal anchors inside
 the part) is built once in a :class:`PreparedAlignScene`; :func:`align`
 accepts one in place of the scene, and keeps the last scenes it was given
 prepared, so that aligning several templates to one scene pays for it once.
+
+When the scene is one depth view with a known sensor position
+(``SurfaceDistribution.viewpoint``), the score also counts what the sensor
+saw through: a template point lying in front of the surface seen along its
+ray (or where nothing was seen) is in free space, and costs
+``AlignConfig.free_space`` (docs/alignment.md, "Free space").
 """
 
 from __future__ import annotations
@@ -19,8 +25,10 @@ from __future__ import annotations
 import math
 import threading
 import time
+import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -38,6 +46,15 @@ MAX_CELLS = 1 << 22
 MAX_ITEMS = 1 << 25
 #: relative slack on the cell bounds, so that rounding never makes them too small
 BOUND_SLACK = 1e-6
+#: bins of the free-space image, in the view's median angular point spacings
+VIEW_BIN_FACTOR = 2.0
+#: bins by which what the view saw is grown before free space begins (silhouettes
+#: of real views are ragged, and models differ from the objects they stand for)
+VIEW_GROW_BINS = 2
+#: a viewpoint is rejected when more than this share of the cloud's points lies
+#: more than VIEW_BEHIND_SPACINGS point spacings behind the nearest point of its bin
+VIEW_MAX_BEHIND = 0.04
+VIEW_BEHIND_SPACINGS = 10.0
 
 
 @dataclass(frozen=True)
@@ -157,6 +174,16 @@ class AlignConfig:
         How the template's box is fitted (:meth:`OrientedBox.from_points`).
     min_template_points : int
         Fewer template points than this raise InputError.
+    free_space : float
+        Cost of a template point in the view's free space, in units of the
+        normalised score (a point on surface as dense as the scene's typical
+        surface scores about 1); 0 turns free space off. Used only when the
+        scene has a viewpoint. 1.0: 100 of 100 synthetic one-sided views
+        right, against 83 without, 96 at 0.5 and 100 at 2.0.
+    free_space_margin : float
+        A template point is in free space when it lies nearer to the sensor
+        than the surface seen along its ray by more than this many position
+        bandwidths (1.0: 100 of 100; 0.5: 100; 2.0: 98).
     """
 
     h: float | None = None
@@ -193,6 +220,8 @@ class AlignConfig:
     nms_rotation: float = 0.35
     obb_method: str = "pca"
     min_template_points: int = 10
+    free_space: float = 1.0
+    free_space_margin: float = 1.0
 
     @classmethod
     def for_parts(cls, **changes) -> "AlignConfig":
@@ -224,9 +253,16 @@ class Alignment:
         Normalised correlation on every template point: the mean scene density
         at the moved template points divided by the scene's mean density at
         its own points (1: every template point lies on scene surface as dense
-        as the scene's typical surface, with matching normals).
+        as the scene's typical surface, with matching normals), less
+        ``AlignConfig.free_space`` times ``free_space``.
     raw_scores : ndarray, shape (k,)
         The same before normalisation (mean density; weights sum to 1).
+    free_space : ndarray, shape (k,)
+        Share of the template's weight that each pose puts in the view's free
+        space (0 when free space is not scored).
+    free_space_off : str
+        Why free space was not scored (no viewpoint, ``AlignConfig.free_space``
+        is 0, or a viewpoint that does not fit the scene); empty when it was.
     normaliser : float
         The divisor of ``raw_scores``.
     h : float
@@ -245,6 +281,7 @@ class Alignment:
     T_scene_template: np.ndarray
     scores: np.ndarray
     raw_scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    free_space: np.ndarray = field(default_factory=lambda: np.zeros(0))
     normaliser: float = 1.0
     h: float = 0.0
     n_proposals: int = 0
@@ -254,6 +291,7 @@ class Alignment:
     n_accepted: int = 0
     seconds: dict = field(default_factory=dict)
     reason: str = ""
+    free_space_off: str = ""
 
     def __len__(self):
         return int(self.scores.shape[0])
@@ -267,7 +305,8 @@ class Alignment:
 
 
 def _empty(reason, **kw):
-    return Alignment(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), reason=reason, **kw)
+    return Alignment(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0), reason=reason,
+                     **kw)
 
 
 def _diagonal(points):
@@ -324,6 +363,10 @@ def _check(template, scene, part, config):
                          f"{type(part).__name__}")
     if config.mode not in _MODE:
         raise InputError(f"Unknown mode {config.mode!r}; use 'sum' or 'max'")
+    for name in ("free_space", "free_space_margin"):
+        v = getattr(config, name)
+        if not (np.isfinite(v) and v >= 0):
+            raise InputError(f"AlignConfig.{name} must be a finite number >= 0, got {v!r}")
 
 
 # ------------------------------------------------------------ the prepared scene
@@ -341,6 +384,93 @@ def _voxel_merge(dist, voxel):
     return dist.replace(positions=pos, orientations=nrm, weights=w)
 
 
+class ViewImage(NamedTuple):
+    """What a depth view saw along each ray: the nearest range per image bin.
+
+    ``rot`` (3, 3): rows x, y, z of the view frame, z from the sensor towards
+    the cloud's centroid; ``eye`` (3,) the sensor, metres; a point p falls in
+    bin ``floor(((x, y) / z - lo) * inv_bin)`` of its view-frame coordinates
+    ``(x, y, z) = rot @ (p - eye)``; ``range`` (nu, nv) metres,
+    ``graspmatch.native.search.NOTHING_SEEN`` where nothing was seen.
+    """
+
+    rot: np.ndarray
+    eye: np.ndarray
+    lo: np.ndarray
+    inv_bin: float
+    range: np.ndarray
+
+
+_NO_VIEW = ViewImage(np.eye(3), np.zeros(3), np.zeros(2), 1.0, np.full((1, 1), 1e9))  # off
+
+
+def view_image(points, eye, spacing, bin_factor=VIEW_BIN_FACTOR, grow=VIEW_GROW_BINS,
+               n_spacing=5000):
+    """The free-space image of a depth view: points (N, 3) seen from eye (3,), metres.
+
+    Bins are ``bin_factor`` median angular spacings of the points wide, and
+    each keeps the smallest range seen within ``grow`` bins of it (a template
+    point that close to the silhouette is not in free space). The image's
+    in-plane axes follow the points' principal direction, so that moving the
+    cloud and the sensor together moves the image with them. ``spacing`` is
+    the points' median 3D spacing, metres.
+
+    Returns (ViewImage, None), or (None, why) when the points do not look like
+    one view from ``eye``: in a depth view each ray meets the nearest surface
+    only, so few points lie far behind the nearest point of their bin (at most
+    2.3% beyond 10 spacings on the synthetic, Nuklei and simulated views
+    measured; 7-18% with a wrong viewpoint).
+    """
+    from scipy.ndimage import minimum_filter
+    from scipy.spatial import cKDTree
+
+    from graspmatch.native import search as _search
+
+    eye = np.asarray(eye, dtype=np.float64).reshape(3)
+    q = np.asarray(points, dtype=np.float64) - eye
+    c = q.mean(axis=0)
+    if np.linalg.norm(c) < 1e-9:
+        return None, "the viewpoint lies at the cloud's centroid"
+    z = c / np.linalg.norm(c)
+    flat = q - np.outer(q @ z, z)
+    _, vecs = np.linalg.eigh(flat.T @ flat)
+    x = vecs[:, 2] - (vecs[:, 2] @ z) * z
+    x /= np.linalg.norm(x)
+    if np.sum((flat @ x) ** 3) < 0:
+        x = -x
+    R = np.stack([x, np.cross(z, x), z])
+    qc = q @ R.T
+    front = qc[:, 2] > 1e-9
+    uv = qc[front, :2] / qc[front, 2:3]
+    r = np.linalg.norm(q[front], axis=1)
+    if len(uv) < 3 or len(uv) < 0.9 * len(q):
+        return None, (f"{len(q) - len(uv)} of {len(q)} points lie behind the viewpoint "
+                      f"{np.round(eye, 4).tolist()} m")
+    rng = np.random.default_rng(0)
+    probe = uv if len(uv) <= n_spacing else uv[rng.choice(len(uv), n_spacing, replace=False)]
+    d, _ = cKDTree(uv).query(probe, k=2)
+    spacing = float(np.median(d[:, 1]))
+    b = max(bin_factor * spacing, 1e-9)
+    lo = uv.min(axis=0) - b
+    ij = np.floor((uv - lo) / b).astype(np.int64)
+    shape = tuple(ij.max(axis=0) + 2)
+    if shape[0] * shape[1] > MAX_CELLS:
+        return None, (f"the view's image would have {shape[0] * shape[1]} bins: the points "
+                      "do not look like one view from there")
+    img = np.full(shape, _search.NOTHING_SEEN)
+    np.minimum.at(img, (ij[:, 0], ij[:, 1]), r)
+    behind = float(np.mean(r - img[ij[:, 0], ij[:, 1]] > VIEW_BEHIND_SPACINGS * spacing))
+    if behind > VIEW_MAX_BEHIND:
+        return None, (f"{100 * behind:.0f}% of the points lie more than "
+                      f"{VIEW_BEHIND_SPACINGS:g} spacings behind others seen along the same "
+                      f"rays from the viewpoint {np.round(eye, 4).tolist()} m: not one depth "
+                      "view from there")
+    img = minimum_filter(img, size=2 * int(grow) + 1, mode="constant",
+                         cval=_search.NOTHING_SEEN)
+    return ViewImage(np.ascontiguousarray(R), eye.copy(), np.ascontiguousarray(lo), 1.0 / b,
+                     np.ascontiguousarray(img)), None
+
+
 class _Level:
     """The scene at one bandwidth around one part: cropped, merged, indexed, normalised.
 
@@ -353,11 +483,13 @@ class _Level:
     bit for bit, in the cells of a narrower one. ``index`` is the search
     index, ``inside`` the merged points inside the part (the proposal
     anchors) and ``norm`` the scene's mean density at up to 1000 of them.
-    ``index`` is None when the part's box holds no point.
+    ``index`` is None when the part's box holds no point. ``view`` is the
+    scene's free-space image (:func:`view_image`), or None; the index carries
+    it with a zero penalty (:func:`_scoring_index` sets one per alignment).
     """
 
     def __init__(self, scene, h, sigma, voxel_factor, spacing, part, margin, mode,
-                 cell_factor):
+                 cell_factor, view=None):
         from graspmatch.native import search as _search
         from graspmatch.surface import concentration
 
@@ -370,6 +502,7 @@ class _Level:
         self.index = None
         self.regular = False  # whether its cells are the lattice of cell_factor * h
         self.norm = 1.0
+        self.view = view
         voxel = voxel_factor * h if voxel_factor > 0 and voxel_factor * h > spacing else 0.0
         # kernels are listed where they reach a cell, with a little slack for rounding
         reach = self.support * (1.0 + BOUND_SLACK)
@@ -430,11 +563,13 @@ class _Level:
                                 np.int64(0 if self.triangle else 1), np.int64(self.mode), start,
                                 items, bound)
         bound *= 1.0 + BOUND_SLACK
+        view = self.view if self.view is not None else _NO_VIEW
         return _search.SearchIndex(
             self.positions, self.normals, self.weights, offset, dims, float(cell), start, items,
             bound, np.int64(self.mode), self.h, self.support, self.kappa,
             np.int64(0 if self.triangle else 1), np.int64(1 if self.directed else 0),
-            _density.make_table())
+            _density.make_table(), view.rot, view.eye, view.lo, view.inv_bin, view.range,
+            0.0, 0.0)
 
     def _normaliser(self, mode, n=1000):
         """The scene's mean density at up to n of its own points (inside the part, if any).
@@ -477,6 +612,10 @@ class PreparedAlignScene:
         Median nearest-neighbour distance of the scene's points, metres.
     diagonal : float
         Diagonal of the scene's bounding box, metres.
+    view : ViewImage or None
+        The free-space image, when the scene has a viewpoint that fits it.
+    view_problem : str
+        Why a viewpoint was not used (empty otherwise; also warned).
     """
 
     def __init__(self, scene):
@@ -492,6 +631,14 @@ class PreparedAlignScene:
         self.diagonal = _diagonal(scene.positions)
         self._levels = OrderedDict()
         self._lock = threading.Lock()
+        vp = getattr(scene, "viewpoint", None)
+        self.view, self.view_problem = None, ""
+        if vp is not None:
+            self.view, why = view_image(scene.positions, vp, self.spacing)
+            if why:
+                self.view_problem = f"free space is off: {why}"
+                warnings.warn(f"The scene's viewpoint does not fit it, {self.view_problem}",
+                              stacklevel=3)
 
     def __repr__(self):
         return (f"PreparedAlignScene({len(self.scene)} points, spacing {self.spacing:.3g} m, "
@@ -519,7 +666,7 @@ class PreparedAlignScene:
                 self._levels.move_to_end(hit)
                 return self._levels[hit]
             lev = _Level(self.scene, float(h), float(sigma), float(voxel_factor),
-                         self.spacing, part, margin, int(mode), float(cell_factor))
+                         self.spacing, part, margin, int(mode), float(cell_factor), self.view)
             self._levels[(base, margin)] = lev
             while len(self._levels) > LEVELS_PER_SCENE:
                 self._levels.popitem(last=False)
@@ -559,6 +706,22 @@ def clear_scene_cache():
 
 
 # --------------------------------------------------------------------- align
+def _free_space_off(scene, prep, config):
+    if scene.viewpoint is None:
+        return "the scene has no viewpoint"
+    if config.free_space <= 0.0:
+        return "AlignConfig.free_space is 0"
+    return prep.view_problem
+
+
+def _scoring_index(level, config):
+    """The level's search index carrying this alignment's free-space cost (raw units)."""
+    if level.view is None or config.free_space <= 0.0:
+        return level.index
+    return level.index._replace(view_margin=float(config.free_space_margin * level.h),
+                                view_penalty=float(config.free_space * level.norm))
+
+
 def _bandwidths(diag, spacing, config):
     floor = config.h_min_spacing * spacing
     h = (config.h if config.h is not None
@@ -650,6 +813,8 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
         rf = rc
     if rw.index is None:
         rw = rc
+    ic, iw, i_f = (_scoring_index(lev, config) for lev in (rc, rw, rf))
+    off = _free_space_off(raw_scene, prep, config)
     pivot = np.ascontiguousarray(t_pos.T @ t_w)
     s_pos = rc.positions
     s_nrm = rc.normals
@@ -675,7 +840,7 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
     sp = np.ascontiguousarray(t_pos[sel])
     so = np.ascontiguousarray(t_nrm[sel])
     ub = np.empty(P)
-    _search.bound_poses(rw.index, T, sp, mode, use_part, *bt, *bp, ub)
+    _search.bound_poses(iw, T, sp, mode, use_part, *bt, *bp, ub)
     alive = np.flatnonzero(ub >= 0.0)
     n_constraint = P - alive.size
     if alive.size == 0:
@@ -683,7 +848,7 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
                       n_proposals=P, n_constraint_rejected=n_constraint,
                       seconds={**seconds, "total": time.perf_counter() - t0})
     K = min(int(config.stages[0][0]), alive.size)
-    top, top_scores, n_early = _top_proposals(rw.index, T, ub, alive, sp, so, mode, K,
+    top, top_scores, n_early = _top_proposals(iw, T, ub, alive, sp, so, mode, K,
                                               float(config.proposal_first))
     poses = np.ascontiguousarray(T[top])
     start = top_scores if rw is rc else None
@@ -711,7 +876,7 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
                 # a chain's own score is the best of many noisy estimates on its
                 # stage's samples: rank every chain afresh on the next stage's
                 scores = np.empty(len(poses))
-                _search.score_some(rc.index, poses, np.arange(len(poses)), sample_pos,
+                _search.score_some(ic, poses, np.arange(len(poses)), sample_pos,
                                    sample_nrm, mode, scores)
                 best = np.argsort(-scores, kind="stable")[:chains]
                 start = scores[best]
@@ -723,7 +888,8 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
             poses = poses[:chains]
             start = None if start is None else start[:chains]
         sl = slice(done, done + int(steps))
-        poses, scores, acc, early = _run_chains(rc, poses, start, sample_pos, sample_nrm,
+        poses, scores, acc, early = _run_chains(ic, rc.norm, poses, start, sample_pos,
+                                                sample_nrm,
                                                 pivot, step_t[sl], step_r[sl], temp[sl], mode,
                                                 use_part, bt, bp, rng)
         n_acc += acc
@@ -736,7 +902,7 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
     # rank the chains on many template points before choosing which to polish
     rank_pos, rank_nrm, rank_w = _rank_samples(template, int(config.rank_samples), rng)
     scores = np.empty(len(poses))
-    _search.score_poses(rc.index, poses, rank_pos, rank_nrm, rank_w, mode, scores)
+    _search.score_poses(ic, poses, rank_pos, rank_nrm, rank_w, mode, scores)
     order = np.argsort(-scores, kind="stable")
     n_pol = max(int(config.n_polish), n_results)
     keep = _suppress(poses[order], pivot, config.nms_translation * diag, config.nms_rotation,
@@ -747,20 +913,24 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
         pt = _geometric(config.polish_t[0] * h_fine, config.polish_t[1] * h_fine, ps)
         pr = _geometric(*config.polish_r, ps)
         pol_pos, pol_nrm = _draw(template, int(config.polish_samples), rng)
-        poses, _, acc, early = _run_chains(rf, poses, None, pol_pos, pol_nrm, pivot, pt, pr,
+        poses, _, acc, early = _run_chains(i_f, rf.norm, poses, None, pol_pos, pol_nrm, pivot,
+                                           pt, pr,
                                            np.full(ps, 1e-12), mode, use_part, bt, bp, rng)
         n_acc += acc
         n_early += early
     raw = np.empty(len(poses))
-    _search.score_poses(rf.index, poses, t_pos, t_nrm, t_w, mode, raw)
+    _search.score_poses(i_f, poses, t_pos, t_nrm, t_w, mode, raw)
     order = np.argsort(-raw, kind="stable")
     keep = order[_suppress(poses[order], pivot, config.nms_translation * diag,
                            config.nms_rotation, n_results)]
+    free = np.zeros(keep.size)
+    if i_f.view_penalty > 0.0:
+        _search.free_space_fraction(i_f, np.ascontiguousarray(poses[keep]), t_pos, t_w, free)
     seconds["polish"] = time.perf_counter() - t3
     seconds["total"] = time.perf_counter() - t0
-    return Alignment(poses[keep], raw[keep] / rf.norm, raw[keep], rf.norm, rf.h, P,
+    return Alignment(poses[keep], raw[keep] / rf.norm, raw[keep], free, rf.norm, rf.h, P,
                      n_constraint, n_early, K, n_acc, seconds,
-                     "" if keep.size else "No pose survived refinement")
+                     "" if keep.size else "No pose survived refinement", off)
 
 
 def _top_proposals(index, T, ub, alive, positions, normals, mode, k, first_factor):
@@ -844,8 +1014,8 @@ def _geometric(a, b, n):
     return np.ascontiguousarray(a * (b / a) ** frac)
 
 
-def _run_chains(region, poses, start, positions, normals, pivot, step_t, step_r, temp, mode,
-                use_part, bt, bp, rng):
+def _run_chains(index, norm, poses, start, positions, normals, pivot, step_t, step_r, temp,
+                mode, use_part, bt, bp, rng):
     """Refine each pose by one annealed MH chain on the given samples (see refine_chains)."""
     from graspmatch.native import search as _search
 
@@ -858,8 +1028,8 @@ def _run_chains(region, poses, start, positions, normals, pivot, step_t, step_r,
     n_acc = np.zeros(C, dtype=np.int64)
     n_early = np.zeros(C, dtype=np.int64)
     s0 = np.full(C, -1.0) if start is None else np.ascontiguousarray(start, dtype=np.float64)
-    _search.refine_chains(region.index, np.ascontiguousarray(poses), s0, positions, normals,
-                          pivot, noise, log_u, step_t, step_r, temp, region.norm, mode,
+    _search.refine_chains(index, np.ascontiguousarray(poses), s0, positions, normals,
+                          pivot, noise, log_u, step_t, step_r, temp, norm, mode,
                           use_part, *bt, *bp, T_best, score_best, n_acc, n_early)
     return T_best, score_best, int(n_acc.sum()), int(n_early.sum())
 

@@ -26,6 +26,11 @@ from ._flags import JIT, JIT_PARALLEL, MODE_MAX, POSITION_TRIANGLE
 from .fastexp import fast_exp
 from .obb import moved_box_intersects
 
+#: the range (metres) of a free-space image bin where the sensor saw nothing
+NOTHING_SEEN = 1e9
+#: the score of a move dropped by early rejection: below any reachable sum
+REJECTED = -1e300
+
 
 class SearchIndex(NamedTuple):
     """The scene's kernels gridded for the search (see the module docstring).
@@ -41,6 +46,17 @@ class SearchIndex(NamedTuple):
     kernel parameters: ``h`` metres, ``support`` metres (2h triangle, 3h
     Gaussian), ``kappa``, ``position_kernel`` (0 triangle, 1 Gaussian),
     ``directed`` (1 for directed normals, 0 for axial) and fastexp's table.
+
+    Last, the scene's free space when it is one depth view (see
+    :func:`in_free_space`): the view frame ``view_rot`` (3, 3; rows x, y, z
+    of the image, z the optical axis) and ``view_eye`` (3,) the sensor
+    position; image coordinates ``(x/z, y/z)``, bins of ``1 / view_inv_bin``
+    from ``view_lo`` (2,); ``view_range`` (nu, nv) the nearest range seen in
+    each bin (inf where nothing was seen); a sample nearer than the range
+    seen by more than ``view_margin`` metres costs ``view_penalty`` (raw
+    density units; 0 turns free space off). Bins where nothing was seen hold
+    :data:`NOTHING_SEEN` (finite: the kernels compile with fastmath, which
+    assumes no inf).
     """
 
     positions: np.ndarray
@@ -59,6 +75,13 @@ class SearchIndex(NamedTuple):
     position_kernel: np.int64
     directed: np.int64
     exp_table: np.ndarray
+    view_rot: np.ndarray
+    view_eye: np.ndarray
+    view_lo: np.ndarray
+    view_inv_bin: float
+    view_range: np.ndarray
+    view_margin: float
+    view_penalty: float
 
 
 # ------------------------------------------------------------------ the index
@@ -349,6 +372,61 @@ def density_in_cell(si, c, x, y, z, n0, n1, n2, mode):
     return peak if mode == MODE_MAX else total
 
 
+@numba.njit(inline="always", **JIT)
+def _seen_through(R, eye, lo, inv_bin, img, margin, x, y, z):
+    qx = x - eye[0]
+    qy = y - eye[1]
+    qz = z - eye[2]
+    cz = R[2, 0] * qx + R[2, 1] * qy + R[2, 2] * qz
+    if cz <= 1e-9:
+        return False
+    inv = 1.0 / cz
+    fu = ((R[0, 0] * qx + R[0, 1] * qy + R[0, 2] * qz) * inv - lo[0]) * inv_bin
+    fv = ((R[1, 0] * qx + R[1, 1] * qy + R[1, 2] * qz) * inv - lo[1]) * inv_bin
+    if not (fu >= 0.0 and fv >= 0.0 and fu < img.shape[0] and fv < img.shape[1]):
+        return False
+    near = img[np.int64(fu), np.int64(fv)] - margin  # truncation is floor here: fu >= 0
+    return near > 0.0 and qx * qx + qy * qy + qz * qz < near * near
+
+
+@numba.njit(**JIT)
+def in_free_space(si, x, y, z):
+    """Whether the depth view saw through (x, y, z): the point lies in front of the
+    sensor, inside the image, and nearer than the nearest surface seen in its bin
+    by more than the margin (or in a bin where nothing was seen)."""
+    return _seen_through(si.view_rot, si.view_eye, si.view_lo, si.view_inv_bin,
+                         si.view_range, si.view_margin, x, y, z)
+
+
+@numba.njit(**JIT)
+def _free_weight(si, A, positions, weights):
+    """Sum of weights[k] over the samples k that pose A puts in free space."""
+    R = si.view_rot
+    eye = si.view_eye
+    lo = si.view_lo
+    inv_bin = si.view_inv_bin
+    img = si.view_range
+    margin = si.view_margin
+    total = 0.0
+    for k in range(positions.shape[0]):
+        px = positions[k, 0]
+        py = positions[k, 1]
+        pz = positions[k, 2]
+        if _seen_through(R, eye, lo, inv_bin, img, margin,
+                         A[0, 0] * px + A[0, 1] * py + A[0, 2] * pz + A[0, 3],
+                         A[1, 0] * px + A[1, 1] * py + A[1, 2] * pz + A[1, 3],
+                         A[2, 0] * px + A[2, 1] * py + A[2, 2] * pz + A[2, 3]):
+            total += weights[k]
+    return total
+
+
+@numba.njit(**JIT_PARALLEL)
+def free_space_fraction(si, T, positions, weights, out):
+    """out[p] = sum_k weights[k] over samples k that T[p] puts in the view's free space."""
+    for p in numba.prange(T.shape[0]):
+        out[p] = _free_weight(si, T[p], positions, weights)
+
+
 @numba.njit(**JIT_PARALLEL)
 def evaluate(si, positions, normals, mode, out):
     """out[i] = density at positions[i] (Q, 3) with normals[i] (Q, 3); 0 outside the grid."""
@@ -381,12 +459,14 @@ def _pose_score(si, T, positions, normals, weights, mode):
         n1 = T[1, 0] * qx + T[1, 1] * qy + T[1, 2] * qz
         n2 = T[2, 0] * qx + T[2, 1] * qy + T[2, 2] * qz
         total += weights[k] * density_in_cell(si, c, x, y, z, n0, n1, n2, mode)
+    if si.view_penalty != 0.0:  # a loop of its own: faster than fused here
+        total -= si.view_penalty * _free_weight(si, T, positions, weights)
     return total
 
 
 @numba.njit(**JIT_PARALLEL)
 def score_poses(si, T, positions, normals, weights, mode, out):
-    """out[p] = sum_k weights[k] * density at T[p] applied to sample k.
+    """out[p] = sum_k weights[k] * (density - free-space cost) at T[p] applied to sample k.
 
     T (P, 4, 4); positions, normals (M, 3), template frame; weights (M,).
     """
@@ -412,7 +492,8 @@ def _pose_bound(si, T, positions, bound):
 @numba.njit(**JIT_PARALLEL)
 def bound_poses(si, T, positions, mode, use_part, box_t_centre, box_t_rot, box_t_half,
                 box_p_centre, box_p_rot, box_p_half, out):
-    """out[p] = an upper bound of sum_k density at T[p] applied to sample k (unweighted).
+    """out[p] = an upper bound of sum_k density at T[p] applied to sample k (unweighted;
+    free-space costs only lower the sum).
 
     -1 where ``use_part`` and the template box moved by T[p] misses the part box.
     """
@@ -427,7 +508,8 @@ def bound_poses(si, T, positions, mode, use_part, box_t_centre, box_t_rot, box_t
 
 @numba.njit(**JIT_PARALLEL)
 def score_some(si, T, order, positions, normals, mode, out):
-    """out[order[a]] = the unweighted sum over the M samples of the density at T[order[a]]."""
+    """out[order[a]] = the unweighted sum over the M samples of the density (less the
+    free-space cost) at T[order[a]]."""
     w = np.ones(positions.shape[0])
     for a in numba.prange(order.shape[0]):
         p = order[a]
@@ -743,28 +825,43 @@ def reorthonormalise(T):
 
 
 @numba.njit(**JIT)
-def _move_score(si, T, positions, normals, mode, bound, need, cells, rest):
-    """Sum over samples of the density at T, or -1 as soon as it provably stays <= need.
+def _move_score(si, T, positions, normals, mode, bound, need, cells, costs, rest):
+    """Sum over samples of the density less the free-space cost at T, or REJECTED as soon
+    as it provably stays <= need.
 
-    ``cells`` (M,) int64 and ``rest`` (M + 1,) are scratch: the samples' cells
-    and the suffix sums of their cell bounds. Returns (sum or -1, rejected early).
+    A first pass finds each sample's cell and free-space cost (no kernel is
+    read); ``rest`` then bounds what the samples from k on can still add
+    (their cell bounds less their costs), so a pose mostly in free space is
+    dropped before any density is evaluated. ``cells`` (M,) int64, ``costs``
+    (M,) and ``rest`` (M + 1,) are scratch. Returns (sum or REJECTED, rejected early).
     """
     m = positions.shape[0]
+    R = si.view_rot
+    eye = si.view_eye
+    lo = si.view_lo
+    inv_bin = si.view_inv_bin
+    img = si.view_range
+    margin = si.view_margin
+    penalty = si.view_penalty
     for k in range(m):
         px = positions[k, 0]
         py = positions[k, 1]
         pz = positions[k, 2]
-        cells[k] = cell_index(si, T[0, 0] * px + T[0, 1] * py + T[0, 2] * pz + T[0, 3],
-                              T[1, 0] * px + T[1, 1] * py + T[1, 2] * pz + T[1, 3],
-                              T[2, 0] * px + T[2, 1] * py + T[2, 2] * pz + T[2, 3])
+        x = T[0, 0] * px + T[0, 1] * py + T[0, 2] * pz + T[0, 3]
+        y = T[1, 0] * px + T[1, 1] * py + T[1, 2] * pz + T[1, 3]
+        z = T[2, 0] * px + T[2, 1] * py + T[2, 2] * pz + T[2, 3]
+        cells[k] = cell_index(si, x, y, z)
+        costs[k] = (penalty if penalty != 0.0
+                    and _seen_through(R, eye, lo, inv_bin, img, margin, x, y, z) else 0.0)
     rest[m] = 0.0
     for k in range(m - 1, -1, -1):
-        rest[k] = rest[k + 1] + (bound[cells[k]] if cells[k] >= 0 else 0.0)
+        rest[k] = rest[k + 1] + (bound[cells[k]] if cells[k] >= 0 else 0.0) - costs[k]
     if rest[0] <= need:
-        return -1.0, True
+        return REJECTED, True
     total = 0.0
     for k in range(m):
         c = cells[k]
+        total -= costs[k]
         if c >= 0:
             px = positions[k, 0]
             py = positions[k, 1]
@@ -781,7 +878,7 @@ def _move_score(si, T, positions, normals, mode, bound, need, cells, rest):
                 T[1, 0] * qx + T[1, 1] * qy + T[1, 2] * qz,
                 T[2, 0] * qx + T[2, 1] * qy + T[2, 2] * qz, mode)
         if total + rest[k + 1] <= need:
-            return -1.0, k < m - 1
+            return REJECTED, k < m - 1
     return total, False
 
 
@@ -822,6 +919,7 @@ def refine_chains(si, T_start, score_start, positions, normals, pivot, noise, lo
     scale = 1.0 / (m * norm)
     for c in numba.prange(n_chain):
         cells = np.empty(m, dtype=np.int64)
+        costs = np.empty(m)
         rest = np.empty(m + 1)
         T = T_start[c].copy()
         Tn = np.empty((4, 4))
@@ -845,7 +943,7 @@ def refine_chains(si, T_start, score_start, positions, normals, pivot, noise, lo
                 continue
             need = (cur + temperature[st] * log_u[c, st]) / scale  # raw sum to beat
             total, dropped = _move_score(si, Tn, positions, normals, mode, bound, need, cells,
-                                         rest)
+                                         costs, rest)
             if dropped:
                 early += 1
             if total > need:

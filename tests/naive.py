@@ -125,12 +125,27 @@ def rotvec_matrix(w):
     return np.eye(3) + np.sin(th) * K + (1.0 - np.cos(th)) * K @ K
 
 
+def in_free_space(view, margin, points):
+    """Whether each point (N, 3) lies in the free space of a ViewImage, written out."""
+    q = points - view.eye
+    c = q @ view.rot.T
+    front = c[:, 2] > 1e-9
+    uv = c[:, :2] / np.where(front, c[:, 2], 1.0)[:, None]
+    f = np.floor((uv - view.lo) * view.inv_bin)
+    inside = front & np.all(f >= 0, axis=1) & np.all(f < view.range.shape, axis=1)
+    ij = np.where(inside[:, None], f, 0).astype(np.int64)
+    seen = view.range[ij[:, 0], ij[:, 1]]
+    return inside & (np.linalg.norm(q, axis=1) < seen - margin)
+
+
 def refine_chains(scene_args, T_start, positions, normals, pivot, noise, log_u, step_t, step_r,
-                  temperature, norm, kind, mode="sum", box_test=None):
+                  temperature, norm, kind, mode="sum", box_test=None, free=None, penalty=0.0):
     """Annealed MH written out, every move scored on every sample (no early rejection).
 
     scene_args: density()'s first seven args. box_test(T) -> bool, when given,
-    must hold for a move to be scored. Returns (T_best, score_best, n_accept).
+    must hold for a move to be scored. free(points) -> bool (N,), when given,
+    marks samples in free space, each costing ``penalty`` (normalised score
+    units). Returns (T_best, score_best, n_accept).
     """
     C, S = log_u.shape
     m = len(positions)
@@ -141,7 +156,8 @@ def refine_chains(scene_args, T_start, positions, normals, pivot, noise, log_u, 
     def score(T):
         p = positions @ T[:3, :3].T + T[:3, 3]
         o = normals @ T[:3, :3].T
-        return density(*scene_args, p, o, mode).sum() / (m * norm)
+        s = density(*scene_args, p, o, mode).sum() / (m * norm)
+        return s if free is None else s - penalty * free(p).sum() / m
 
     for c in range(C):
         T = T_start[c].copy()

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import naive
-from graspmatch.align import (AlignConfig, PreparedAlignScene, _voxel_merge, align,
-                              clear_scene_cache, prepare_scene)
+from graspmatch.align import (AlignConfig, PreparedAlignScene, _scoring_index, _voxel_merge,
+                              align, clear_scene_cache, prepare_scene, view_image)
 from graspmatch.exceptions import InputError
 from graspmatch.obb import OrientedBox, obb_intersects
 from graspmatch.poses import random_transforms, rotation_angle
@@ -317,6 +317,138 @@ def test_non_maximum_suppression_matches_naive_twin(rng):
     assert len(_suppress(T, pivot, 0.01, 0.3, 40)) < len(T)
 
 
+# ------------------------------------------------------------ free space
+def _one_view(rng):
+    T = random_object_pose(rng)
+    return make_case(rng, T)[1]
+
+
+def test_view_image_marks_what_the_sensor_saw_through(rng):
+    scene = _one_view(rng)
+    prep = PreparedAlignScene(scene)
+    view = prep.view
+    assert view is not None and prep.view_problem == ""
+    eye = scene.viewpoint
+    p = scene.positions[::5]
+    ray = (p - eye) / np.linalg.norm(p - eye, axis=1, keepdims=True)
+
+    def free(x):
+        return naive.in_free_space(view, 0.005, x)
+
+    assert free(eye + 0.5 * (p - eye)).mean() > 0.95  # between the sensor and a seen surface
+    assert free(p).mean() < 0.03  # on it
+    assert not free(p + 0.03 * ray).any()  # behind it: hidden, not free
+    # beside the object, where the sensor saw nothing: free
+    empty = np.argwhere(view.range >= 1e8)
+    assert len(empty) > 20
+    uv = view.lo + (empty + 0.5) / view.inv_bin
+    d = np.column_stack([uv, np.ones(len(uv))]) @ view.rot  # view frame to scene frame
+    beside = eye + 0.5 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    assert free(beside).all()
+    # outside the image, or behind the sensor: unknown, not free
+    assert not free(np.array([eye - (p[0] - eye), eye + 5.0 * np.cross(ray[0], [0, 0, 1.0])])).any()
+
+
+def test_free_space_kernels_match_naive_twin(rng):
+    from graspmatch.align import _Level
+    from graspmatch.native import search
+
+    scene = _one_view(rng)
+    prep = PreparedAlignScene(scene)
+    lev = _Level(scene, 0.008, 0.4, 1.0, prep.spacing, None, 0.0, 0, 1.0, prep.view)
+    cfg = AlignConfig()
+    idx = _scoring_index(lev, cfg)
+    assert idx.view_margin == pytest.approx(0.008) and idx.view_penalty == pytest.approx(lev.norm)
+    assert lev.index.view_penalty == 0.0  # the kept level stays without a cost
+    c = scene.positions.mean(0)
+    T = random_transforms(40, rng, 0.05)
+    T[:, :3, 3] += c
+    M = 60
+    tp = rng.normal(0, 0.03, (M, 3))
+    tn = rng.normal(size=(M, 3))
+    tn /= np.linalg.norm(tn, axis=1, keepdims=True)
+    w = rng.uniform(0.5, 1.5, M)
+    frac = np.empty(len(T))
+    search.free_space_fraction(idx, T, tp, w, frac)
+    moved = [tp @ A[:3, :3].T + A[:3, 3] for A in T]
+    want = np.array([w[naive.in_free_space(prep.view, idx.view_margin, x)].sum() for x in moved])
+    np.testing.assert_allclose(frac, want, rtol=1e-12, atol=1e-15)
+    assert 0 < np.count_nonzero(want) < len(T) or want.max() > 0
+    got = np.empty(len(T))
+    search.score_poses(idx, T, tp, tn, w, 0, got)
+    plain = np.empty(len(T))
+    search.score_poses(lev.index, T, tp, tn, w, 0, plain)
+    dens = np.array([w @ naive.density(lev.positions, lev.normals, lev.weights, lev.h, 0.4,
+                                       scene.kind, "triangle", x, tn @ A[:3, :3].T)
+                     for x, A in zip(moved, T)])
+    np.testing.assert_allclose(plain, dens, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(got, dens - idx.view_penalty * want, rtol=1e-8, atol=1e-12)
+
+
+def test_refine_chains_with_free_space_match_naive_twin(rng):
+    from graspmatch.align import _Level, _box_arrays
+    from graspmatch.native import search
+
+    T_true = random_object_pose(rng)
+    template, scene = make_case(rng, T_true)
+    prep = PreparedAlignScene(scene)
+    lev = _Level(scene, 0.009, 0.4, 1.0, prep.spacing, None, 0.0, 0, 1.0, prep.view)
+    idx = _scoring_index(lev, AlignConfig())
+    C, S, M = 5, 20, 30
+    sel = rng.choice(len(template), M, replace=False)
+    tp, tn = template.positions[sel], template.orientations[sel]
+    T0 = np.array([T_true @ D for D in random_transforms(C, rng, 0.03)])
+    pivot = tp.mean(0)
+    noise = rng.standard_normal((C, S, 6))
+    log_u = np.log(rng.random((C, S)))
+    step_t = np.linspace(0.01, 0.002, S)
+    step_r = np.linspace(0.2, 0.02, S)
+    temp = np.linspace(0.05, 0.001, S)
+    box = OrientedBox(np.zeros(3), np.eye(3), np.ones(3))
+    bt = bp = _box_arrays(box)
+    T_best = np.empty((C, 4, 4))
+    best = np.empty(C)
+    acc = np.zeros(C, dtype=np.int64)
+    early = np.zeros(C, dtype=np.int64)
+    search.refine_chains(idx, np.ascontiguousarray(T0), np.full(C, -1.0), tp, tn, pivot, noise,
+                         log_u, step_t, step_r, temp, lev.norm, 0, False, *bt, *bp, T_best,
+                         best, acc, early)
+    args = (lev.positions, lev.normals, lev.weights, lev.h, 0.4, scene.kind, "triangle")
+    T_n, best_n, acc_n = naive.refine_chains(
+        args, T0, tp, tn, pivot, noise, log_u, step_t, step_r, temp, lev.norm, scene.kind,
+        free=lambda x: naive.in_free_space(prep.view, idx.view_margin, x), penalty=1.0)
+    np.testing.assert_array_equal(acc, acc_n)
+    np.testing.assert_allclose(best, best_n, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(T_best, T_n, atol=1e-9)
+    assert acc.sum() > 0 and early.sum() > 0
+
+
+def test_moving_the_view_moves_its_free_space(rng):
+    scene = _one_view(rng)
+    G = random_transforms(1, rng, 1.0)[0]
+    a = PreparedAlignScene(scene).view
+    b = PreparedAlignScene(scene.transform(G)).view
+    np.testing.assert_allclose(b.eye, G[:3, :3] @ scene.viewpoint + G[:3, 3], atol=1e-12)
+    x = scene.positions.mean(0) + rng.normal(0, 0.08, (3000, 3))
+    fa = naive.in_free_space(a, 0.005, x)
+    fb = naive.in_free_space(b, 0.005, x @ G[:3, :3].T + G[:3, 3])
+    assert fa.mean() > 0.2 and np.mean(fa == fb) > 0.99
+
+
+def test_a_viewpoint_that_does_not_fit_turns_free_space_off():
+    """A whole sampled mesh is no depth view: half of it hides behind the other half."""
+    mesh = object_mesh()
+    whole = SurfaceDistribution.from_mesh(mesh, n_points=4000, seed=2)
+    seen = whole.replace(viewpoint=np.array([0.35, -0.25, 0.4]))
+    template = SurfaceDistribution.from_mesh(mesh, n_points=600, seed=3)
+    with pytest.warns(UserWarning, match="behind others seen along the same rays"):
+        prep = PreparedAlignScene(seen)
+    assert prep.view is None
+    res = align(template, prep, seed=0)
+    assert "behind others" in res.free_space_off and not res.free_space.any()
+    assert view_image(whole.positions, whole.positions.mean(0), prep.spacing)[0] is None
+
+
 # ----------------------------------------------------------- the search
 @pytest.fixture(scope="module")
 def synthetic_cases():
@@ -329,15 +461,38 @@ def synthetic_cases():
 
 
 def test_synthetic_one_sided_views_at_least_95_percent(synthetic_cases):
+    """The issue's requirement: 95% of one-sided noisy views of a mesh at random poses.
+
+    Measured with free space: 100 of 100 (these 20 cases x 5 seeds) and 100 of 100
+    on 50 other cases x 2 seeds; without it 83 and 80 (docs/alignment.md).
+    """
     ok = 0
     for k, (T_true, template, scene) in enumerate(synthetic_cases):
         res = align(template, scene, seed=k)
-        assert len(res) == 1 and res.reason == ""
+        assert len(res) == 1 and res.reason == "" and res.free_space_off == ""
         ok += add_error(template, res.best, T_true) < 0.01
-    # measured 16 of 20 with the defaults, 80 of 100 over five seeds per case, the
-    # misses split between search failures and poses that score above the truth
-    # (docs/alignment.md): the target is 19
-    assert ok >= 15, f"{ok} of 20 synthetic alignments within 10 mm"
+    assert ok >= 19, f"{ok} of 20 synthetic alignments within 10 mm"
+
+
+def test_free_space_rejects_the_flipped_placement(synthetic_cases):
+    """Case 2's view fits the template turned over as well as the truth (the
+    correlation alone prefers it); that pose puts the template where the sensor
+    saw nothing, and free space ranks the truth first."""
+    T_true, template, scene = synthetic_cases[2]
+    off = align(template, scene, seed=0, config=AlignConfig(free_space=0.0))
+    assert off.free_space_off == "AlignConfig.free_space is 0" and off.free_space[0] == 0.0
+    assert add_error(template, off.best, T_true) > 0.05
+    on = align(template, scene, seed=0)
+    assert add_error(template, on.best, T_true) < 0.01
+    from graspmatch.native import search
+
+    lev = prepare_scene(scene).level(on.h, 0.4, 1.0)
+    idx = _scoring_index(lev, AlignConfig())
+    free = np.empty(2)
+    search.free_space_fraction(idx, np.stack([off.best, on.best]), template.positions,
+                               template.weights, free)
+    assert free[0] > 0.04 and free[1] < 0.01  # the flipped pose: 6.7%, the truth: 0
+    assert on.free_space[0] == pytest.approx(free[1], abs=0.005)
 
 
 def test_same_seed_same_answer_whatever_the_threads(synthetic_cases):
@@ -393,6 +548,8 @@ def test_results_are_distinct_sorted_and_normalised(synthetic_cases):
     assert 2 <= len(res) <= 4
     assert np.all(np.diff(res.scores) <= 0)
     np.testing.assert_allclose(res.scores * res.normaliser, res.raw_scores)
+    assert res.free_space.shape == res.scores.shape and res.free_space_off == ""
+    assert np.all((res.free_space >= 0) & (res.free_space < 0.2))
     diag = np.linalg.norm(np.ptp(template.positions, axis=0))
     T = res.T_scene_template
     c = T[:, :3, :3] @ template.positions.mean(0) + T[:, :3, 3]
@@ -459,6 +616,10 @@ def test_bad_inputs(rng):
     assert len(res) == 0 and "holds no scene point" in res.reason
     with pytest.raises(IndexError, match="holds no scene point"):
         res.best
+    with pytest.raises(InputError, match="free_space"):
+        align(template, scene, config=AlignConfig(free_space=-1.0))
+    with pytest.raises(InputError, match="viewpoint"):
+        scene.replace(viewpoint=[0.0, 1.0])
 
 
 # -------------------------------------------------------------------- CLI
@@ -480,6 +641,22 @@ def test_cli_align_json_in_millimetres(tmp_path, capsys, synthetic_cases):
     assert add_error(template, T_m, T_true) < 0.01
     assert 1 <= len(out["results"]) <= 2 and out["score"] == out["results"][0]["score"]
     assert out["seconds"] > 0
+    assert out["viewpoint"] is None and out["free_space"] is None
+    assert "no viewpoint" in out["free_space_off"]
+    # the sensor position, in millimetres, turns free space on
+    rc = main(["align", str(model_file), str(tmp_path / "scene.xyz"), "--units", "mm",
+               "--seed", "1", "--viewpoint", "350", "-250", "400", "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["viewpoint"] == pytest.approx([350.0, -250.0, 400.0])
+    assert out["free_space_off"] == "" and 0.0 <= out["free_space"] < 0.05
+    T_m = np.array(out["T_scene_model"])
+    T_m[:3, 3] /= 1000
+    assert add_error(template, T_m, T_true) < 0.01
+    rc = main(["align", str(model_file), str(tmp_path / "scene.xyz"), "--units", "mm",
+               "--seed", "1", "--viewpoint", "350", "-250", "400", "--no-free-space", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["free_space"] is None and "free_space is 0" in out["free_space_off"]
     # a part box that holds nothing: exit code 1, the reason in the JSON
     box = tmp_path / "part.json"
     OrientedBox(np.array([9.0, 9.0, 9.0]), np.eye(3), np.ones(3)).save(box, units="m")
