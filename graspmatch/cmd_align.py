@@ -18,6 +18,12 @@ def add_arguments(parser):
                              "scene frame: only poses whose model box meets it are returned")
     parser.add_argument("--n-results", type=int, default=1, metavar="K",
                         help="distinct poses to return, best first (default 1)")
+    parser.add_argument("--viewpoint", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
+                        help="the sensor position in the scene frame (--units) when SCENE is one "
+                             "depth view: poses that put the model where the sensor saw through "
+                             "are penalised (default: the .pcd file's VIEWPOINT, else none)")
+    parser.add_argument("--no-free-space", action="store_true",
+                        help="ignore the viewpoint: score the correlation alone")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     return run
 
@@ -32,7 +38,7 @@ def run(args) -> int:
     """Handler of ``graspmatch align``: 0 on a pose found, 1 when none (reason on stderr)."""
     import time
 
-    from graspmatch.align import align
+    from graspmatch.align import AlignConfig, align
     from graspmatch.exceptions import InputError
     from graspmatch.obb import OrientedBox
     from graspmatch.pointio import unit_scale
@@ -43,10 +49,12 @@ def run(args) -> int:
     scale = unit_scale(args.units)
     t0 = time.perf_counter()
     model = SurfaceDistribution.from_file(args.model, units=args.units)
-    scene = SurfaceDistribution.from_file(args.scene, units=args.units)
+    scene = SurfaceDistribution.from_file(args.scene, units=args.units, viewpoint=args.viewpoint)
     part = OrientedBox.load(args.part_obb, units=args.units) if args.part_obb else None
     t_load = time.perf_counter() - t0
-    result = align(model, scene, part=part, n_results=args.n_results, seed=args.seed)
+    config = AlignConfig(free_space=0.0) if args.no_free_space else AlignConfig()
+    result = align(model, scene, part=part, n_results=args.n_results, seed=args.seed,
+                   config=config)
     seconds = result.seconds.get("total", 0.0)
     poses = [_pose_in_units(T, scale) for T in result.T_scene_template]
     if args.json:
@@ -56,8 +64,13 @@ def run(args) -> int:
             "seconds": seconds,
             "seconds_load": t_load,
             "units": args.units,
-            "results": [{"T_scene_model": T.tolist(), "score": float(s)}
-                        for T, s in zip(poses, result.scores)],
+            "results": [{"T_scene_model": T.tolist(), "score": float(s), "free_space": float(f)}
+                        for T, s, f in zip(poses, result.scores, result.free_space)],
+            "free_space": (float(result.free_space[0]) if len(result) and not result.free_space_off
+                           else None),
+            "free_space_off": result.free_space_off,
+            "viewpoint": (None if scene.viewpoint is None
+                          else (scene.viewpoint / scale).tolist()),
             "n_proposals": result.n_proposals,
             "n_constraint_rejected": result.n_constraint_rejected,
             "n_early_rejected": result.n_early_rejected,
