@@ -10,60 +10,20 @@ from graspmatch.align import (AlignConfig, PreparedAlignScene, _scoring_index, _
 from graspmatch.exceptions import InputError
 from graspmatch.obb import OrientedBox, obb_intersects
 from graspmatch.poses import random_transforms, rotation_angle
+from graspmatch.sim import synthetic
 from graspmatch.surface import SurfaceDistribution
 
 
 # ----------------------------------------------------------- synthetic data
-def object_mesh():
-    """A box with a post on one corner and a cylinder on one side: no symmetry (metres)."""
-    import trimesh
-
-    body = trimesh.creation.box(extents=(0.12, 0.08, 0.04))
-    post = trimesh.creation.box(extents=(0.03, 0.03, 0.08))
-    post.apply_translation((0.045, 0.025, 0.06))
-    handle = trimesh.creation.cylinder(radius=0.015, height=0.06)
-    handle.apply_translation((-0.075, 0.0, 0.0))
-    return trimesh.util.concatenate([body, post, handle])
-
-
-def raycast(meshes, eye, n_px=90, noise=0.0005, rng=None, center=(0.0, 0.0, 0.0), fov=25.0):
-    """A one-sided noisy point cloud of the meshes seen from ``eye`` towards the origin."""
-    import open3d as o3d
-
-    rs = o3d.t.geometry.RaycastingScene()
-    for m in meshes:
-        rs.add_triangles(np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.uint32))
-    rays = rs.create_rays_pinhole(fov_deg=fov, center=list(center), eye=list(eye),
-                                  up=[0.0, 0.0, 1.0], width_px=n_px, height_px=n_px)
-    hit = rs.cast_rays(rays)["t_hit"].numpy().ravel()
-    r = rays.numpy().reshape(-1, 6)
-    ok = np.isfinite(hit)
-    pts = r[ok, :3] + r[ok, 3:] * hit[ok, None]
-    if rng is not None:
-        pts = pts + rng.normal(0, noise, pts.shape)
-    return pts.astype(np.float64)
-
-
-def make_case(rng, T_scene_object):
-    mesh = object_mesh()
-    moved = mesh.copy()
-    moved.apply_transform(T_scene_object)
-    pts = raycast([moved], eye=(0.35, -0.25, 0.4), rng=rng)
-    scene = SurfaceDistribution.from_arrays(pts, viewpoint=(0.35, -0.25, 0.4))
-    template = SurfaceDistribution.from_mesh(mesh, n_points=600, seed=1)
-    return template, scene
-
-
-def random_object_pose(rng):
-    """Any rotation, near the point the camera looks at."""
-    return random_transforms(1, rng, 0.02)[0]
+object_mesh = synthetic.asymmetric_mesh
+raycast = synthetic.raycast_view
+make_case = synthetic.one_sided_case
+random_object_pose = synthetic.random_object_pose
 
 
 def add_error(template, T_a, T_b):
     """Mean displacement (metres) of the template points between two poses."""
-    p = template.positions
-    return float(np.mean(np.linalg.norm((p @ T_a[:3, :3].T + T_a[:3, 3])
-                                        - (p @ T_b[:3, :3].T + T_b[:3, 3]), axis=1)))
+    return synthetic.add_error(template.positions, T_a, T_b)
 
 
 # --------------------------------------------------------------- kernels
@@ -347,6 +307,21 @@ def test_view_image_marks_what_the_sensor_saw_through(rng):
     assert free(beside).all()
     # outside the image, or behind the sensor: unknown, not free
     assert not free(np.array([eye - (p[0] - eye), eye + 5.0 * np.cross(ray[0], [0, 0, 1.0])])).any()
+    # grown by 8 mm, what the sensor saw covers the empty bins within 8 mm, not beyond
+    from scipy.ndimage import distance_transform_edt
+
+    radius = 0.008
+    grown = view.grown(radius)
+    assert view.grown(0.0) is view and np.all(grown.range <= view.range)
+    rb = radius / view.bin_metres
+    assert 1.0 < rb < 4.0
+    dist = distance_transform_edt(view.range >= 1e8)[empty[:, 0], empty[:, 1]]
+    seen = grown.range[empty[:, 0], empty[:, 1]]
+    at = np.where(seen < 1e8, seen, 0.6)  # as far as the surface seen within the radius
+    still = naive.in_free_space(grown, 0.005, eye + at[:, None] * (beside - eye) / 0.5)
+    near, far = dist < rb - 0.01, dist > rb + 0.01
+    assert near.sum() > 10 and far.sum() > 10
+    assert not still[near].any() and still[far].all()
 
 
 def test_free_space_kernels_match_naive_twin(rng):
@@ -360,6 +335,9 @@ def test_free_space_kernels_match_naive_twin(rng):
     idx = _scoring_index(lev, cfg)
     assert idx.view_margin == pytest.approx(0.008) and idx.view_penalty == pytest.approx(lev.norm)
     assert lev.index.view_penalty == 0.0  # the kept level stays without a cost
+    view = prep.view.grown(idx.view_margin)  # the margin applies across the rays too
+    np.testing.assert_array_equal(idx.view_range, view.range)
+    assert _scoring_index(lev, cfg).view_range is idx.view_range  # kept per level
     c = scene.positions.mean(0)
     T = random_transforms(40, rng, 0.05)
     T[:, :3, 3] += c
@@ -371,7 +349,7 @@ def test_free_space_kernels_match_naive_twin(rng):
     frac = np.empty(len(T))
     search.free_space_fraction(idx, T, tp, w, frac)
     moved = [tp @ A[:3, :3].T + A[:3, 3] for A in T]
-    want = np.array([w[naive.in_free_space(prep.view, idx.view_margin, x)].sum() for x in moved])
+    want = np.array([w[naive.in_free_space(view, idx.view_margin, x)].sum() for x in moved])
     np.testing.assert_allclose(frac, want, rtol=1e-12, atol=1e-15)
     assert 0 < np.count_nonzero(want) < len(T) or want.max() > 0
     got = np.empty(len(T))
@@ -416,7 +394,8 @@ def test_refine_chains_with_free_space_match_naive_twin(rng):
     args = (lev.positions, lev.normals, lev.weights, lev.h, 0.4, scene.kind, "triangle")
     T_n, best_n, acc_n = naive.refine_chains(
         args, T0, tp, tn, pivot, noise, log_u, step_t, step_r, temp, lev.norm, scene.kind,
-        free=lambda x: naive.in_free_space(prep.view, idx.view_margin, x), penalty=1.0)
+        free=lambda x: naive.in_free_space(prep.view.grown(idx.view_margin), idx.view_margin, x),
+        penalty=1.0)
     np.testing.assert_array_equal(acc, acc_n)
     np.testing.assert_allclose(best, best_n, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(T_best, T_n, atol=1e-9)
@@ -452,12 +431,7 @@ def test_a_viewpoint_that_does_not_fit_turns_free_space_off():
 # ----------------------------------------------------------- the search
 @pytest.fixture(scope="module")
 def synthetic_cases():
-    rng = np.random.default_rng(7)
-    cases = []
-    for _ in range(20):
-        T = random_object_pose(rng)
-        cases.append((T,) + make_case(rng, T))
-    return cases
+    return synthetic.cases(20, seed=7)
 
 
 def test_synthetic_one_sided_views_at_least_95_percent(synthetic_cases):
