@@ -48,9 +48,6 @@ MAX_ITEMS = 1 << 25
 BOUND_SLACK = 1e-6
 #: bins of the free-space image, in the view's median angular point spacings
 VIEW_BIN_FACTOR = 2.0
-#: bins by which what the view saw is grown before free space begins (silhouettes
-#: of real views are ragged, and models differ from the objects they stand for)
-VIEW_GROW_BINS = 2
 #: a viewpoint is rejected when more than this share of the cloud's points lies
 #: more than VIEW_BEHIND_SPACINGS point spacings behind the nearest point of its bin
 VIEW_MAX_BEHIND = 0.04
@@ -391,7 +388,8 @@ class ViewImage(NamedTuple):
     the cloud's centroid; ``eye`` (3,) the sensor, metres; a point p falls in
     bin ``floor(((x, y) / z - lo) * inv_bin)`` of its view-frame coordinates
     ``(x, y, z) = rot @ (p - eye)``; ``range`` (nu, nv) metres,
-    ``graspmatch.native.search.NOTHING_SEEN`` where nothing was seen.
+    ``graspmatch.native.search.NOTHING_SEEN`` where nothing was seen;
+    ``bin_metres`` the width of a bin at the view's median range.
     """
 
     rot: np.ndarray
@@ -399,21 +397,38 @@ class ViewImage(NamedTuple):
     lo: np.ndarray
     inv_bin: float
     range: np.ndarray
+    bin_metres: float = 1.0
+
+    def grown(self, radius):
+        """The image where each bin keeps the nearest range seen within ``radius``
+        metres (at the median range) of it: a point that close to what the sensor
+        saw, across its ray, is not in free space."""
+        from scipy.ndimage import minimum_filter
+
+        from graspmatch.native import search as _search
+
+        rb = max(float(radius), 0.0) / self.bin_metres
+        k = int(np.ceil(rb))
+        if k == 0:
+            return self
+        yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
+        disc = (xx * xx + yy * yy) <= rb * rb + 1e-9
+        img = minimum_filter(self.range, footprint=disc, mode="constant",
+                             cval=_search.NOTHING_SEEN)
+        return self._replace(range=np.ascontiguousarray(img))
 
 
-_NO_VIEW = ViewImage(np.eye(3), np.zeros(3), np.zeros(2), 1.0, np.full((1, 1), 1e9))  # off
+_NO_VIEW = ViewImage(np.eye(3), np.zeros(3), np.zeros(2), 1.0, np.full((1, 1), 1e9))
 
 
-def view_image(points, eye, spacing, bin_factor=VIEW_BIN_FACTOR, grow=VIEW_GROW_BINS,
-               n_spacing=5000):
+def view_image(points, eye, spacing, bin_factor=VIEW_BIN_FACTOR, n_spacing=5000):
     """The free-space image of a depth view: points (N, 3) seen from eye (3,), metres.
 
     Bins are ``bin_factor`` median angular spacings of the points wide, and
-    each keeps the smallest range seen within ``grow`` bins of it (a template
-    point that close to the silhouette is not in free space). The image's
-    in-plane axes follow the points' principal direction, so that moving the
-    cloud and the sensor together moves the image with them. ``spacing`` is
-    the points' median 3D spacing, metres.
+    each keeps the smallest range seen in it (:meth:`ViewImage.grown` widens
+    what was seen). The image's in-plane axes follow the points' principal
+    direction, so that moving the cloud and the sensor together moves the
+    image with them. ``spacing`` is the points' median 3D spacing, metres.
 
     Returns (ViewImage, None), or (None, why) when the points do not look like
     one view from ``eye``: in a depth view each ray meets the nearest surface
@@ -421,7 +436,6 @@ def view_image(points, eye, spacing, bin_factor=VIEW_BIN_FACTOR, grow=VIEW_GROW_
     2.3% beyond 10 spacings on the synthetic, Nuklei and simulated views
     measured; 7-18% with a wrong viewpoint).
     """
-    from scipy.ndimage import minimum_filter
     from scipy.spatial import cKDTree
 
     from graspmatch.native import search as _search
@@ -465,10 +479,8 @@ def view_image(points, eye, spacing, bin_factor=VIEW_BIN_FACTOR, grow=VIEW_GROW_
                       f"{VIEW_BEHIND_SPACINGS:g} spacings behind others seen along the same "
                       f"rays from the viewpoint {np.round(eye, 4).tolist()} m: not one depth "
                       "view from there")
-    img = minimum_filter(img, size=2 * int(grow) + 1, mode="constant",
-                         cval=_search.NOTHING_SEEN)
     return ViewImage(np.ascontiguousarray(R), eye.copy(), np.ascontiguousarray(lo), 1.0 / b,
-                     np.ascontiguousarray(img)), None
+                     np.ascontiguousarray(img), float(np.median(r)) * b), None
 
 
 class _Level:
@@ -503,6 +515,7 @@ class _Level:
         self.regular = False  # whether its cells are the lattice of cell_factor * h
         self.norm = 1.0
         self.view = view
+        self._grown = {}
         voxel = voxel_factor * h if voxel_factor > 0 and voxel_factor * h > spacing else 0.0
         # kernels are listed where they reach a cell, with a little slack for rounding
         reach = self.support * (1.0 + BOUND_SLACK)
@@ -715,10 +728,19 @@ def _free_space_off(scene, prep, config):
 
 
 def _scoring_index(level, config):
-    """The level's search index carrying this alignment's free-space cost (raw units)."""
+    """The level's search index carrying this alignment's free-space cost (raw units).
+
+    The margin, ``free_space_margin`` times the level's h, applies along the
+    ray (range) and across it (the seen image grown by it; kept per level).
+    """
     if level.view is None or config.free_space <= 0.0:
         return level.index
-    return level.index._replace(view_margin=float(config.free_space_margin * level.h),
+    margin = float(config.free_space_margin * level.h)
+    key = round(margin, 12)
+    grown = level._grown.get(key)
+    if grown is None:
+        grown = level._grown[key] = level.view.grown(margin).range
+    return level.index._replace(view_range=grown, view_margin=margin,
                                 view_penalty=float(config.free_space * level.norm))
 
 
