@@ -24,6 +24,11 @@ The patches are centred on surface points that face the camera, and the
 second figure counts only templates whose true pose scores above 0.3 (in
 view). Both the default AlignConfig and AlignConfig.for_parts() are run.
 
+Part 3 is the synthetic set: one-sided noisy views of an asymmetric mesh at
+random poses (graspmatch.sim.synthetic, the cases of the tests), each aligned
+with several seeds with free space (the default) and without it
+(``AlignConfig(free_space=0)``); a run is correct within 10 mm ADD.
+
 Compile time is measured apart. The machine's load average is printed and
 stored beside the figures (the 2 cores are shared). Writes JSON (--json-out).
 """
@@ -283,6 +288,34 @@ def _engine_queries(args, cfg):
     return {"queries": queries, **summary}
 
 
+def synthetic_part(args):
+    from graspmatch.align import AlignConfig, align
+    from graspmatch.sim import synthetic
+
+    cases = synthetic.cases(args.synthetic, seed=args.synthetic_seed)
+    out = {"cases": args.synthetic, "case_seed": args.synthetic_seed,
+           "seeds_per_case": args.synthetic_seeds}
+    print(f"\nsynthetic one-sided views: {args.synthetic} cases x {args.synthetic_seeds} seeds "
+          f"(case generator seed {args.synthetic_seed}), correct within 10 mm ADD")
+    print(f"{'config':24} {'ok':>9} {'median s':>9}")
+    for name, cfg in (("free space (default)", AlignConfig()),
+                      ("no free space", AlignConfig(free_space=0.0))):
+        ok, times, wrong = 0, [], []
+        for k, (T, template, scene) in enumerate(cases):
+            for s in range(args.synthetic_seeds):
+                res = align(template, scene, seed=1000 * s + k, config=cfg)
+                times.append(res.seconds["total"])
+                good = synthetic.add_error(template.positions, res.best, T) < 0.01
+                ok += good
+                if not good:
+                    wrong.append([k, s])
+        n = len(cases) * args.synthetic_seeds
+        out[name] = {"correct": ok, "of": n, "median_seconds": float(np.median(times)),
+                     "wrong_case_seed": wrong}
+        print(f"{name:24} {ok:>4}/{n:<4} {np.median(times):9.3f}")
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10, help="seeds per case and per scene pose")
@@ -294,6 +327,11 @@ def main(argv=None):
     ap.add_argument("--omp-wait", choices=("default", "passive"), default="default",
                     help="OMP_WAIT_POLICY for this run (passive: idle threads sleep instead "
                     "of spinning, which matters on shared cores)")
+    ap.add_argument("--synthetic", type=int, default=20,
+                    help="synthetic one-sided views (0: none)")
+    ap.add_argument("--synthetic-seeds", type=int, default=5, help="seeds per synthetic view")
+    ap.add_argument("--synthetic-seed", type=int, default=7,
+                    help="seed of the synthetic case generator (7: the tests' cases)")
     ap.add_argument("--json-out", default="out/bench_align_nuklei.json")
     ap.add_argument("--skip-open3d", action="store_true")
     args = ap.parse_args(argv)
@@ -314,6 +352,8 @@ def main(argv=None):
                "load_before": load_before, "cases": nuklei_part(args, ref)}
     if args.engine_scenes > 0:
         results["engine"] = engine_part(args)
+    if args.synthetic > 0:
+        results["synthetic"] = synthetic_part(args)
     results["load_after"] = os.getloadavg()
     print(f"load average after: {results['load_after'][0]:.2f} {results['load_after'][1]:.2f} "
           f"{results['load_after'][2]:.2f}")
