@@ -176,11 +176,12 @@ class AlignConfig:
         normalised score (a point on surface as dense as the scene's typical
         surface scores about 1); 0 turns free space off. Used only when the
         scene has a viewpoint. 1.0: 100 of 100 synthetic one-sided views
-        right, against 83 without, 96 at 0.5 and 100 at 2.0.
+        right, against 83 without, 97 at 0.5 and 99 at 2.0.
     free_space_margin : float
         A template point is in free space when it lies nearer to the sensor
         than the surface seen along its ray by more than this many position
-        bandwidths (1.0: 100 of 100; 0.5: 100; 2.0: 98).
+        bandwidths, and as far across the ray from anything seen (1.0: 100
+        of 100; 0.5: 99; 2.0: 98; the spray can 40 of 40 for each).
     """
 
     h: float | None = None
