@@ -180,6 +180,12 @@ def test_part_level_equals_the_whole_scene_around_the_part(rng):
     np.testing.assert_allclose(b_in[np.lexsort(b_in.T)], a_in[np.lexsort(a_in.T)], atol=1e-15)
 
 
+def _mh_schedule(rng, C, S):
+    """Random draws and an annealing schedule for C chains of S MH steps."""
+    return (rng.standard_normal((C, S, 6)), np.log(rng.random((C, S))),
+            np.linspace(0.01, 0.002, S), np.linspace(0.2, 0.02, S), np.linspace(0.05, 0.001, S))
+
+
 @pytest.mark.parametrize("use_part", [False, True])
 def test_refine_chains_match_naive_twin_early_rejection_is_exact(rng, use_part):
     from graspmatch.align import _box_arrays
@@ -193,11 +199,7 @@ def test_refine_chains_match_naive_twin_early_rejection_is_exact(rng, use_part):
     tn /= np.linalg.norm(tn, axis=1, keepdims=True)
     T0 = random_transforms(C, rng, 0.03)
     pivot = tp.mean(0)
-    noise = rng.standard_normal((C, S, 6))
-    log_u = np.log(rng.random((C, S)))
-    step_t = np.linspace(0.01, 0.002, S)
-    step_r = np.linspace(0.2, 0.02, S)
-    temp = np.linspace(0.05, 0.001, S)
+    noise, log_u, step_t, step_r, temp = _mh_schedule(rng, C, S)
     norm = 0.5 * float(np.mean(d.evaluate(d.positions, d.orientations)))
     box_t = OrientedBox.from_points(tp)
     part = OrientedBox(np.zeros(3), np.eye(3), np.array([0.08, 0.08, 0.08]))
@@ -377,11 +379,7 @@ def test_refine_chains_with_free_space_match_naive_twin(rng):
     tp, tn = template.positions[sel], template.orientations[sel]
     T0 = np.array([T_true @ D for D in random_transforms(C, rng, 0.03)])
     pivot = tp.mean(0)
-    noise = rng.standard_normal((C, S, 6))
-    log_u = np.log(rng.random((C, S)))
-    step_t = np.linspace(0.01, 0.002, S)
-    step_r = np.linspace(0.2, 0.02, S)
-    temp = np.linspace(0.05, 0.001, S)
+    noise, log_u, step_t, step_r, temp = _mh_schedule(rng, C, S)
     box = OrientedBox(np.zeros(3), np.eye(3), np.ones(3))
     bt = bp = _box_arrays(box)
     T_best = np.empty((C, 4, 4))
