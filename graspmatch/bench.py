@@ -1127,7 +1127,7 @@ class _AlignJob:
         return {"library": library, "templates": templates, "engine": engine}
 
     def run(self, state, task: SceneTask) -> tuple:
-        from graspmatch.align import AlignConfig, align
+        from graspmatch.align import align
         from graspmatch.sim.judge import GraspJudge
         from graspmatch.sim.labelled import simulated_view
 
@@ -1139,7 +1139,7 @@ class _AlignJob:
         # accuracy measured is that of the poses a query starts from. The engine works in
         # a frame of its own (canon); its poses are mapped back to the world below.
         prepared = engine.prepare_scene(cloud.points, cloud.viewpoint)
-        cfg = engine.config.align if engine.config.align is not None else AlignConfig()
+        cfg = engine.config.align_config()
         n_results = self.n_results or engine.config.n_candidates
         symmetry = dict(self.symmetries).get(task.object, scene.target.symmetry)
         out = []

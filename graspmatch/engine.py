@@ -49,7 +49,10 @@ class EngineConfig:
     retreat_lift : retreat pose height above the grasp, along world +z (0.15).
     check_arm_collision : also check the arm's links at each IK solution.
     ik_restarts : random restarts of an IK solve after the warm start (4).
-    align : an :class:`graspmatch.align.AlignConfig`, or None for its defaults.
+    align : an :class:`graspmatch.align.AlignConfig`, or None for
+        ``AlignConfig.for_parts()``: a query always has a part box, which
+        confines the search, and the half-size search ran in 0.7 of the full
+        one's time with the same grasp figures (docs/alignment.md).
     orientation_kind : "s2" (directed normals, the default) or "s2p" (axial).
         Scene normals face the sensor and a template's normals faced the sensor
         of its demonstration, so both point out of the surface; directed
@@ -71,6 +74,12 @@ class EngineConfig:
     ik_restarts: int = 4
     align: object = None
     orientation_kind: str = "s2"
+
+    def align_config(self):
+        """The AlignConfig the engine's alignments run with (see ``align``)."""
+        from graspmatch.align import AlignConfig
+
+        return self.align if self.align is not None else AlignConfig.for_parts()
 
 
 @dataclass(frozen=True)
@@ -454,7 +463,7 @@ class GraspEngine:
         QueryResult
             Possibly empty; its report says what each filter rejected.
         """
-        from graspmatch.align import AlignConfig, align
+        from graspmatch.align import align
         from graspmatch.collision import check_arm, check_hand
         from graspmatch.poses import invert
 
@@ -468,7 +477,7 @@ class GraspEngine:
             raise InputError(f"No templates for hand {self.hand.name!r} in cluster {cluster!r}; "
                              f"clusters: {self.library.clusters}")
         seconds["prepare"] = time.perf_counter() - t
-        acfg = self.config.align if self.config.align is not None else AlignConfig()
+        acfg = self.config.align_config()
         rng = np.random.default_rng(seed)
         seeds = rng.integers(0, 2**31 - 1, size=len(templates))
         grasps, reports = [], []
