@@ -349,8 +349,10 @@ class GraspEngine:
         scene : array-like (N, 3), path, SurfaceDistribution or PreparedScene
             Points in the world frame, metres. NaN rows are dropped.
         viewpoint : array-like (3,), optional
-            The sensor position (world frame): normals face it, and it fixes
-            the working frame's x axis; default the origin.
+            The sensor position (world frame): normals face it, it fixes the
+            working frame's x axis, and alignment scores the free space it
+            saw (docs/alignment.md). Default: the file's VIEWPOINT (.pcd),
+            else normals face the origin and free space is not scored.
         """
         from graspmatch.collision import Environment, fit_support_plane
         from graspmatch.pointio import read_points
@@ -359,6 +361,8 @@ class GraspEngine:
         if isinstance(scene, PreparedScene):
             return scene
         if isinstance(scene, SurfaceDistribution):
+            if viewpoint is None:
+                viewpoint = scene.viewpoint
             scene = scene.positions
         if isinstance(scene, (str, Path)):
             pf = read_points(scene)
@@ -393,6 +397,8 @@ class GraspEngine:
         vp_canon = np.round((vp - T_world_canon[:3, 3]) @ T_world_canon[:3, :3], CANON_DECIMALS)
         dist = SurfaceDistribution.from_arrays(merged, None, viewpoint=vp_canon,
                                                kind=cfg.orientation_kind)
+        if viewpoint is None:  # normals face the origin, but no sensor is known to sit there
+            dist = dist.replace(viewpoint=None)
         plane_canon = None
         if plane is not None:  # n.p + d = 0 in the world; in canon: n_c = R^T n, d_c = d + n.t
             plane_canon = (T_world_canon[:3, :3].T @ plane[0],

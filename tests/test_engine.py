@@ -124,6 +124,19 @@ def test_scene_is_prepared_once(box_result, box_view):
     assert a is b
 
 
+def test_free_space_only_with_a_known_sensor(box_result, box_view):
+    """The camera's position, mapped into the working frame, becomes the scene
+    distribution's viewpoint; without one nothing is assumed."""
+    engine, _ = box_result
+    _, cloud = box_view
+    seen = engine.prepare_scene(cloud.points, cloud.viewpoint)
+    T = seen.T_world_canon
+    np.testing.assert_allclose(T[:3, :3] @ seen.distribution.viewpoint + T[:3, 3],
+                               cloud.viewpoint, atol=1e-5)
+    blind = engine.prepare_scene(cloud.points[::2])
+    assert blind.distribution.viewpoint is None
+
+
 def test_bad_input(library, box_view):
     _, cloud = box_view
     engine = GraspEngine(library, "franka")
