@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import warnings
 
 
 def add_arguments(parser):
@@ -53,8 +54,12 @@ def run(args) -> int:
     part = OrientedBox.load(args.part_obb, units=args.units) if args.part_obb else None
     t_load = time.perf_counter() - t0
     config = AlignConfig(free_space=0.0) if args.no_free_space else AlignConfig()
-    result = align(model, scene, part=part, n_results=args.n_results, seed=args.seed,
-                   config=config)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = align(model, scene, part=part, n_results=args.n_results, seed=args.seed,
+                       config=config)
+    for w in caught:  # one line each, without a source line
+        print(f"graspmatch: warning: {w.message}", file=sys.stderr)
     seconds = result.seconds.get("total", 0.0)
     poses = [_pose_in_units(T, scale) for T in result.T_scene_template]
     if args.json:

@@ -412,8 +412,10 @@ def test_moving_the_view_moves_its_free_space(rng):
     assert fa.mean() > 0.2 and np.mean(fa == fb) > 0.99
 
 
-def test_a_viewpoint_that_does_not_fit_turns_free_space_off():
+def test_a_viewpoint_that_does_not_fit_turns_free_space_off(tmp_path, capsys):
     """A whole sampled mesh is no depth view: half of it hides behind the other half."""
+    from graspmatch.cli import main
+
     mesh = object_mesh()
     whole = SurfaceDistribution.from_mesh(mesh, n_points=4000, seed=2)
     seen = whole.replace(viewpoint=np.array([0.35, -0.25, 0.4]))
@@ -424,6 +426,14 @@ def test_a_viewpoint_that_does_not_fit_turns_free_space_off():
     res = align(template, prep, seed=0)
     assert "behind others" in res.free_space_off and not res.free_space.any()
     assert view_image(whole.positions, whole.positions.mean(0), prep.spacing)[0] is None
+    # the command line says so on stderr, one line, and in the JSON
+    np.savetxt(tmp_path / "whole.xyz", np.column_stack([whole.positions, whole.orientations]))
+    np.savetxt(tmp_path / "model.xyz", np.column_stack([template.positions, template.orientations]))
+    rc = main(["align", str(tmp_path / "model.xyz"), str(tmp_path / "whole.xyz"), "--seed", "0",
+               "--viewpoint", "0.35", "-0.25", "0.4", "--json"])
+    cap = capsys.readouterr()
+    assert rc == 0 and cap.err.startswith("graspmatch: warning: The scene's viewpoint does not fit")
+    assert "behind others" in json.loads(cap.out)["free_space_off"]
 
 
 # ----------------------------------------------------------- the search
