@@ -266,7 +266,8 @@ class Alignment:
     h : float
         Position bandwidth of the scores, metres.
     n_proposals, n_constraint_rejected, n_early_rejected, n_refined : int
-        Proposals drawn; dropped for missing the part's box; proposals and MH
+        Proposals drawn; dropped for missing the part's box (or for crossing
+        the ``keep_above`` plane); proposals and MH
         moves dropped by early rejection; chains refined.
     n_accepted : int
         MH moves accepted over all chains.
@@ -420,6 +421,7 @@ class ViewImage(NamedTuple):
 
 
 _NO_VIEW = ViewImage(np.eye(3), np.zeros(3), np.zeros(2), 1.0, np.full((1, 1), 1e9))
+_NO_KEEP = (np.zeros((0, 3)), np.zeros(4))
 
 
 def view_image(points, eye, spacing, bin_factor=VIEW_BIN_FACTOR, n_spacing=5000):
@@ -583,7 +585,7 @@ class _Level:
             bound, np.int64(self.mode), self.h, self.support, self.kappa,
             np.int64(0 if self.triangle else 1), np.int64(1 if self.directed else 0),
             _density.make_table(), view.rot, view.eye, view.lo, view.inv_bin, view.range,
-            0.0, 0.0)
+            0.0, 0.0, _NO_KEEP[0], _NO_KEEP[1])
 
     def _normaliser(self, mode, n=1000):
         """The scene's mean density at up to n of its own points (inside the part, if any).
@@ -728,21 +730,24 @@ def _free_space_off(scene, prep, config):
     return prep.view_problem
 
 
-def _scoring_index(level, config):
-    """The level's search index carrying this alignment's free-space cost (raw units).
+def _scoring_index(level, config, keep=None):
+    """The level's search index carrying this alignment's free-space cost (raw units)
+    and keep-above constraint (``keep``: points (K, 3), plane (4,); None for none).
 
     The margin, ``free_space_margin`` times the level's h, applies along the
     ray (range) and across it (the seen image grown by it; kept per level).
     """
+    index = level.index if keep is None else level.index._replace(keep_points=keep[0],
+                                                                  keep_plane=keep[1])
     if level.view is None or config.free_space <= 0.0:
-        return level.index
+        return index
     margin = float(config.free_space_margin * level.h)
     key = round(margin, 12)
     grown = level._grown.get(key)
     if grown is None:
         grown = level._grown[key] = level.view.grown(margin).range
-    return level.index._replace(view_range=grown, view_margin=margin,
-                                view_penalty=float(config.free_space * level.norm))
+    return index._replace(view_range=grown, view_margin=margin,
+                          view_penalty=float(config.free_space * level.norm))
 
 
 def _bandwidths(diag, spacing, config):
@@ -754,7 +759,26 @@ def _bandwidths(diag, spacing, config):
     return float(h), float(h_fine)
 
 
-def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Alignment:
+def _keep_arrays(keep_above):
+    """(points (K, 3), plane (4,)) from keep_above = (points, normal, offset), checked."""
+    try:
+        pts, normal, offset = keep_above
+        pts = np.ascontiguousarray(np.asarray(pts, dtype=np.float64))
+        normal = np.asarray(normal, dtype=np.float64).reshape(3)
+        offset = float(offset)
+    except (TypeError, ValueError):
+        raise InputError("Expected keep_above as (points (K, 3) in the template frame, "
+                         f"plane normal (3,), plane offset), got {keep_above!r}") from None
+    if pts.ndim != 2 or pts.shape[1] != 3 or not np.isfinite(pts).all():
+        raise InputError(f"Expected keep_above points with shape (K, 3), finite, got {pts.shape}")
+    norm = float(np.linalg.norm(normal))
+    if not (np.isfinite(norm) and norm > 0 and np.isfinite(offset)):
+        raise InputError("Expected a finite, non-zero keep_above plane normal and offset")
+    return pts, np.ascontiguousarray(np.r_[normal / norm, offset / norm])
+
+
+def align(template, scene, part=None, n_results=1, seed=None, config=None,
+          keep_above=None) -> Alignment:
     """Find the poses of a template in a scene.
 
     Parameters
@@ -773,6 +797,12 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
         The same seed gives the same answer, whatever the thread count and
         whether the scene was prepared before.
     config : AlignConfig, optional
+    keep_above : (points, normal, offset), optional
+        A plane the moved template must keep some points above: poses T
+        with ``normal . (T p) + offset < 0`` for any of the points (K, 3),
+        in the template frame (a hand's hull at its wrist, say), are never
+        accepted, like poses that miss the part. The plane is in the scene
+        frame (a table top, normal towards the free side).
 
     Returns
     -------
@@ -797,6 +827,7 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
     n_results = int(n_results)
     if n_results < 1:
         raise InputError(f"n_results must be at least 1, got {n_results}")
+    keep = None if keep_above is None else _keep_arrays(keep_above)
     prep = prepare_scene(scene)
     rng = np.random.default_rng(seed)
     seconds = {}
@@ -836,7 +867,7 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
         rf = rc
     if rw.index is None:
         rw = rc
-    ic, iw, i_f = (_scoring_index(lev, config) for lev in (rc, rw, rf))
+    ic, iw, i_f = (_scoring_index(lev, config, keep) for lev in (rc, rw, rf))
     off = _free_space_off(raw_scene, prep, config)
     pivot = np.ascontiguousarray(t_pos.T @ t_w)
     s_pos = rc.positions
@@ -867,7 +898,9 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None) -> Al
     alive = np.flatnonzero(ub >= 0.0)
     n_constraint = P - alive.size
     if alive.size == 0:
-        return _empty("No pair proposal puts the template's box on the part's box", h=h_fine,
+        why = ("puts the template's box on the part's box"
+               + (" and keeps its points above the plane" if keep is not None else ""))
+        return _empty(f"No pair proposal {why}", h=h_fine,
                       n_proposals=P, n_constraint_rejected=n_constraint,
                       seconds={**seconds, "total": time.perf_counter() - t0})
     K = min(int(config.stages[0][0]), alive.size)

@@ -74,6 +74,7 @@ class EngineConfig:
     ik_restarts: int = 4
     align: object = None
     orientation_kind: str = "s2"
+    plane_in_search: bool = True
 
     def align_config(self):
         """The AlignConfig the engine's alignments run with (see ``align``)."""
@@ -316,6 +317,7 @@ class GraspEngine:
         self.arm = arm
         self.config = config
         self._templates = {}
+        self._hulls = {}
         self._scene_cache = {}
         if not self.library.select(hand=self.hand.name):
             hands = sorted({t.hand for t in self.library.select()})
@@ -334,6 +336,27 @@ class GraspEngine:
                                        h=template.h)
             self._templates[template.id] = dist
         return dist
+
+    def _hand_hull(self, q):
+        """Vertices (K, 3) of the convex hull of the hand's collision hulls at q, wrist frame."""
+        key = np.asarray(q, np.float64).tobytes()
+        pts = self._hulls.get(key)
+        if pts is None:
+            from scipy.spatial import ConvexHull
+
+            v = np.concatenate([m.vertices for _, m in self.hand.collision_meshes(q)])
+            pts = np.ascontiguousarray(v[ConvexHull(v).vertices])
+            self._hulls[key] = pts
+        return pts
+
+    def _keep_above(self, prepared, q):
+        """The alignment's keep-above constraint: the preshape hand above the support plane,
+        with the largest back-off as slack (a back-off may still clear it), or None."""
+        plane = prepared.environment.support_plane
+        if not self.config.plane_in_search or plane is None:
+            return None
+        slack = max(self.config.backoff, default=0.0)
+        return self._hand_hull(q), plane[0], float(plane[1]) + float(slack)
 
     def prepare(self):
         """Build every template's distribution now (queries would do it on first use)."""
@@ -491,7 +514,8 @@ class GraspEngine:
             rep = TemplateReport(template.id, template.cluster_name, template.grasp_type)
             t = time.perf_counter()
             al = align(self._template_distribution(template), prepared.distribution, part=obb,
-                       n_results=self.config.n_candidates, seed=int(tseed), config=acfg)
+                       n_results=self.config.n_candidates, seed=int(tseed), config=acfg,
+                       keep_above=self._keep_above(prepared, template.q_preshape))
             dt = time.perf_counter() - t
             seconds["align"] += dt
             rep.seconds["align"] = dt

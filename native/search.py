@@ -54,7 +54,11 @@ class SearchIndex(NamedTuple):
     from ``view_lo`` (2,); ``view_range`` (nu, nv) the nearest range seen in
     each bin (inf where nothing was seen); a sample nearer than the range
     seen by more than ``view_margin`` metres costs ``view_penalty`` (raw
-    density units; 0 turns free space off). Bins where nothing was seen hold
+    density units; 0 turns free space off). Then a plane the moved template
+    must keep points above: ``keep_points`` (K, 3) template frame (K = 0: no
+    such constraint) and ``keep_plane`` (4,) = unit normal and offset, scene
+    frame: a pose T is allowed when n . (T p) + offset >= 0 for every point.
+    Bins where nothing was seen hold
     :data:`NOTHING_SEEN` (finite: the kernels compile with fastmath, which
     assumes no inf).
     """
@@ -82,6 +86,8 @@ class SearchIndex(NamedTuple):
     view_range: np.ndarray
     view_margin: float
     view_penalty: float
+    keep_points: np.ndarray
+    keep_plane: np.ndarray
 
 
 # ------------------------------------------------------------------ the index
@@ -475,6 +481,24 @@ def score_poses(si, T, positions, normals, weights, mode, out):
 
 
 @numba.njit(**JIT)
+def keeps_above(si, T):
+    """Whether pose T keeps every point of ``si.keep_points`` above ``si.keep_plane``."""
+    P = si.keep_points
+    if P.shape[0] == 0:
+        return True
+    pl = si.keep_plane
+    # the plane's normal in the template frame, and the offset with T's translation
+    a = pl[0] * T[0, 0] + pl[1] * T[1, 0] + pl[2] * T[2, 0]
+    b = pl[0] * T[0, 1] + pl[1] * T[1, 1] + pl[2] * T[2, 1]
+    c = pl[0] * T[0, 2] + pl[1] * T[1, 2] + pl[2] * T[2, 2]
+    d = pl[3] + pl[0] * T[0, 3] + pl[1] * T[1, 3] + pl[2] * T[2, 3]
+    for k in range(P.shape[0]):
+        if a * P[k, 0] + b * P[k, 1] + c * P[k, 2] + d < 0.0:
+            return False
+    return True
+
+
+@numba.njit(**JIT)
 def _pose_bound(si, T, positions, bound):
     total = 0.0
     for k in range(positions.shape[0]):
@@ -495,12 +519,14 @@ def bound_poses(si, T, positions, mode, use_part, box_t_centre, box_t_rot, box_t
     """out[p] = an upper bound of sum_k density at T[p] applied to sample k (unweighted;
     free-space costs only lower the sum).
 
-    -1 where ``use_part`` and the template box moved by T[p] misses the part box.
+    -1 where ``use_part`` and the template box moved by T[p] misses the part box,
+    or where T[p] puts a keep point below the keep plane (:func:`keeps_above`).
     """
     bound = si.bound
     for p in numba.prange(T.shape[0]):
-        if use_part and not moved_box_intersects(box_t_centre, box_t_rot, box_t_half, T[p],
-                                                 box_p_centre, box_p_rot, box_p_half):
+        if (use_part and not moved_box_intersects(box_t_centre, box_t_rot, box_t_half, T[p],
+                                                  box_p_centre, box_p_rot, box_p_half)) \
+                or not keeps_above(si, T[p]):
             out[p] = -1.0
         else:
             out[p] = _pose_bound(si, T[p], positions, bound)
@@ -901,7 +927,8 @@ def refine_chains(si, T_start, score_start, positions, normals, pivot, noise, lo
     step_t, step_r, temperature : (S,) the schedule: step sizes (metres,
         radians) and the temperature of the normalised score.
     norm : the score divisor (mean density at a perfect fit).
-    use_part : whether a move must keep the template box meeting the part box.
+    use_part : whether a move must keep the template box meeting the part box (a move
+        must also keep the index's keep points above its keep plane).
 
     A move is accepted when ``score' > score + temperature * log u`` (the MH
     test). That threshold is known before scoring, so a move is dropped as
@@ -940,6 +967,8 @@ def refine_chains(si, T_start, score_start, positions, normals, pivot, noise, lo
             perturb(T, pivot, dt, dw, Tn)
             if use_part and not moved_box_intersects(box_t_centre, box_t_rot, box_t_half, Tn,
                                                      box_p_centre, box_p_rot, box_p_half):
+                continue
+            if not keeps_above(si, Tn):
                 continue
             need = (cur + temperature[st] * log_u[c, st]) / scale  # raw sum to beat
             total, dropped = _move_score(si, Tn, positions, normals, mode, bound, need, cells,

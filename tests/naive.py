@@ -200,3 +200,9 @@ def suppress(T_sorted, pivot, d_max, a_max, k):
             if len(kept) == k:
                 break
     return np.array(kept, dtype=np.int64)
+
+
+def keeps_above(points, plane, T):
+    """Whether pose T keeps every point (K, 3) on the side plane[:3] . x + plane[3] >= 0."""
+    x = points @ T[:3, :3].T + T[:3, 3]
+    return bool(np.all(x @ plane[:3] + plane[3] >= 0.0))

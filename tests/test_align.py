@@ -224,6 +224,53 @@ def test_refine_chains_match_naive_twin_early_rejection_is_exact(rng, use_part):
         assert early.sum() > 0
 
 
+def test_keep_above_plane_matches_naive_twin(rng):
+    """A pose that puts any keep point below the plane is never proposed nor accepted."""
+    from graspmatch.align import _Level, _box_arrays, _keep_arrays
+    from graspmatch.native import search
+
+    d = _cloud(rng, n=500, h=0.015)
+    lev = _level(d)
+    pts = rng.uniform(-0.05, 0.05, (40, 3))
+    keep = _keep_arrays((pts, [0.3, -0.2, 1.0], 0.02))
+    assert np.isclose(np.linalg.norm(keep[1][:3]), 1.0)
+    idx = lev.index._replace(keep_points=keep[0], keep_plane=keep[1])
+    T = random_transforms(400, rng, 0.05)
+    want = np.array([naive.keeps_above(keep[0], keep[1], A) for A in T])
+    got = np.array([search.keeps_above(idx, A) for A in T])
+    np.testing.assert_array_equal(got, want)
+    assert 50 < want.sum() < 350
+    box = OrientedBox(np.zeros(3), np.eye(3), np.ones(3))
+    bt = bp = _box_arrays(box)
+    ub = np.empty(len(T))
+    sp = np.ascontiguousarray(d.positions[:16])
+    search.bound_poses(idx, T, sp, 0, False, *bt, *bp, ub)
+    np.testing.assert_array_equal(ub >= 0, want)
+    # MH chains: the same moves as the naive twin told the plane as its constraint
+    C, S, M = 6, 25, 24
+    tp = rng.uniform(-0.03, 0.03, (M, 3))
+    tn = rng.normal(size=(M, 3))
+    tn /= np.linalg.norm(tn, axis=1, keepdims=True)
+    T0 = T[want][:C]
+    pivot = tp.mean(0)
+    noise, log_u, step_t, step_r, temp = _mh_schedule(rng, C, S)
+    norm = 0.5 * float(np.mean(d.evaluate(d.positions, d.orientations)))
+    T_best = np.empty((C, 4, 4))
+    best = np.empty(C)
+    acc = np.zeros(C, dtype=np.int64)
+    early = np.zeros(C, dtype=np.int64)
+    search.refine_chains(idx, np.ascontiguousarray(T0), np.full(C, -1.0), tp, tn, pivot, noise,
+                         log_u, step_t, step_r, temp, norm, 0, False, *bt, *bp, T_best, best,
+                         acc, early)
+    args = (d.positions, d.orientations, d.weights, d.h, d.sigma, d.kind, d.position_kernel)
+    T_n, best_n, acc_n = naive.refine_chains(
+        args, T0, tp, tn, pivot, noise, log_u, step_t, step_r, temp, norm, d.kind,
+        box_test=lambda A: naive.keeps_above(keep[0], keep[1], A))
+    np.testing.assert_array_equal(acc, acc_n)
+    np.testing.assert_allclose(T_best, T_n, atol=1e-9)
+    assert acc.sum() > 0 and all(naive.keeps_above(keep[0], keep[1], A) for A in T_best)
+
+
 def test_top_proposals_are_the_exact_top_k(rng):
     from graspmatch.align import _top_proposals
     from graspmatch.native import search
@@ -553,6 +600,19 @@ def test_template_against_itself_scores_about_one():
     assert 0.8 < res.scores[0] < 1.2
 
 
+def test_keep_above_keeps_every_pose_above_the_plane(synthetic_cases):
+    """A table under the true pose that cuts through the object: the answer stays above it."""
+    T_true, template, scene = synthetic_cases[0]
+    z = (template.positions @ T_true[:3, :3].T + T_true[:3, 3])[:, 2]
+    cut = float(np.quantile(z, 0.5))  # half the object would sink below
+    res = align(template, scene, seed=1, n_results=4, keep_above=(template.positions,
+                                                                 [0, 0, 1.0], -cut))
+    assert len(res) >= 1 and res.n_constraint_rejected > 0
+    for T in res.T_scene_template:
+        assert (template.positions @ T[:3, :3].T + T[:3, 3])[:, 2].min() >= cut - 1e-9
+    assert add_error(template, res.best, T_true) > 0.005  # the truth is out of bounds
+
+
 def test_part_box_selects_the_second_copy(rng):
     import trimesh
 
@@ -600,6 +660,12 @@ def test_bad_inputs(rng):
         res.best
     with pytest.raises(InputError, match="free_space"):
         align(template, scene, config=AlignConfig(free_space=-1.0))
+    with pytest.raises(InputError, match="keep_above"):
+        align(template, scene, keep_above=(np.zeros((3, 2)), [0, 0, 1.0], 0.0))
+    with pytest.raises(InputError, match="keep_above"):
+        align(template, scene, keep_above=(np.zeros((3, 3)), [0, 0, 0.0], 0.0))
+    res = align(template, scene, seed=0, keep_above=(template.positions, [0, 0, 1.0], -9.0))
+    assert len(res) == 0 and "above the plane" in res.reason
     with pytest.raises(InputError, match="viewpoint"):
         scene.replace(viewpoint=[0.0, 1.0])
 

@@ -162,3 +162,30 @@ def test_predict_success_says_when_to_regrasp(box_result):
     always, nxt = result.predict_success(0, readings[0], predictor, threshold=1.0)
     assert always.regrasp and 0.0 <= always.probability <= 1.0
     assert nxt is (result.grasps[1] if len(result) > 1 else None)
+
+
+def test_the_search_keeps_the_hand_above_the_table(library, box_view):
+    """With the support plane in the search, no candidate puts the preshape hand more
+    than the largest back-off into the table; without it many do."""
+    from graspmatch.align import align
+
+    _, cloud = box_view
+    engine = GraspEngine(library, "franka")
+    prepared = engine.prepare_scene(cloud.points, cloud.viewpoint)
+    obb, _ = engine._part(prepared, cloud.part_mask("body"))
+    n, d = prepared.environment.support_plane
+    slack = max(engine.config.backoff)
+    sunk = {True: 0, False: 0}
+    total = {True: 0, False: 0}
+    for t in library.select(hand="franka"):
+        hull = engine._hand_hull(t.q_preshape)
+        for on in (True, False):
+            keep = engine._keep_above(prepared, t.q_preshape) if on else None
+            al = align(engine._template_distribution(t), prepared.distribution, part=obb,
+                       n_results=12, seed=5, config=engine.config.align_config(),
+                       keep_above=keep)
+            depth = [((hull @ T[:3, :3].T + T[:3, 3]) @ n + d).min() for T in al.T_scene_template]
+            sunk[on] += int(np.sum(np.array(depth) < -slack - 1e-9))
+            total[on] += len(al)
+    assert sunk[True] == 0 and total[True] >= 20
+    assert sunk[False] >= 10
