@@ -60,6 +60,12 @@ class EngineConfig:
         hand on the wrong side of it. On the same 12 views: 10 of 12 feasible
         grasps judged successful with "s2", 5 of 14 with "s2p"; the best grasp
         succeeded in 7 scenes against 3.
+    plane_in_search : whether the alignment itself keeps the preshape hand above
+        the support plane (less the largest back-off), so that its candidates
+        are not poses the collision filter must drop (``align(keep_above=)``).
+        On ``bench transfer --scenes 5``: 74 of 225 templates executed and 30
+        grasps succeeded, against 43 and 24 without; best grasp per scene 15
+        of 45 against 13.
     """
 
     n_candidates: int = 24
