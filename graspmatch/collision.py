@@ -6,7 +6,7 @@ The environment is what a depth sensor saw, plus what is known:
   octomap occupancy octree (python-fcl's ``OcTree``, fed octomap's binary
   stream, written here) or as a BVH of voxel boxes (runs of voxels merged into
   boxes one voxel thick);
-- a support plane, given or fitted by RANSAC (Open3D), treated as a solid
+- a support plane, given or fitted by RANSAC, treated as a solid
   half-space; the points on it leave the cloud;
 - optional extra meshes (trimesh), each a named obstacle.
 
@@ -441,9 +441,37 @@ def _voxel_pairs(T_world_links, center, half, lo, hi, keys, keep, resolution, pa
 # --------------------------------------------------------------------------- plane
 
 
+def _ransac_plane(p, threshold, iterations, rng, chunk=2048):
+    """The plane through 3 of the points (drawn by rng) with the most inliers (the first
+    such draw on ties), refitted by least squares to its inliers: (unit normal, offset)."""
+    idx = rng.integers(len(p), size=(max(int(iterations), 1), 3))
+    a = p[idx[:, 0]]
+    n = np.cross(p[idx[:, 1]] - a, p[idx[:, 2]] - a)
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-12
+    if not ok.any():
+        raise InputError("The points are collinear: no plane fits them")
+    n[ok] /= norm[ok, None]
+    d = -np.einsum("ij,ij->i", n, a)
+    counts = np.zeros(len(n), dtype=np.int64)
+    for k in range(0, len(p), chunk):
+        counts += np.count_nonzero(np.abs(p[k:k + chunk] @ n.T + d) <= threshold, axis=0)
+    counts[~ok] = -1
+    best = int(np.argmax(counts))
+    normal, offset = n[best], float(d[best])
+    # least squares on the inliers: three points fix the plane only to within the noise
+    inl = p[np.abs(p @ normal + offset) <= threshold]
+    if len(inl) >= 3:
+        c = inl.mean(axis=0)
+        fit = np.linalg.svd(inl - c, full_matrices=False)[2][2]
+        normal = fit if fit @ normal >= 0 else -fit
+        offset = float(-normal @ c)
+    return normal.copy(), offset
+
+
 def fit_support_plane(points_world, distance_threshold: float = 0.005, num_iterations: int = 500,
                       seed: int = 0, max_points: int = 10_000):
-    """Fit the dominant plane by RANSAC (Open3D) and orient it towards the free side.
+    """Fit the dominant plane by RANSAC and orient it towards the free side.
 
     Parameters
     ----------
@@ -451,8 +479,11 @@ def fit_support_plane(points_world, distance_threshold: float = 0.005, num_itera
     distance_threshold : float
         Inlier distance (metres).
     num_iterations : int
+        Candidate planes, each through 3 points drawn from the subsample.
     seed : int
-        Seeds the subsample and Open3D's generator, so the fit is repeatable.
+        Seeds the subsample and the draws: the same points and seed give the
+        same plane, bit for bit (Open3D's parallel ``segment_plane`` did not:
+        2 different planes in 30 calls on one simulated view).
     max_points : int
         RANSAC runs on at most this many points (a seeded subsample); the
         inliers are then taken from all points.
@@ -466,20 +497,12 @@ def fit_support_plane(points_world, distance_threshold: float = 0.005, num_itera
     inliers : ndarray of int
         Indices of the points within ``distance_threshold`` of the plane.
     """
-    import open3d as o3d
-
     p = _check_points(points_world)
     if len(p) < 3:
         raise InputError(f"Expected at least 3 points to fit a support plane, got {len(p)}")
     rng = np.random.default_rng(seed)
     sample = p if len(p) <= max_points else p[rng.choice(len(p), max_points, replace=False)]
-    o3d.utility.random.seed(int(seed))
-    # Open3D needs a writeable array: copy (the caller's may be read-only)
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(sample, dtype=np.float64)))
-    model, _ = pcd.segment_plane(float(distance_threshold), 3, int(num_iterations))
-    model = np.asarray(model, dtype=np.float64)
-    scale = np.linalg.norm(model[:3])
-    normal, offset = model[:3] / scale, float(model[3] / scale)
+    normal, offset = _ransac_plane(sample, float(distance_threshold), int(num_iterations), rng)
     dist = p @ normal + offset
     on_plane = np.abs(dist) <= distance_threshold
     side = np.median(dist[~on_plane]) if (~on_plane).any() else normal[2]

@@ -252,8 +252,9 @@ class PreparedScene:
 def _refine_plane(points, normal, offset, tol, rounds=5):
     """Least-squares refit of a plane on its inliers, repeated until the inliers settle.
 
-    RANSAC's answer varies from run to run (Open3D runs it in parallel); the
-    refit converges to the same plane for the same points, moved or not.
+    RANSAC's answer depends on the points it drew, which differ for the same
+    cloud moved; the refit converges to the same plane for the same points,
+    moved or not.
     """
     inliers = None
     for _ in range(rounds):

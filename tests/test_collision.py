@@ -106,8 +106,12 @@ def test_support_plane_by_ransac(rng, franka):
     part = _solid_box([-0.03, -0.03, 0.005], [0.03, 0.03, 0.1], step=0.008)
     pts = np.vstack([table, part])
     n, d, inliers = fit_support_plane(pts, 0.005, seed=3)
-    assert n @ [0, 0, 1] > 0.999 and abs(d) < 2e-3
+    assert n @ [0, 0, 1] > 0.99999 and abs(d) < 2e-4  # refitted by least squares
     assert len(inliers) >= 5900
+    # the same points and seed give the same plane, bit for bit, every time
+    for _ in range(5):
+        n2, d2, _ = fit_support_plane(pts, 0.005, seed=3)
+        assert np.array_equal(n2, n) and d2 == d
     env = Environment.from_points(pts, 0.01, support_plane="ransac")
     assert env.support_plane[0] @ [0, 0, 1] > 0.999
     assert env.n_voxels < 1500  # the table left the cloud: ~3600 voxels otherwise
