@@ -206,3 +206,76 @@ def keeps_above(points, plane, T):
     """Whether pose T keeps every point (K, 3) on the side plane[:3] . x + plane[3] >= 0."""
     x = points @ T[:3, :3].T + T[:3, 3]
     return bool(np.all(x @ plane[:3] + plane[3] >= 0.0))
+
+
+# ------------------------------------------------------------------ collision
+def link_box_meets_voxel(T_link, c_local, h_local, voxel_lo, res):
+    """Separating-axis test on the corners of a link's box and one voxel cube."""
+    signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
+    a = (c_local + signs * h_local) @ T_link[:3, :3].T + T_link[:3, 3]
+    b = voxel_lo + (signs + 1) / 2 * res
+    axes = [T_link[:3, j] for j in range(3)] + list(np.eye(3))
+    axes += [np.cross(T_link[:3, i], e) for i in range(3) for e in np.eye(3)]
+    for ax in axes:
+        if np.linalg.norm(ax) < 1e-9:
+            continue
+        pa, pb = a @ ax, b @ ax
+        if pa.max() < pb.min() - 1e-12 or pb.max() < pa.min() - 1e-12:
+            return False
+    return True
+
+
+def free_in_region(points, point_voxel, center, R, half, n_voxels):
+    """keep (n_voxels,) bool: False for the voxels holding a point inside the oriented box."""
+    inside = np.all(np.abs((points - center) @ R) <= half, axis=1) & (point_voxel >= 0)
+    keep = np.ones(n_voxels, dtype=bool)
+    keep[point_voxel[inside]] = False
+    return keep
+
+
+def voxel_pairs(T_world_links, center, half, keys, keep, resolution):
+    """The (link, voxel) pairs whose boxes meet, as a set."""
+    return {(i, j) for i in range(len(T_world_links)) for j in range(len(keys))
+            if keep[j] and link_box_meets_voxel(T_world_links[i], center[i], half[i],
+                                                keys[j] * resolution, resolution)}
+
+
+# ------------------------------------------------------------------------ IK
+def rotation_log(E):
+    """The rotation vector of a rotation matrix (scipy)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(E).as_rotvec()
+
+
+def dls_step(J, R7, p7, R_jw, t_jw, R_des, p_des, q, lower, upper, damping, max_step):
+    """One damped least-squares step with clamp-and-resolve at the joint limits, in
+    numpy: returns (new q, position error, rotation error, joints stopped)."""
+    q = q.copy()
+    R, p = R7 @ R_jw, p7 + R7 @ t_jw
+    e = np.r_[p_des - p, rotation_log(R_des @ R.T)]
+    errs = (np.linalg.norm(e[:3]), np.linalg.norm(e[3:]))
+    r = p - p7
+    Jw = J.copy()
+    Jw[:3] = J[:3] + np.cross(J[3:].T, r).T  # v_w = v_7 + w x r
+    free = np.ones(len(q), dtype=bool)
+    stopped = 0
+    for _ in range(len(q) + 1):
+        Jf = Jw[:, free]
+        x = np.linalg.solve(Jf @ Jf.T + damping * np.eye(6), e)
+        dq = np.zeros(len(q))
+        dq[free] = Jf.T @ x
+        big = np.abs(dq[free]).max() if free.any() else 0.0
+        scale = 1.0 if big <= max_step else max_step / big
+        v = q + scale * dq
+        over = free & ((v < lower) | (v > upper))
+        if not over.any():
+            q[free] = v[free]
+            break
+        for j in np.flatnonzero(over):
+            lim = lower[j] if v[j] < lower[j] else upper[j]
+            e -= Jw[:, j] * (lim - q[j])
+            q[j] = lim
+            free[j] = False
+            stopped += 1
+    return q, errs[0], errs[1], stopped

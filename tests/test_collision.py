@@ -5,10 +5,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from graspmatch.collision import (Environment, _hand_links, _linear, _prefilter, check_hand,
+from graspmatch.collision import (Environment, _hand_links, _linear, check_hand,
                                   encode_octomap, fit_support_plane)
+import naive
 from graspmatch.exceptions import InputError
 from graspmatch.hands import load_hand
+from graspmatch.native import collide
 
 
 @pytest.fixture(scope="module")
@@ -179,22 +181,6 @@ def test_octree_and_boxes_agree(rng, franka):
     assert agree == 150 and 20 < hits < 130
 
 
-def _boxes_meet_naive(T_link, c_local, h_local, voxel_lo, res):
-    """Separating-axis test on the corners of both boxes, for the kernel's twin."""
-    signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
-    a = (c_local + signs * h_local) @ T_link[:3, :3].T + T_link[:3, 3]
-    b = voxel_lo + (signs + 1) / 2 * res
-    axes = [T_link[:3, j] for j in range(3)] + list(np.eye(3))
-    axes += [np.cross(T_link[:3, i], e) for i in range(3) for e in np.eye(3)]
-    for ax in axes:
-        if np.linalg.norm(ax) < 1e-9:
-            continue
-        pa, pb = a @ ax, b @ ax
-        if pa.max() < pb.min() - 1e-12 or pb.max() < pa.min() - 1e-12:
-            return False
-    return True
-
-
 def test_prefilter_kernel_matches_numpy(rng):
     """The prefilter kernel against a direct numpy computation (its twin)."""
     allegro = load_hand("allegro")
@@ -212,9 +198,10 @@ def test_prefilter_kernel_matches_numpy(rng):
         out = (np.empty((L, 4, 4)), np.empty((L, 3)), np.empty((L, 3)), np.empty(L, np.int64),
                np.empty(L, bool), np.empty(L))
         g = env._voxels.grid
-        touching = _prefilter(T, T_wrist_links, links.center, links.half, g.table, g.occupancy,
-                              g.origin, g.factor, g.shape, g.resolution, links.vertices,
-                              links.vertex_link, env._plane, links.no_skip, links.is_box, *out)
+        touching = collide.prefilter(T, T_wrist_links, links.center, links.half, g.table, g.occupancy,
+                                     g.origin, g.factor, g.shape, g.resolution, links.vertices,
+                                     links.vertex_link, env._plane, links.no_skip, links.is_box,
+                                     *out)
         Tw, lo, hi, counts, exact, plane_min = out
         np.testing.assert_allclose(Tw, T @ T_wrist_links, atol=1e-12)
         n, d = env.support_plane
@@ -231,7 +218,7 @@ def test_prefilter_kernel_matches_numpy(rng):
             assert plane_min[i] == pytest.approx((vw @ n + d).min(), abs=1e-12)
             k0, k1 = np.floor(lo[i] / 0.01), np.floor(hi[i] / 0.01)
             near = keys[np.all((keys >= k0) & (keys <= k1), axis=1)]
-            meets = any(_boxes_meet_naive(Tw[i], links.center[i], links.half[i], k * 0.01, 0.01)
+            meets = any(naive.link_box_meets_voxel(Tw[i], links.center[i], links.half[i], k * 0.01, 0.01)
                         for k in near)
             assert counts[i] == int(meets), links.names[i]
             assert exact[i] == (meets and links.is_box[i])
@@ -270,3 +257,35 @@ def test_bad_inputs(franka):
     with pytest.raises(InputError, match=r"\(4, 4\)"):
         check_hand(env, franka, np.eye(3), franka.preshape("pinch"))
     assert len(np.unique(_linear(np.array([[1, 2, 3], [1, 2, 4], [-1, 2, 3]])))) == 3
+
+
+def test_voxel_pairs_and_region_freeing_match_naive_twins(rng, franka):
+    from graspmatch.poses import random_transforms
+
+    links = _hand_links(franka)
+    L = len(links.names)
+    T_world_links = np.ascontiguousarray(random_transforms(L, rng, 0.05))
+    res = 0.01
+    keys = rng.integers(-8, 8, (300, 3)).astype(np.int64)
+    keep = rng.random(300) < 0.8
+    lo = np.empty((L, 3))
+    hi = np.empty((L, 3))
+    for i in range(L):
+        c = T_world_links[i, :3, :3] @ links.center[i] + T_world_links[i, :3, 3]
+        hw = np.abs(T_world_links[i, :3, :3]) @ links.half[i]
+        lo[i], hi[i] = c - hw, c + hw
+    pairs = np.empty((L * len(keys), 2), dtype=np.int64)
+    m = collide.voxel_pairs(T_world_links, links.center, links.half, lo, hi, keys, keep, res,
+                            pairs)
+    want = naive.voxel_pairs(T_world_links, links.center, links.half, keys, keep, res)
+    assert {tuple(x) for x in pairs[:m].tolist()} == want and len(want) > 5
+    # the closing-region rule: voxels holding a point inside the box are freed
+    pts = rng.uniform(-0.1, 0.1, (2000, 3))
+    point_voxel = rng.integers(-1, 150, 2000).astype(np.int64)
+    R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    centre, half = np.array([0.01, -0.02, 0.0]), np.array([0.04, 0.02, 0.05])
+    keep = np.empty(150, dtype=bool)
+    freed = collide.free_in_region(pts, point_voxel, centre, np.ascontiguousarray(R), half, keep)
+    want = naive.free_in_region(pts, point_voxel, centre, R, half, 150)
+    np.testing.assert_array_equal(keep, want)
+    assert freed == np.count_nonzero(~want) > 10

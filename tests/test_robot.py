@@ -157,3 +157,42 @@ def test_bad_inputs(panda):
         panda.fk(np.zeros(6))
     with pytest.raises(InputError, match=r"\(4, 4\)"):
         panda.ik(np.eye(3))
+
+
+def test_ik_kernels_match_naive_twins(rng):
+    """The compiled DLS step (clamp-and-resolve at the limits) and its SPD solve
+    against numpy, on random Jacobians and targets, with joints near their limits."""
+    import naive
+    from graspmatch.native import ik
+    from graspmatch.poses import random_transforms
+
+    for _ in range(3):
+        A = rng.normal(size=(6, 6))
+        A = A @ A.T + 0.1 * np.eye(6)
+        b = rng.normal(size=6)
+        np.testing.assert_allclose(ik.cholesky_solve(A, b), np.linalg.solve(A, b), rtol=1e-10)
+    stopped = 0
+    for k in range(12):
+        n = 7
+        J = rng.normal(size=(6, n))
+        T7, T_jw, T_des = random_transforms(3, rng, 0.3)
+        if k % 4 == 0:  # a small rotation error, and one near a half-turn
+            T_des[:3, :3] = T7[:3, :3] @ T_jw[:3, :3]
+        elif k % 4 == 1:
+            R = T7[:3, :3] @ T_jw[:3, :3]
+            axis = rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+            th = np.pi - 1e-5
+            T_des[:3, :3] = (np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K) @ R
+        q = rng.uniform(-1.0, 1.0, n)
+        lower, upper = q - rng.uniform(0.0, 0.05, n), q + rng.uniform(0.0, 0.05, n)
+        args = (J, T7[:3, :3].copy(), T7[:3, 3].copy(), T_jw[:3, :3].copy(), T_jw[:3, 3].copy(),
+                T_des[:3, :3].copy(), T_des[:3, 3].copy())
+        q_c, out = q.copy(), np.empty(3)
+        ik.dls_step(*args, q_c, lower, upper, 1e-3, 0.2, out)
+        q_n, e_pos, e_rot, n_stop = naive.dls_step(*args, q, lower, upper, 1e-3, 0.2)
+        np.testing.assert_allclose(q_c, q_n, atol=1e-9)
+        np.testing.assert_allclose(out, [e_pos, e_rot, n_stop], rtol=1e-6, atol=1e-9)
+        stopped += n_stop
+    assert stopped > 0  # the limits were exercised
