@@ -212,6 +212,15 @@ def _transform_from_spec(spec: dict | None, what: str) -> np.ndarray:
     return T
 
 
+def joint_vector(q, joint_names, what="q", copy=False) -> np.ndarray:
+    """q as a float64 vector with one finite value per joint, or InputError naming them."""
+    q = np.array(q, dtype=np.float64) if copy else np.asarray(q, dtype=np.float64)
+    if q.shape != (len(joint_names),) or not math.isfinite(q.sum()):
+        raise InputError(f"Expected {what} with shape ({len(joint_names)},) and finite values, "
+                         f"got shape {q.shape}; joints are {list(joint_names)}")
+    return q
+
+
 def _inv(T: np.ndarray) -> np.ndarray:
     Ti = np.eye(4)
     R = T[:3, :3]
@@ -493,13 +502,7 @@ class Hand:
             )
 
     def _check_q(self, q) -> np.ndarray:
-        q = np.asarray(q, dtype=np.float64)
-        if q.shape != (len(self.joint_names),) or not math.isfinite(q.sum()):
-            raise InputError(
-                f"Expected q of {self.name} with shape ({len(self.joint_names)},) and finite "
-                f"values, got shape {q.shape}; joints are {self.joint_names}"
-            )
-        return q
+        return joint_vector(q, self.joint_names, f"q of {self.name}")
 
     def _check_type(self, grasp_type: str) -> _Preset:
         try:

@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from graspmatch.exceptions import InputError, RobotModelError
-from graspmatch.hands import Hand, _geometry_mesh, _inv, example_robot_data_dir, load_hand
+from graspmatch.hands import (Hand, _geometry_mesh, _inv, example_robot_data_dir,
+                              joint_vector, load_hand)
 from graspmatch.native import ik as _ik
 
 __all__ = ["Arm", "IKResult", "grasp_waypoints", "load_arm"]
@@ -183,13 +184,7 @@ class Arm:
     # ------------------------------------------------------------------ kinematics
 
     def _check_q(self, q) -> np.ndarray:
-        q = np.array(q, dtype=np.float64)
-        if q.shape != (len(self.joint_names),) or not math.isfinite(q.sum()):
-            raise InputError(
-                f"Expected arm q with shape ({len(self.joint_names)},) and finite values, "
-                f"got {q.shape}"
-            )
-        return q
+        return joint_vector(q, self.joint_names, "arm q", copy=True)
 
     def fk(self, q) -> np.ndarray:
         """The mounted hand's wrist pose ``T_world_wrist`` (4, 4) at arm joints ``q`` (7,)."""
