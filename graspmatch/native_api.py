@@ -12,6 +12,11 @@ _MODE = {"sum": 0, "max": 1}
 
 #: query batches at least this large are evaluated in grid-cell order
 SORT_QUERIES_ABOVE = 20000
+#: batches at least this large on normals ("s2p", "s2") are evaluated on cell lists
+#: (graspmatch.native.search): a query reads one list of the kernels reaching its
+#: cell instead of 27 neighbour cells, 2.6-2.8x faster on 1e6 queries, for an index
+#: about 6 times the grid's size that is built once per distribution
+CELL_LISTS_ABOVE = 20000
 
 
 def _mode(mode):
@@ -48,19 +53,46 @@ def _queries(dist, positions, orientations):
     return np.ascontiguousarray(p), np.ascontiguousarray(o / n[:, None])
 
 
-def evaluate(dist, positions, orientations, mode="sum"):
-    """(values (Q,), kernels within support)."""
+def cell_lists(dist):
+    """The distribution's kernels listed per cell of side h (built once, kept)."""
+    lists = dist._cells
+    if lists is None:
+        from graspmatch.align import _Level
+
+        lists = _Level(dist, dist.h, dist.sigma, 0.0, 0.0, None, 0.0, 0, 1.0).index
+        dist._cells = lists
+    return lists
+
+
+def _cell_order(p, cell):
+    c = np.floor((p - p.min(axis=0)) / cell).astype(np.int64)
+    span = c.max(axis=0) + 1
+    return np.argsort((c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2], kind="stable")
+
+
+def evaluate(dist, positions, orientations, mode="sum", count=True):
+    """(values (Q,), kernels within support, or -1 when not counted).
+
+    Large batches on normals use the cell lists, which count only when
+    ``count`` is True (a second, cheaper pass); the grid always counts.
+    """
     from graspmatch.native import density
 
     p, o = _queries(dist, positions, orientations)
-    idx = dist.index
     out = np.empty(p.shape[0])
+    if p.shape[0] >= CELL_LISTS_ABOVE and dist.kind != "so3":
+        from graspmatch.native import search
+
+        si = cell_lists(dist)
+        order = np.empty(p.shape[0], dtype=np.int64)
+        search.cell_order(si, p, order)
+        search.evaluate_in_order(si, p, o, order, _mode(mode), out)
+        return out, (int(search.count_in_support(si, p)) if count else -1)
+    idx = dist.index
     if p.shape[0] >= SORT_QUERIES_ABOVE:
         # neighbouring queries read the same cells: visiting them in cell order
         # keeps those cells in cache (about 25% faster on large batches)
-        c = np.floor((p - p.min(axis=0)) / idx.cell).astype(np.int64)
-        span = c.max(axis=0) + 1
-        order = np.argsort((c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2], kind="stable")
+        order = _cell_order(p, idx.cell)
         sorted_out = np.empty_like(out)
         n = density.evaluate(idx, np.ascontiguousarray(p[order]),
                              np.ascontiguousarray(o[order]), _mode(mode), sorted_out)

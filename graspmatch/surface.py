@@ -125,7 +125,7 @@ class SurfaceDistribution:
     """
 
     __slots__ = ("positions", "orientations", "weights", "kind", "h", "sigma",
-                 "position_kernel", "cleaning", "viewpoint", "_index")
+                 "position_kernel", "cleaning", "viewpoint", "_index", "_cells")
 
     def __init__(self, positions, orientations, weights=None, *, kind="s2p", h=None,
                  sigma=0.4, position_kernel="triangle", units="m", h_in_units=False,
@@ -195,6 +195,7 @@ class SurfaceDistribution:
             viewpoint.setflags(write=False)
         self.viewpoint = viewpoint
         self._index = None
+        self._cells = None
 
     # ----------------------------------------------------------------- basics
     def __len__(self):
@@ -302,7 +303,7 @@ class SurfaceDistribution:
         -------
         values : ndarray, shape (Q,)
         """
-        return _nat.evaluate(self, positions, orientations, mode)[0]
+        return _nat.evaluate(self, positions, orientations, mode, count=False)[0]
 
     def correlate(self, template: "SurfaceDistribution", T_self_template, n_samples=500,
                   seed=None, mode="sum") -> np.ndarray:

@@ -446,6 +446,67 @@ def evaluate(si, positions, normals, mode, out):
 
 
 @numba.njit(**JIT)
+def cell_order(si, positions, order):
+    """Writes into order (Q,) the query indices sorted by their cell (a counting sort,
+    stable; queries outside the grid last), so that queries sharing a cell's list
+    are evaluated one after another."""
+    n = positions.shape[0]
+    ncell = si.start.shape[0] - 1
+    cells = np.empty(n, dtype=np.int64)
+    counts = np.zeros(ncell + 2, dtype=np.int64)
+    for i in range(n):
+        c = cell_index(si, positions[i, 0], positions[i, 1], positions[i, 2])
+        c = ncell if c < 0 else c
+        cells[i] = c
+        counts[c + 1] += 1
+    for c in range(ncell + 1):
+        counts[c + 1] += counts[c]
+    for i in range(n):
+        c = cells[i]
+        order[counts[c]] = i
+        counts[c] += 1
+
+
+@numba.njit(**JIT_PARALLEL)
+def evaluate_in_order(si, positions, normals, order, mode, out):
+    """out[q] = density at positions[q] with normals[q], visiting q in ``order``
+    (:func:`cell_order`); 0 outside the grid."""
+    for a in numba.prange(order.shape[0]):
+        i = order[a]
+        x = positions[i, 0]
+        y = positions[i, 1]
+        z = positions[i, 2]
+        c = cell_index(si, x, y, z)
+        out[i] = 0.0 if c < 0 else density_in_cell(si, c, x, y, z, normals[i, 0],
+                                                   normals[i, 1], normals[i, 2], mode)
+
+
+@numba.njit(**JIT_PARALLEL)
+def count_in_support(si, positions):
+    """How many (query, kernel) pairs lie within the kernels' support: the kernel
+    evaluations :func:`evaluate` makes for queries positions (Q, 3)."""
+    r2 = si.support * si.support
+    total = 0
+    for i in numba.prange(positions.shape[0]):
+        x = positions[i, 0]
+        y = positions[i, 1]
+        z = positions[i, 2]
+        c = cell_index(si, x, y, z)
+        if c < 0:
+            continue
+        n = 0
+        for k in range(si.start[c], si.start[c + 1]):
+            j = si.items[k]
+            ex = si.positions[j, 0] - x
+            ey = si.positions[j, 1] - y
+            ez = si.positions[j, 2] - z
+            if ex * ex + ey * ey + ez * ez < r2:
+                n += 1
+        total += n
+    return total
+
+
+@numba.njit(**JIT)
 def _pose_score(si, T, positions, normals, weights, mode):
     total = 0.0
     for k in range(positions.shape[0]):

@@ -233,13 +233,44 @@ def test_fast_exp_matches_exp():
     assert got[-1] == 0.0
 
 
-def test_large_query_batches_keep_their_order(rng):
+@pytest.mark.parametrize("kind,position_kernel,mode", [
+    ("s2p", "triangle", "sum"), ("s2", "gaussian", "max"), ("so3", "triangle", "sum")])
+def test_large_query_batches_keep_their_order(rng, kind, position_kernel, mode):
+    """Large batches are evaluated in cell order (and, on normals, on the cell lists
+    of graspmatch.native.search); every value comes back to its query."""
     from graspmatch import native_api
 
-    p, o, w = random_cloud(rng, 2000, "s2p")
+    p, o, w = random_cloud(rng, 2000, kind)
+    dist = SurfaceDistribution(p, o, w, kind=kind, h=0.01, position_kernel=position_kernel)
+    n = max(native_api.SORT_QUERIES_ABOVE, native_api.CELL_LISTS_ABOVE) + 10
+    qp, qo, _ = random_cloud(rng, n, kind)
+    qp *= 0.2  # inside the cloud
+    big, pairs = native_api.evaluate(dist, qp, qo, mode)
+    parts = [native_api.evaluate(dist, qp[i:i + 5000], qo[i:i + 5000], mode)
+             for i in range(0, len(qp), 5000)]
+    small = np.concatenate([v for v, _ in parts])
+    np.testing.assert_allclose(big, small, rtol=1e-10, atol=1e-300)
+    assert pairs == sum(c for _, c in parts) and np.count_nonzero(big) > n // 2
+    assert (dist._cells is None) == (kind == "so3")
+    sel = rng.choice(n, 300, replace=False)
+    want = naive.density(dist.positions, dist.orientations, dist.weights, dist.h, dist.sigma,
+                         kind, position_kernel, qp[sel], qo[sel], mode)
+    np.testing.assert_allclose(big[sel], want, rtol=1e-8, atol=1e-300)
+
+
+def test_cell_order_is_a_stable_counting_sort(rng):
+    from graspmatch import native_api
+    from graspmatch.native import search
+
+    p, o, w = random_cloud(rng, 3000, "s2p")
     dist = SurfaceDistribution(p, o, w, h=0.01)
-    qp, qo, _ = random_cloud(rng, native_api.SORT_QUERIES_ABOVE + 10, "s2p")
-    big = dist.evaluate(qp, qo)
-    small = np.concatenate([dist.evaluate(qp[i:i + 5000], qo[i:i + 5000])
-                            for i in range(0, len(qp), 5000)])
-    np.testing.assert_array_equal(big, small)
+    si = native_api.cell_lists(dist)
+    q = rng.uniform(-0.15, 0.15, (5000, 3))  # some outside the grid
+    order = np.empty(len(q), dtype=np.int64)
+    search.cell_order(si, q, order)
+    c = np.floor(q / si.cell).astype(np.int64) - si.offset
+    inside = np.all((c >= 0) & (c < si.dims), axis=1)
+    cell = np.where(inside, (c[:, 0] * si.dims[1] + c[:, 1]) * si.dims[2] + c[:, 2],
+                    np.prod(si.dims))
+    np.testing.assert_array_equal(order, np.argsort(cell, kind="stable"))
+    assert 0 < np.count_nonzero(~inside) < len(q)
