@@ -470,7 +470,8 @@ def cell_order(si, positions, order):
 @numba.njit(**JIT_PARALLEL)
 def evaluate_in_order(si, positions, normals, order, mode, out):
     """out[q] = density at positions[q] with normals[q], visiting q in ``order``
-    (:func:`cell_order`); 0 outside the grid."""
+    (:func:`cell_order`); 0 outside the grid. (Written out like :func:`evaluate`:
+    sharing an inlined helper made both 10% slower.)"""
     for a in numba.prange(order.shape[0]):
         i = order[a]
         x = positions[i, 0]
