@@ -369,20 +369,6 @@ def _check(template, scene, part, config):
 
 
 # ------------------------------------------------------------ the prepared scene
-def _voxel_merge(dist, voxel):
-    """The distribution with its points merged per voxel of side ``voxel`` metres.
-
-    Same result as SurfaceDistribution.voxel_downsample up to the order of
-    points (compiled, with a one-dimensional key: several times faster).
-    """
-    from graspmatch.native import search as _search
-
-    inf = np.full(3, np.inf)
-    pos, nrm, w = _search.crop_merge(dist.positions, dist.orientations, dist.weights,
-                                     float(voxel), -inf, inf, dist.kind == "s2p")
-    return dist.replace(positions=pos, orientations=nrm, weights=w)
-
-
 class ViewImage(NamedTuple):
     """What a depth view saw along each ray: the nearest range per image bin.
 

@@ -48,7 +48,7 @@ class SearchIndex(NamedTuple):
     ``directed`` (1 for directed normals, 0 for axial) and fastexp's table.
 
     Last, the scene's free space when it is one depth view (see
-    :func:`in_free_space`): the view frame ``view_rot`` (3, 3; rows x, y, z
+    :func:`_seen_through`): the view frame ``view_rot`` (3, 3; rows x, y, z
     of the image, z the optical axis) and ``view_eye`` (3,) the sensor
     position; image coordinates ``(x/z, y/z)``, bins of ``1 / view_inv_bin``
     from ``view_lo`` (2,); ``view_range`` (nu, nv) the nearest range seen in
@@ -380,6 +380,9 @@ def density_in_cell(si, c, x, y, z, n0, n1, n2, mode):
 
 @numba.njit(inline="always", **JIT)
 def _seen_through(R, eye, lo, inv_bin, img, margin, x, y, z):
+    """Whether the depth view saw through (x, y, z): the point lies in front of the
+    sensor, inside the image, and nearer than the nearest surface seen in its bin
+    by more than the margin (or in a bin where nothing was seen)."""
     qx = x - eye[0]
     qy = y - eye[1]
     qz = z - eye[2]
@@ -393,15 +396,6 @@ def _seen_through(R, eye, lo, inv_bin, img, margin, x, y, z):
         return False
     near = img[np.int64(fu), np.int64(fv)] - margin  # truncation is floor here: fu >= 0
     return near > 0.0 and qx * qx + qy * qy + qz * qz < near * near
-
-
-@numba.njit(**JIT)
-def in_free_space(si, x, y, z):
-    """Whether the depth view saw through (x, y, z): the point lies in front of the
-    sensor, inside the image, and nearer than the nearest surface seen in its bin
-    by more than the margin (or in a bin where nothing was seen)."""
-    return _seen_through(si.view_rot, si.view_eye, si.view_lo, si.view_inv_bin,
-                         si.view_range, si.view_margin, x, y, z)
 
 
 @numba.njit(**JIT)
@@ -835,15 +829,6 @@ def pair2_proposals(t_pos, t_nrm, s_pos, s_nrm, t_a, t_b, s_a, s_b, out, ok):
         for r in range(3):
             T[r, 3] = s_pos[j, r] - (T[r, 0] * t_pos[i, 0] + T[r, 1] * t_pos[i, 1]
                                      + T[r, 2] * t_pos[i, 2])
-
-
-@numba.njit(**JIT_PARALLEL)
-def constraint_mask(T, box_t_centre, box_t_rot, box_t_half, box_p_centre, box_p_rot,
-                    box_p_half, out):
-    """out[p] = the template box moved by T[p] meets the part box (half side lengths)."""
-    for p in numba.prange(T.shape[0]):
-        out[p] = moved_box_intersects(box_t_centre, box_t_rot, box_t_half, T[p],
-                                      box_p_centre, box_p_rot, box_p_half)
 
 
 # ------------------------------------------------------------- refinement

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import naive
-from graspmatch.align import (AlignConfig, PreparedAlignScene, _scoring_index, _voxel_merge,
-                              align, clear_scene_cache, prepare_scene, view_image)
+from graspmatch.align import (AlignConfig, PreparedAlignScene, _scoring_index, align,
+                              clear_scene_cache, prepare_scene, view_image)
 from graspmatch.exceptions import InputError
 from graspmatch.obb import OrientedBox, obb_intersects
 from graspmatch.poses import random_transforms, rotation_angle
@@ -71,12 +71,17 @@ def test_two_point_proposals_put_both_points_in_place(rng):
     np.testing.assert_allclose(out[ok], np.broadcast_to(G, (ok.sum(), 4, 4)), atol=1e-9)
 
 
-def test_voxel_merge_equals_voxel_downsample(rng):
+def test_crop_merge_equals_voxel_downsample(rng):
+    """The levels' compiled voxel merge (no crop) against SurfaceDistribution's."""
+    from graspmatch.native import search
+
     p = rng.uniform(-0.1, 0.1, (3000, 3))
     n = rng.normal(size=(3000, 3))
     d = SurfaceDistribution(p, n, rng.uniform(0.5, 2, 3000), h=0.01)
     a = d.voxel_downsample(0.013)
-    b = _voxel_merge(d, 0.013)
+    inf = np.full(3, np.inf)
+    b = d.replace(**dict(zip(("positions", "orientations", "weights"), search.crop_merge(
+        d.positions, d.orientations, d.weights, 0.013, -inf, inf, True))))
     ia, ib = np.lexsort(a.positions.T), np.lexsort(b.positions.T)
     np.testing.assert_allclose(a.positions[ia], b.positions[ib], atol=1e-12)
     np.testing.assert_allclose(a.weights[ia], b.weights[ib], atol=1e-12)
@@ -390,6 +395,8 @@ def test_free_space_kernels_match_naive_twin(rng):
     c = scene.positions.mean(0)
     T = random_transforms(40, rng, 0.05)
     T[:, :3, 3] += c
+    away = (c - scene.viewpoint) / np.linalg.norm(c - scene.viewpoint)
+    T[:10, :3, 3] = scene.viewpoint - 0.3 * away  # behind the sensor: unknown, never free
     M = 60
     tp = rng.normal(0, 0.03, (M, 3))
     tn = rng.normal(size=(M, 3))
@@ -400,7 +407,7 @@ def test_free_space_kernels_match_naive_twin(rng):
     moved = [tp @ A[:3, :3].T + A[:3, 3] for A in T]
     want = np.array([w[naive.in_free_space(view, idx.view_margin, x)].sum() for x in moved])
     np.testing.assert_allclose(frac, want, rtol=1e-12, atol=1e-15)
-    assert 0 < np.count_nonzero(want) < len(T) or want.max() > 0
+    assert np.all(want[:10] == 0) and np.count_nonzero(want[10:]) > 20
     got = np.empty(len(T))
     search.score_poses(idx, T, tp, tn, w, 0, got)
     plain = np.empty(len(T))
