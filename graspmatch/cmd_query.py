@@ -35,6 +35,21 @@ def _base(text):
     return T
 
 
+def _viewpoint(text):
+    """``x,y,z`` -> (3,) in the scene's units, or InputError."""
+    import numpy as np
+
+    from graspmatch.exceptions import InputError
+
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != 3 or not np.isfinite(vals).all():
+        raise InputError(f"--viewpoint expects x,y,z in the scene's units, got {text!r}")
+    return np.array(vals)
+
+
 def add_query_arguments(parser, demo=False):
     if not demo:
         parser.add_argument("scene", metavar="SCENE",
@@ -52,7 +67,8 @@ def add_query_arguments(parser, demo=False):
         parser.add_argument("--units", default="m", choices=("m", "cm", "mm"),
                             help="length unit of the scene and part files (default m)")
         parser.add_argument("--viewpoint", metavar="X,Y,Z", default=None,
-                            help="sensor position (normals face it; default the file's or the origin)")
+                            help="sensor position in --units (normals face it and alignment "
+                                 "scores the free space it saw; default the file's, else none)")
     parser.add_argument("--hand", default="franka", help="franka, allegro or a hand description file")
     parser.add_argument("--cluster", default=None, help="part cluster name or id (default: all)")
     parser.add_argument("--arm", default="panda", choices=("panda", "none"),
@@ -127,7 +143,7 @@ def _run(args, scene_path, units, viewpoint_text, part_getter):
         viewpoint = None if pf.viewpoint is None else pf.viewpoint * unit_scale(units)
     finite = np.isfinite(points).all(axis=1)
     if viewpoint_text:
-        viewpoint = np.array([float(v) for v in viewpoint_text.split(",")])
+        viewpoint = _viewpoint(viewpoint_text) * unit_scale(units)
     part = part_getter(points, labelled)
     if isinstance(part, np.ndarray) and part.dtype == bool:
         part = part[finite]

@@ -48,7 +48,7 @@ class EngineConfig:
         obstacles (5 mm: the sensor's depth noise at a metre is about 4 mm).
     retreat_lift : retreat pose height above the grasp, along world +z (0.15).
     check_arm_collision : also check the arm's links at each IK solution.
-    ik_restarts : random restarts of an IK solve after the warm start (4).
+    ik_restarts : random restarts of an IK solve after the warm start (6).
     align : an :class:`graspmatch.align.AlignConfig`, or None for
         ``AlignConfig.for_parts()``: a query always has a part box, which
         confines the search, and the half-size search ran in 0.7 of the full
@@ -77,7 +77,7 @@ class EngineConfig:
     plane_tolerance: float = 0.005
     retreat_lift: float = 0.15
     check_arm_collision: bool = False
-    ik_restarts: int = 4
+    ik_restarts: int = 6
     align: object = None
     orientation_kind: str = "s2"
     plane_in_search: bool = True
@@ -559,7 +559,8 @@ class GraspEngine:
                 q_arm = (None, None, None)
                 if self.arm is not None:
                     t = time.perf_counter()
-                    sols = self.arm.check_sequence([T_world_wrist, T_pre, T_ret], seed=int(tseed))
+                    sols = self.arm.check_sequence([T_world_wrist, T_pre, T_ret], seed=int(tseed),
+                                                   restarts=self.config.ik_restarts)
                     ok = all(bool(s) for s in sols)
                     if ok and self.config.check_arm_collision:
                         for s in sols:

@@ -189,3 +189,12 @@ def test_the_search_keeps_the_hand_above_the_table(library, box_view):
             total[on] += len(al)
     assert sunk[True] == 0 and total[True] >= 20
     assert sunk[False] >= 10
+
+
+def test_query_cli_viewpoint_is_parsed_in_scene_units():
+    from graspmatch.cmd_query import _viewpoint
+
+    np.testing.assert_array_equal(_viewpoint("350,-250,400"), [350.0, -250.0, 400.0])
+    for bad in ("1,2", "a,b,c", "1,2,nan"):
+        with pytest.raises(InputError, match="--viewpoint expects x,y,z"):
+            _viewpoint(bad)
