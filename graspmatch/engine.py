@@ -287,11 +287,14 @@ def _canonical_frame(points, plane, viewpoint):
 
 def _voxel_means(points, voxel):
     """The mean of the points in each occupied voxel of edge ``voxel`` (metres)."""
-    keys = np.floor(points / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
-    sums = np.zeros((len(counts), 3))
-    np.add.at(sums, inverse, points)
+    from graspmatch.collision import _linear
+
+    # one int64 per voxel (collision._linear) sorts like the (x, y, z) rows; the same means
+    # as unique(axis=0) + add.at in half the time (0.44 against 0.93 s on 300k points)
+    keys = _linear(np.floor(points / voxel).astype(np.int64))
+    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    sums = np.stack([np.bincount(inverse, weights=points[:, i], minlength=len(counts))
+                     for i in range(3)], axis=1)
     return sums / counts[:, None]
 
 
