@@ -67,6 +67,30 @@ def _pcd_viewpoint(path: Path):
     return None
 
 
+def read_npz(path) -> dict:
+    """Every array of an .npz file (no pickles), or FileFormatError saying why not."""
+    import zipfile
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise FileFormatError(f"{path}: not a readable .npz without pickle ({exc})") from None
+
+
+def write_npz(path, arrays: dict, compressed: bool = False) -> Path:
+    """Write arrays to an .npz file through a temporary file: never half-written."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
+    tmp.replace(path)
+    return path
+
+
 def read_json(path):
     """Parse a JSON file; FileFormatError names the file when it cannot be read or parsed."""
     import json

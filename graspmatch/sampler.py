@@ -359,31 +359,24 @@ class GraspDataset:
     def save(self, path) -> Path:
         """Write the dataset as an ``.npz`` (numbers and strings only, no pickle)."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         meta = dict(format="graspmatch-grasp-dataset", version=DATASET_VERSION, hand=self.hand,
                     joint_names=list(self.joint_names),
                     centres_wrist={k: v.tolist() for k, v in self.centres_wrist.items()})
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, meta=np.array(json.dumps(meta)), lower=self.lower, upper=self.upper,
-                 grasp_type=self.grasp_type.astype(str), object_name=self.object_name.astype(str),
-                 extents=self.extents, mass=self.mass, q=self.q, T_obj_wrist=self.T_obj_wrist,
-                 bounds=self.bounds)
-        tmp.replace(path)
-        return path
+        from graspmatch.pointio import write_npz
+
+        return write_npz(path, dict(
+            meta=np.array(json.dumps(meta)), lower=self.lower, upper=self.upper,
+            grasp_type=self.grasp_type.astype(str), object_name=self.object_name.astype(str),
+            extents=self.extents, mass=self.mass, q=self.q, T_obj_wrist=self.T_obj_wrist,
+            bounds=self.bounds))
 
     @classmethod
     def load(cls, path) -> "GraspDataset":
         """Read a dataset written by :meth:`save`."""
         path = Path(path)
         z = _load_npz(path)
+        meta = _header(z, path, "graspmatch-grasp-dataset", DATASET_VERSION)
         try:
-            meta = json.loads(str(z["meta"]))
-            if meta.get("format") != "graspmatch-grasp-dataset":
-                raise FileFormatError(f"{path}: expected a graspmatch-grasp-dataset, "
-                                      f"got format {meta.get('format')!r}")
-            if meta.get("version") != DATASET_VERSION:
-                raise FileFormatError(f"{path}: expected dataset version {DATASET_VERSION}, "
-                                      f"got {meta.get('version')!r}; rebuild it")
             return cls(meta["hand"], tuple(meta["joint_names"]), z["lower"], z["upper"],
                        {k: np.asarray(v) for k, v in meta["centres_wrist"].items()},
                        z["grasp_type"], z["object_name"], z["extents"], z["mass"], z["q"],
@@ -395,13 +388,22 @@ class GraspDataset:
 
 
 def _load_npz(path: Path) -> dict:
-    if not path.is_file():
-        raise FileFormatError(f"{path}: no such file")
+    from graspmatch.pointio import read_npz
+
+    return read_npz(path)
+
+
+def _header(z, path: Path, fmt: str, version: int) -> dict:
+    """The JSON header 'meta' of a saved dataset or model, checked for format and version."""
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (ValueError, OSError, EOFError) as exc:
-        raise FileFormatError(f"{path}: not a readable .npz without pickle ({exc})") from None
+        meta = json.loads(str(z["meta"]))
+    except (KeyError, ValueError) as e:
+        raise FileFormatError(f"{path}: no readable JSON header 'meta' ({e}); rebuild it") from None
+    if not isinstance(meta, dict) or meta.get("format") != fmt or meta.get("version") != version:
+        got = meta if not isinstance(meta, dict) else (meta.get("format"), meta.get("version"))
+        raise FileFormatError(f"{path}: expected {fmt} version {version}, got {got!r}; "
+                              "rebuild it")
+    return meta
 
 
 def _to_box(points, bounds) -> np.ndarray:
@@ -486,11 +488,6 @@ def heuristic_dataset(objects, hand, seed=0, grasp_types=None, cache_dir="out/sa
         res = heuristic_demonstrations(name, hand, grasp_types=grasp_types, seed=seed,
                                        config=config, progress=progress)
         ds = GraspDataset.from_demonstrations(res.demonstrations, hand=hand, objects={name: name})
-        if not len(ds):  # keep the centres so concatenation knows every type
-            ds = GraspDataset(hand.name, hand.joint_names, hand.lower, hand.upper,
-                              {gt: _grasp_centre(hand, gt) for gt in grasp_types}, [], [],
-                              np.zeros((0, 3)), [], np.zeros((0, len(hand.joint_names))),
-                              np.zeros((0, 4, 4)), np.zeros((0, 2, 3)))
         if path is not None:
             ds.save(path)
         parts.append(ds)
@@ -1123,7 +1120,6 @@ class GraspSampler:
     def save(self, path) -> Path:
         """Write the sampler as one ``.npz``: arrays and a JSON header, no pickle."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         arrays = {}
         types = {}
         for gt, m in self._models.items():
@@ -1151,23 +1147,16 @@ class GraspSampler:
         arrays["meta"] = np.array(json.dumps(meta))
         arrays["lower"] = self.lower
         arrays["upper"] = self.upper
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez(tmp, **arrays)
-        tmp.replace(path)
-        return path
+        from graspmatch.pointio import write_npz
+
+        return write_npz(path, arrays)
 
     @classmethod
     def load(cls, path) -> "GraspSampler":
         """Read a sampler written by :meth:`save`."""
         path = Path(path)
         z = _load_npz(path)
-        try:
-            meta = json.loads(str(z["meta"]))
-        except (KeyError, ValueError) as e:
-            raise FileFormatError(f"{path}: no readable JSON header 'meta' ({e})") from None
-        if meta.get("format") != MODEL_FORMAT or meta.get("version") != MODEL_VERSION:
-            raise FileFormatError(f"{path}: expected {MODEL_FORMAT} version {MODEL_VERSION}, "
-                                  f"got {meta.get('format')!r} version {meta.get('version')!r}")
+        meta = _header(z, path, MODEL_FORMAT, MODEL_VERSION)
         try:
             models = {}
             for gt, entry in meta["models"].items():

@@ -215,6 +215,24 @@ def test_sampler_round_trips_through_npz(tmp_path, samplers):
         GraspSampler.load(tmp_path / "other.npz")
 
 
+def test_broken_files_are_file_format_errors(tmp_path, samplers):
+    """Truncated archives, empty files and unreadable headers, for every saved kind."""
+    from graspmatch.sampler import GraspDataset
+    from graspmatch.sim.labelled import LabelledCloud
+
+    good = next(iter(samplers.values())).save(tmp_path / "good.npz").read_bytes()
+    (tmp_path / "cut.npz").write_bytes(good[: len(good) // 2])  # a zip without its directory
+    (tmp_path / "empty.npz").write_bytes(b"")
+    np.savez(tmp_path / "nojson.npz", meta=np.array("{not json"))
+    for load in (GraspSampler.load, GraspDataset.load, LabelledCloud.load):
+        for name in ("cut.npz", "empty.npz"):
+            with pytest.raises(FileFormatError, match=name):
+                load(tmp_path / name)
+    for load in (GraspSampler.load, GraspDataset.load):
+        with pytest.raises(FileFormatError, match="no readable JSON header"):
+            load(tmp_path / "nojson.npz")
+
+
 def test_wrist_poses_move_with_the_object(samplers, rng):
     from graspmatch.poses import random_transforms
 

@@ -44,25 +44,24 @@ class LabelledCloud:
 
     def save(self, path) -> Path:
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         arrays = dict(points=self.points.astype(np.float32), labels=self.labels.astype(np.int16),
                       label_names=np.array(self.label_names, dtype=str),
                       viewpoint=np.asarray(self.viewpoint, np.float64), target=np.array(self.target))
         if self.T_world_base is not None:
             arrays["T_world_base"] = np.asarray(self.T_world_base, np.float64)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        tmp.replace(path)
-        return path
+        from graspmatch.pointio import write_npz
+
+        return write_npz(path, arrays, compressed=True)
 
     @classmethod
     def load(cls, path) -> "LabelledCloud":
         path = Path(path)
+        from graspmatch.pointio import read_npz
+
         try:
-            with np.load(path, allow_pickle=False) as f:
-                data = {k: f[k] for k in f.files}
-        except (OSError, ValueError) as exc:
-            raise FileFormatError(f"{path}: not a labelled cloud (.npz without pickles): {exc}") from None
+            data = read_npz(path)
+        except FileFormatError as exc:
+            raise FileFormatError(f"not a labelled cloud: {exc}") from None
         for key in ("points", "labels", "label_names", "viewpoint"):
             if key not in data:
                 raise FileFormatError(f"{path}: missing array {key!r}")
