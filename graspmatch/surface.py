@@ -357,11 +357,13 @@ class SurfaceDistribution:
             Unit of the file's coordinates (the Nuklei examples are in mm).
         kind : str, optional
             Default: "so3" for 7-column files, "s2p" otherwise.
-        viewpoint : array-like (3,), optional
+        viewpoint : array-like (3,) or False, optional
             The sensor position in file units: normals are oriented towards
             it when they must be estimated, and it is kept as the depth
             view's viewpoint (see the class). Default the file's VIEWPOINT
-            (.pcd), else none (normals then face the origin).
+            (.pcd), else none (normals then face the origin). False: none,
+            whatever the file says (PCL and Open3D write ``VIEWPOINT 0 0 0 1
+            0 0 0`` into every .pcd, merged clouds included).
         kwargs
             Passed to the constructor (h, sigma, position_kernel, ...). ``h``
             is in metres unless ``h_in_units=True``.
@@ -386,7 +388,7 @@ class SurfaceDistribution:
         kind = kind or "s2p"
         if kind == "so3":
             raise InputError(f"{path} holds no quaternions; use kind='s2p' or 's2'")
-        vp = viewpoint if viewpoint is not None else pf.viewpoint
+        vp = None if viewpoint is False else viewpoint if viewpoint is not None else pf.viewpoint
         if pf.normals is not None and np.isfinite(pf.normals).all() and \
                 np.any(np.linalg.norm(pf.normals, axis=1) > 0):
             return cls(pf.positions, pf.normals, kind=kind, units=units, viewpoint=vp, **kwargs)

@@ -121,6 +121,7 @@ def test_viewpoint_is_kept_only_when_known(tmp_path, rng):
     np.savetxt(tmp_path / "v.xyz", p)
     np.testing.assert_allclose(SurfaceDistribution.from_file(tmp_path / "v.pcd", units="mm")
                                .viewpoint, [0.005, 0.006, 0.007])
+    assert SurfaceDistribution.from_file(tmp_path / "v.pcd", viewpoint=False).viewpoint is None
     assert SurfaceDistribution.from_file(tmp_path / "v.xyz", units="mm").viewpoint is None
     given = SurfaceDistribution.from_file(tmp_path / "v.xyz", units="mm", viewpoint=(0, 0, 1))
     np.testing.assert_allclose(given.viewpoint, [0.0, 0.0, 0.001])
