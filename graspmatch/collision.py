@@ -252,7 +252,7 @@ class _SummedVolume:
 
 def _ransac_plane(p, threshold, iterations, rng, chunk=2048):
     """The plane through 3 of the points (drawn by rng) with the most inliers (the first
-    such draw on ties), refitted by least squares to its inliers: (unit normal, offset)."""
+    such draw on ties): (unit normal, offset)."""
     idx = rng.integers(len(p), size=(max(int(iterations), 1), 3))
     a = p[idx[:, 0]]
     n = np.cross(p[idx[:, 1]] - a, p[idx[:, 2]] - a)
@@ -267,15 +267,29 @@ def _ransac_plane(p, threshold, iterations, rng, chunk=2048):
         counts += np.count_nonzero(np.abs(p[k:k + chunk] @ n.T + d) <= threshold, axis=0)
     counts[~ok] = -1
     best = int(np.argmax(counts))
-    normal, offset = n[best], float(d[best])
-    # least squares on the inliers: three points fix the plane only to within the noise
-    inl = p[np.abs(p @ normal + offset) <= threshold]
-    if len(inl) >= 3:
-        c = inl.mean(axis=0)
-        fit = np.linalg.svd(inl - c, full_matrices=False)[2][2]
-        normal = fit if fit @ normal >= 0 else -fit
-        offset = float(-normal @ c)
-    return normal.copy(), offset
+    return n[best].copy(), float(d[best])
+
+
+def refine_plane(points, normal, offset, tol, rounds=5):
+    """Least-squares refit of a plane (unit normal, offset) on its inliers within tol,
+    repeated until the inliers settle (at most ``rounds`` times).
+
+    Three points fix a plane only to within the noise, and RANSAC's draw differs
+    for the same cloud moved; the refit converges to the same plane for the same
+    points, moved or not.
+    """
+    inliers = None
+    for _ in range(rounds):
+        new = np.abs(points @ normal + offset) <= tol
+        if new.sum() < 3 or (inliers is not None and np.array_equal(new, inliers)):
+            break
+        inliers = new
+        p = points[inliers]
+        c = p.mean(axis=0)
+        _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+        n = vt[2] if vt[2] @ normal >= 0 else -vt[2]
+        normal, offset = n, float(-n @ c)
+    return normal, offset
 
 
 def fit_support_plane(points_world, distance_threshold: float = 0.005, num_iterations: int = 500,
@@ -297,6 +311,9 @@ def fit_support_plane(points_world, distance_threshold: float = 0.005, num_itera
         RANSAC runs on at most this many points (a seeded subsample); the
         inliers are then taken from all points.
 
+    The RANSAC plane is refitted by least squares on its inliers among all the
+    points (:func:`refine_plane`).
+
     Returns
     -------
     normal : ndarray, shape (3,)
@@ -312,6 +329,7 @@ def fit_support_plane(points_world, distance_threshold: float = 0.005, num_itera
     rng = np.random.default_rng(seed)
     sample = p if len(p) <= max_points else p[rng.choice(len(p), max_points, replace=False)]
     normal, offset = _ransac_plane(sample, float(distance_threshold), int(num_iterations), rng)
+    normal, offset = refine_plane(p, normal, offset, float(distance_threshold))
     dist = p @ normal + offset
     on_plane = np.abs(dist) <= distance_threshold
     side = np.median(dist[~on_plane]) if (~on_plane).any() else normal[2]

@@ -249,27 +249,6 @@ class PreparedScene:
         return np.round((np.asarray(points_world, float) - T[:3, 3]) @ T[:3, :3], CANON_DECIMALS)
 
 
-def _refine_plane(points, normal, offset, tol, rounds=5):
-    """Least-squares refit of a plane on its inliers, repeated until the inliers settle.
-
-    RANSAC's answer depends on the points it drew, which differ for the same
-    cloud moved; the refit converges to the same plane for the same points,
-    moved or not.
-    """
-    inliers = None
-    for _ in range(rounds):
-        new = np.abs(points @ normal + offset) <= tol
-        if new.sum() < 3 or (inliers is not None and np.array_equal(new, inliers)):
-            break
-        inliers = new
-        p = points[inliers]
-        c = p.mean(axis=0)
-        _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-        n = vt[2] if vt[2] @ normal >= 0 else -vt[2]
-        normal, offset = n, float(-n @ c)
-    return normal, offset
-
-
 def _canonical_frame(points, plane, viewpoint):
     """T_world_canon: origin at the centroid, z the plane normal, x towards the viewpoint."""
     centre = points.mean(axis=0)
@@ -416,8 +395,7 @@ class GraspEngine:
         cfg = self.config
         plane = None
         if cfg.support_plane == "ransac":
-            n, d, _ = fit_support_plane(finite, distance_threshold=cfg.plane_tolerance)
-            plane = _refine_plane(finite, n, d, cfg.plane_tolerance)
+            plane = fit_support_plane(finite, distance_threshold=cfg.plane_tolerance)[:2]
         elif cfg.support_plane is not None:
             raise InputError(f"EngineConfig.support_plane must be 'ransac' or None, "
                              f"got {cfg.support_plane!r}")
