@@ -484,13 +484,14 @@ class _Level:
     bit for bit, in the cells of a narrower one. ``index`` is the search
     index, ``inside`` the merged points inside the part (the proposal
     anchors) and ``norm`` the scene's mean density at up to 1000 of them.
-    ``index`` is None when the part's box holds no point. ``view`` is the
+    ``index`` is None when the part's box holds no point (``normalise=False``
+    skips the normaliser, for a plain density index). ``view`` is the
     scene's free-space image (:func:`view_image`), or None; the index carries
     it with a zero penalty (:func:`_scoring_index` sets one per alignment).
     """
 
     def __init__(self, scene, h, sigma, voxel_factor, spacing, part, margin, mode,
-                 cell_factor, view=None):
+                 cell_factor, view=None, normalise=True):
         from graspmatch.native import search as _search
         from graspmatch.surface import concentration
 
@@ -551,7 +552,7 @@ class _Level:
             return
         self.index = self._index(offset, dims, cell, counts, reach)
         self.regular = cell == max(float(cell_factor), 1e-3) * self.h
-        self.norm = self._normaliser(mode)
+        self.norm = self._normaliser(mode) if normalise else 1.0
 
     def _index(self, offset, dims, cell, counts, reach):
         from graspmatch.native import density as _density

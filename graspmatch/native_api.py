@@ -59,7 +59,9 @@ def cell_lists(dist):
     if lists is None:
         from graspmatch.align import _Level
 
-        lists = _Level(dist, dist.h, dist.sigma, 0.0, 0.0, None, 0.0, 0, 1.0).index
+        # the search's index of the whole distribution: no voxel merge, cells of h
+        lists = _Level(dist, dist.h, dist.sigma, voxel_factor=0.0, spacing=0.0, part=None,
+                       margin=0.0, mode=0, cell_factor=1.0, normalise=False).index
         dist._cells = lists
     return lists
 
