@@ -160,7 +160,7 @@ def test_predict_success_says_when_to_regrasp(box_result):
     never, nxt = result.predict_success(0, readings[0], predictor, threshold=0.0)
     assert not never.regrasp and nxt is None
     always, nxt = result.predict_success(0, readings[0], predictor, threshold=1.0)
-    assert always.regrasp and 0.0 <= always.probability <= 1.0
+    assert always.regrasp and always.probability == never.probability  # the same grasp
     assert nxt is (result.grasps[1] if len(result) > 1 else None)
 
 

@@ -276,10 +276,13 @@ def test_predict_success_says_when_to_regrasp(rng):
     assert predict_success(model, _strip_reading(8, rng), threshold=0.99).regrasp  # a stricter user
     with pytest.raises(InputError, match="pads"):
         predict_success(model, TactileReading(["other"], [np.zeros((1, 9))], [0.0], [0.0]))
-    with_score = SuccessPredictor("haptics+score").fit(np.column_stack([X, rng.uniform(size=len(X))]), y)
+    score = np.where(y > 0, 0.8, 0.2) + rng.normal(0, 0.05, len(y))  # agrees with the pads
+    with_score = SuccessPredictor("haptics+score").fit(np.column_stack([X, score]), y)
     with pytest.raises(InputError, match="needs alignment scores"):
         predict_success(with_score, _strip_reading(8, rng))
-    assert 0.0 <= predict_success(with_score, _strip_reading(8, rng), score=0.5).probability <= 1.0
+    reading = _strip_reading(4, rng)  # pressed mid-pad: the score tips it
+    assert (predict_success(with_score, reading, score=0.8).probability
+            > predict_success(with_score, reading, score=0.2).probability)
 
 
 def test_metrics_and_leave_one_out_counts(rng):
@@ -370,8 +373,10 @@ def test_cli_train_writes_a_model_and_errors_exit_1(tmp_path, capsys):
     assert main(["haptics", "train", str(SMALL), "--out", str(model)]) == 0
     loaded = SuccessPredictor.load(model)
     ds = load_dataset(SMALL)
-    r = predict_success(loaded, ds.reading(0))
-    assert 0.0 <= r.probability <= 1.0
+    p = np.array([predict_success(loaded, ds.reading(i)).probability
+                  for i in range(len(ds.outcome))])
+    # the trained model tells its own successes from its failures (0.82 against 0.22)
+    assert p[ds.outcome == 1].mean() > p[ds.outcome != 1].mean() + 0.3
     assert main(["haptics", "evaluate", str(tmp_path / "missing")]) == 1
     assert "manifest.json" in capsys.readouterr().err
     assert main(["haptics"]) == 2
