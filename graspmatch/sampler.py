@@ -803,7 +803,7 @@ def _local_vmf(K, anchors, Q, cos_half, kappa_min, kappa_max, exclude=None):
     bias-corrected mean resultant length (:func:`graspmatch.vmf.fit_vmf`).
     ``exclude`` (m,) drops one training row per row (leave-one-out).
     """
-    from graspmatch.vmf import kappa_from_resultant
+    from graspmatch.vmf import corrected_resultant, kappa_from_resultant
 
     dots = Q[anchors] @ Q.T  # (m, N)
     W = K * (np.abs(dots) >= cos_half)
@@ -816,9 +816,7 @@ def _local_vmf(K, anchors, Q, cos_half, kappa_min, kappa_max, exclude=None):
     mu = R / length[:, None]
     rbar = np.minimum(length / total, 1.0)
     n_eff = total * total / np.sum(W * W, axis=1)
-    corrected = np.sqrt(np.maximum(0.0, (n_eff * rbar * rbar - 1.0)
-                                   / np.maximum(n_eff - 1.0, 1e-12)))
-    rbar = np.where(n_eff > 1.0 + 1e-9, corrected, rbar)
+    rbar = corrected_resultant(rbar, n_eff)
     kappa = kappa_from_resultant(rbar, Q.shape[1])
     return mu, np.clip(kappa, kappa_min, kappa_max)
 

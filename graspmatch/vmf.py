@@ -304,12 +304,19 @@ def fit_vmf(x, weights=None, antipodal=False, newton_steps=5, bias_correction=Fa
     if antipodal and mu[0] < 0:
         mu = -mu
     n_eff = float(total * total / np.sum(w * w))
-    r_used = rbar
-    if bias_correction:
-        if n_eff > 1.0 + 1e-9:  # one sample alone says nothing of the spread: keep rbar
-            r_used = math.sqrt(max(0.0, (n_eff * rbar * rbar - 1.0) / (n_eff - 1.0)))
+    r_used = float(corrected_resultant(rbar, n_eff)) if bias_correction else rbar
     kappa = float(kappa_from_resultant(r_used, p, newton_steps))
     return VmfFit(mu, kappa, rbar, n_eff, bool(antipodal))
+
+
+def corrected_resultant(rbar, n_eff):
+    """The mean resultant length with its small-sample bias removed, elementwise:
+    sqrt(max(0, (n rbar^2 - 1) / (n - 1))) for n effective samples (rbar itself
+    where n <= 1: one sample alone says nothing of the spread)."""
+    rbar = np.asarray(rbar, dtype=np.float64)
+    n = np.asarray(n_eff, dtype=np.float64)
+    c = np.sqrt(np.maximum(0.0, (n * rbar * rbar - 1.0) / np.maximum(n - 1.0, 1e-12)))
+    return np.where(n > 1.0 + 1e-9, c, rbar)
 
 
 def _householder_from_e1(x, mu):

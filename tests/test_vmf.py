@@ -218,3 +218,19 @@ def test_inputs_are_checked():
         vmf_log_normaliser(1.0, 1)
     with pytest.raises(InputError, match="same dimension"):
         vmf_log_pdf(np.array([1.0, 0, 0]), mu, 1.0)
+
+
+def test_corrected_resultant_is_fit_vmfs_correction(rng):
+    """The vectorised correction the sampler uses is the one fit_vmf applies."""
+    from graspmatch.vmf import corrected_resultant, fit_vmf, kappa_from_resultant
+
+    for n in (1, 2, 5, 40):
+        x = rng.normal(size=(n, 3)) + [3.0, 0.0, 0.0]
+        x /= np.linalg.norm(x, axis=1, keepdims=True)
+        fixed = fit_vmf(x, bias_correction=True)
+        want = kappa_from_resultant(corrected_resultant(fixed.rbar, fixed.n_eff), 3)
+        assert fixed.kappa == pytest.approx(float(want), rel=1e-6)
+    rb = np.array([0.9, 0.5, 0.2])
+    ne = np.array([1.0, 4.0, 2.0])
+    np.testing.assert_allclose(corrected_resultant(rb, ne),
+                               [0.9, np.sqrt((4 * 0.25 - 1) / 3), 0.0])
