@@ -29,7 +29,7 @@ import re
 import sys
 import time
 import zlib
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -929,6 +929,7 @@ def run_transfer(library=None, hand="franka", objects=None, cluster="body", scen
                 "templates": [t.id for t in templates],
                 "library": _library_facts(lib, folder), "executor": executor.describe(),
                 "engine_config": {k: v for k, v in asdict(engine_config).items() if k != "align"},
+                "free_space": engine_config.align_config().free_space,
                 "judge_config": asdict(judge_config)}
     return BenchResult("transfer", settings, summary, trials,
                        format_transfer_table(summary, judge_config.mu), machine_info(),
@@ -991,7 +992,7 @@ def pose_error(T_world_wrist, T_world_wrist_true, T_world_obj=None, symmetry="no
         Rotation error (radians), wrist-origin translation error (metres),
         displacement of ``point_wrist`` (metres; the translation error without it).
     """
-    from graspmatch.poses import as_transform, invert
+    from graspmatch.poses import as_transform, invert, rotation_angle
 
     T_est = as_transform(T_world_wrist, "T_world_wrist")
     T_true = as_transform(T_world_wrist_true, "T_world_wrist_true")
@@ -999,9 +1000,7 @@ def pose_error(T_world_wrist, T_world_wrist_true, T_world_obj=None, symmetry="no
     fold = _symmetry_fold(symmetry)
 
     def errors(cands):
-        R_rel = np.einsum("kji,jl->kil", cands[:, :3, :3], T_est[:3, :3])
-        cos = np.clip((np.trace(R_rel, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
-        rot = np.arccos(cos)
+        rot = rotation_angle(cands[:, :3, :3], T_est[:3, :3])
         trans = np.linalg.norm(cands[:, :3, 3] - T_est[:3, 3], axis=1)
         pt = trans if p is None else np.linalg.norm(
             cands[:, :3, :3] @ p + cands[:, :3, 3] - (T_est[:3, :3] @ p + T_est[:3, 3]), axis=1)
@@ -1337,7 +1336,8 @@ def run_align(library=None, hand="franka", objects=None, cluster=None, scenes=2,
                 "seed": int(seed), "n_results": n_results, "symmetries": symmetries,
                 "templates": [t.id for t in templates],
                 "library": _library_facts(lib, folder), "executor": executor.describe(),
-                "engine_config": {k: v for k, v in asdict(engine_config).items() if k != "align"}}
+                "engine_config": {k: v for k, v in asdict(engine_config).items() if k != "align"},
+                "free_space": engine_config.align_config().free_space}
     return BenchResult("align", settings, summary, trials, format_align_table(summary),
                        machine_info(), time.perf_counter() - t0)
 

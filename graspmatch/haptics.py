@@ -1123,7 +1123,6 @@ class HapticsDataset:
                    dict(metadata or {}))
 
 
-_ARRAYS = ("tactile", "q_measured", "q_demo", "score", "outcome")
 
 
 def save_dataset(path, dataset: HapticsDataset) -> Path:
