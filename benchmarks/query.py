@@ -56,8 +56,8 @@ def main(argv=None):
                                          [c.name for c in library.clusters] else None,
                                          hand="franka"))
         t = time.perf_counter()
-        first = engine.query(cloud.points, part, cluster="body", k=5, seed=args.seed,
-                             viewpoint=cloud.viewpoint)
+        engine.query(cloud.points, part, cluster="body", k=5, seed=args.seed,
+                     viewpoint=cloud.viewpoint)  # warm-up, timed apart
         warm = time.perf_counter() - t
         runs = []
         for r in range(args.repeats):

@@ -7,7 +7,7 @@ A :class:`SurfaceDistribution` is a weighted sum of kernels (Detry and Piater,
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np

@@ -231,7 +231,7 @@ def test_refine_chains_match_naive_twin_early_rejection_is_exact(rng, use_part):
 
 def test_keep_above_plane_matches_naive_twin(rng):
     """A pose that puts any keep point below the plane is never proposed nor accepted."""
-    from graspmatch.align import _Level, _box_arrays, _keep_arrays
+    from graspmatch.align import _box_arrays, _keep_arrays
     from graspmatch.native import search
 
     d = _cloud(rng, n=500, h=0.015)
@@ -621,8 +621,6 @@ def test_keep_above_keeps_every_pose_above_the_plane(synthetic_cases):
 
 
 def test_part_box_selects_the_second_copy(rng):
-    import trimesh
-
     mesh = object_mesh()
     T1 = np.eye(4)
     T2 = np.eye(4)

@@ -5,10 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graspmatch.engine import EngineConfig, GraspEngine
+from graspmatch.engine import GraspEngine
 from graspmatch.exceptions import InputError
 from graspmatch.library import TemplateLibrary
-from graspmatch.poses import invert, random_transforms
+from graspmatch.poses import random_transforms
 from graspmatch.robot import load_arm
 from graspmatch.sim.labelled import simulated_view
 

@@ -14,7 +14,7 @@ from graspmatch.exceptions import InputError, TemplateLibraryError
 from graspmatch.library import (DEFAULT_CLUSTERS, SparseTemplateWarning, Template,
                                 TemplateLibrary, build_library, make_template,
                                 select_demonstrations)
-from graspmatch.poses import invert, rotation_angle
+from graspmatch.poses import rotation_angle
 from graspmatch.sim.objects import make_object
 from graspmatch.sim.scene import make_scene
 
