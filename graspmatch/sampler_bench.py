@@ -273,12 +273,17 @@ def run_sampler_cli(args) -> int:
                                    grasp_types=args.grasp_types, progress=True,
                                    holdout=not args.no_holdout, cache_dir=args.cache_dir,
                                    config=config)
+    from graspmatch.bench import _json_ready
+
+    ready = _json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
         path = Path(args.json_out)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(result, indent=1) + "\n")
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(ready, indent=1, allow_nan=False) + "\n")
+        tmp.replace(path)
     if args.json:
-        print(json.dumps(result))
+        print(json.dumps(ready, allow_nan=False))
     else:
         print(format_table(result))
         if args.json_out:
