@@ -41,6 +41,23 @@ def _common(p, executor=True):
                        help="Ray cluster address (default: start a local one)")
 
 
+def _engine_options(p):
+    p.add_argument("--no-free-space", action="store_true",
+                   help="score alignments without the view's free space")
+    p.add_argument("--no-plane-in-search", action="store_true",
+                   help="let the search put the preshape hand into the table (the collision "
+                        "filter still rejects it)")
+
+
+def _engine_config(args):
+    """The EngineConfig the engine-options ask for (the defaults when none is given)."""
+    from graspmatch.align import AlignConfig
+    from graspmatch.engine import EngineConfig
+
+    align = AlignConfig.for_parts(free_space=0.0) if args.no_free_space else None
+    return EngineConfig(align=align, plane_in_search=not args.no_plane_in_search)
+
+
 def _objects(p, default_text):
     p.add_argument("--objects", nargs="+", default=None, metavar="NAME",
                    help=f"catalogue objects, space or comma separated (default {default_text})")
@@ -63,6 +80,7 @@ def add_arguments(parser):
     t.add_argument("--scenes", type=int, default=2, help="random scenes per object (default 2)")
     t.add_argument("--arm", choices=("panda", "none"), default="panda",
                    help="arm whose reach is checked (default panda)")
+    _engine_options(t)
 
     a = sub.add_parser("align", help="pose accuracy of template alignment where the truth is known",
                        description="Align each template to scenes of the object it was "
@@ -75,6 +93,7 @@ def add_arguments(parser):
     a.add_argument("--symmetry", action="append", default=[], metavar="OBJECT=SYM",
                    help="judge OBJECT up to SYM instead of the catalogue's symmetry: none, z "
                         "(any turn about its z axis) or zN (N-fold, e.g. container=z4)")
+    _engine_options(a)
 
     s = sub.add_parser("speed", help="query latency by stage against scene and library size",
                        description="Query one simulated view resized to several point counts, "
@@ -121,7 +140,7 @@ def run_bench(args) -> int:
         if args.experiment == "transfer":
             result = bench.run_transfer(args.library, args.hand, args.objects, args.cluster,
                                         args.scenes, args.seed, args.part, arm, executor,
-                                        progress)
+                                        progress, engine_config=_engine_config(args))
         else:
             symmetries = {}
             for item in args.symmetry:
@@ -134,7 +153,7 @@ def run_bench(args) -> int:
                 symmetries[name] = sym
             result = bench.run_align(args.library, args.hand, args.objects, args.cluster,
                                      args.scenes, args.seed, executor, progress,
-                                     symmetries=symmetries)
+                                     engine_config=_engine_config(args), symmetries=symmetries)
     json_out = args.json_out or os.path.join("out", f"bench_{result.name}.json")
     path = bench.write_json(result, json_out)
     print(f"figures: {path}", file=sys.stderr)

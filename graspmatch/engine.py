@@ -63,9 +63,9 @@ class EngineConfig:
     plane_in_search : whether the alignment itself keeps the preshape hand above
         the support plane (less the largest back-off), so that its candidates
         are not poses the collision filter must drop (``align(keep_above=)``).
-        On ``bench transfer --scenes 5``: 74 of 225 templates executed and 30
-        grasps succeeded, against 43 and 24 without; best grasp per scene 15
-        of 45 against 13.
+        On ``bench transfer --scenes 5``: 75 of 225 templates executed and 33
+        grasps succeeded, against 43 and 27 with ``--no-plane-in-search``;
+        the best grasp succeeded in 16 of 45 scenes either way.
     """
 
     n_candidates: int = 24

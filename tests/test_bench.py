@@ -315,3 +315,17 @@ def test_cli_speed_writes_table_json_and_plot(tiny_library, tmp_path, capsys):
         assert r["error"] == ""
         assert r["queries_per_second"] == pytest.approx(1 / r["seconds"]["total"])
     assert (tmp_path / "bench_speed.png").is_file()
+
+
+def test_engine_options_of_the_bench_commands():
+    import argparse
+
+    from graspmatch.cmd_bench import add_arguments, _engine_config
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    default = _engine_config(p.parse_args(["transfer"]))
+    assert default.plane_in_search and default.align_config().free_space > 0
+    off = _engine_config(p.parse_args(["align", "--no-free-space", "--no-plane-in-search"]))
+    assert not off.plane_in_search and off.align_config().free_space == 0.0
+    assert off.align_config().n_proposals == default.align_config().n_proposals  # for_parts both
