@@ -126,6 +126,10 @@ class SimObject:
 
 # --------------------------------------------------------------------------
 # Geometry helpers (manifold3d at the edge)
+#
+# The segment counts are passed by position: manifold3d 4 renamed the keyword
+# ``circular_segments`` to ``quality`` and kept the order, so positional calls
+# read the same on 3.x and 4.x.
 
 
 def _manifold():
@@ -137,7 +141,7 @@ def _manifold():
 def _frustum(z0: float, z1: float, r0: float, r1: float, segments: int):
     """Solid cone frustum between heights z0 < z1 with radii r0 (at z0) and r1 (at z1)."""
     m = _manifold().Manifold
-    return m.cylinder(z1 - z0, r0, r1, circular_segments=segments).translate((0.0, 0.0, z0))
+    return m.cylinder(z1 - z0, r0, r1, segments).translate((0.0, 0.0, z0))
 
 
 def _rounded_box(width: float, depth: float, z0: float, z1: float, corner: float, segments: int):
@@ -148,7 +152,7 @@ def _rounded_box(width: float, depth: float, z0: float, z1: float, corner: float
     else:
         section = mf.CrossSection.square(
             (width - 2.0 * corner, depth - 2.0 * corner), center=True
-        ).offset(corner, mf.JoinType.Round, circular_segments=segments)
+        ).offset(corner, mf.JoinType.Round, 2.0, segments)
     return mf.Manifold.extrude(section, z1 - z0).translate((0.0, 0.0, z0))
 
 
@@ -187,8 +191,8 @@ def _loop_handle(span: float, reach: float, thickness: float, segments: int):
     """
     mf = _manifold()
     major = 0.5 * span
-    ring = mf.CrossSection.circle(0.5 * thickness, circular_segments=16).translate((major, 0.0))
-    half = mf.Manifold.revolve(ring, circular_segments=segments, revolve_degrees=180.0)
+    ring = mf.CrossSection.circle(0.5 * thickness, 16).translate((major, 0.0))
+    half = mf.Manifold.revolve(ring, segments, 180.0)
     # revolve gives the half in y >= 0 of the xy plane; map y -> x, x -> z, z -> -y
     R = np.eye(4)
     R[:3, :3] = [[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]
@@ -206,7 +210,7 @@ def _bar_handle(length: float, width: float, thickness: float, tilt: float):
     r = 0.35 * min(width, thickness)
     section = mf.CrossSection.square(
         (thickness - 2.0 * r, width - 2.0 * r), center=True
-    ).offset(r, mf.JoinType.Round, circular_segments=16)
+    ).offset(r, mf.JoinType.Round, 2.0, 16)
     bar = mf.Manifold.extrude(section, length)  # along +z, section x -> thickness
     # rotate +z onto +x (section x becomes -z), then tilt the outer end up
     return _affine(bar, _rot_y(-tilt) @ _rot_y(0.5 * math.pi))
@@ -349,7 +353,7 @@ def _watering_can(p: dict) -> tuple[list, list]:
     a = math.radians(p["spout_angle_deg"])
     L = p["spout_length"]
     r = p["spout_radius"]
-    spout = mf.Manifold.cylinder(L, r, 0.8 * r, circular_segments=24)
+    spout = mf.Manifold.cylinder(L, r, 0.8 * r, 24)
     z0 = p["spout_base"]
     T_spout = _translation(R - 2.0 * p["spout_radius"], 0.0, z0) @ _rot_y(a)
     adds.append((_affine(spout, T_spout), "spout"))
@@ -385,8 +389,8 @@ def _plate(p: dict) -> tuple[list, list]:
     rim = mf.CrossSection([np.array([
         (rb - _EPS, 0.0), (R, h), (R, h + tr), (rb - _EPS, z_top(rb - _EPS))])])
     return [
-        (mf.Manifold.revolve(base, circular_segments=n), "body"),
-        (mf.Manifold.revolve(rim, circular_segments=n), "rim"),
+        (mf.Manifold.revolve(base, n), "body"),
+        (mf.Manifold.revolve(rim, n), "rim"),
     ], []
 
 
