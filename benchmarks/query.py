@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from graspmatch.data import default_library
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import machine_info, write_json  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def main(argv=None):
@@ -38,7 +38,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--objects", nargs="+", default=["box", "mug-tall"])
     ap.add_argument("--part", default="body")
-    ap.add_argument("--library", default=str(ROOT / "templates"))
+    ap.add_argument("--library", default=str(default_library()))
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json-out", default="out/bench_query.json")

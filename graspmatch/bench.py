@@ -378,7 +378,7 @@ def _load_library(library):
     if isinstance(library, TemplateLibrary):
         return library, None
     if library is None:
-        from graspmatch.cmd_query import default_library
+        from graspmatch.data import default_library
 
         library = default_library()
     return TemplateLibrary.load(library), Path(library)

@@ -15,10 +15,10 @@ from pathlib import Path
 
 
 def _common(p, executor=True):
-    from graspmatch.cmd_query import default_library
+    from graspmatch.data import default_library
 
     p.add_argument("--library", metavar="DIR", default=str(default_library()),
-                   help="template library folder (default: the bundled templates/)")
+                   help="template library folder (default: the bundled library)")
     p.add_argument("--hand", default="franka",
                    help="hand whose templates are used: franka (parallel jaw), allegro, or a "
                         "description file (default franka)")

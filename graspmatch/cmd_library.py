@@ -3,7 +3,7 @@
     graspmatch library build DEMOS... -o DIR
     graspmatch library generate [--objects ...] [--hand franka ...] [--per-cluster 5]
                                 [--seed 0] -o DIR
-    graspmatch library list DIR
+    graspmatch library list [DIR]
     graspmatch library show DIR ID [--png OUT]
 
 Tables on stdout (JSON with ``--json``), progress bars and notes on stderr.
@@ -56,7 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser):
     p.set_defaults(library_handler=_generate)
 
     p = sub.add_parser("list", help="list a library's templates")
-    p.add_argument("library", metavar="DIR")
+    p.add_argument("library", metavar="DIR", nargs="?", default=None,
+                   help="library folder (default: the bundled library)")
     p.add_argument("--cluster", help="only this cluster (name or id)")
     p.add_argument("--hand", help="only this hand")
     p.add_argument("--grasp-type", help="only this grasp type")
@@ -221,8 +222,11 @@ def _generate(args):
 
 
 def _list(args):
+    from graspmatch.data import default_library
     from graspmatch.library import TemplateLibrary
 
+    if args.library is None:
+        args.library = str(default_library())
     lib = TemplateLibrary.load(args.library)
     cluster = args.cluster
     if cluster is not None and cluster.isdigit():

@@ -6,13 +6,9 @@ import json
 import sys
 from pathlib import Path
 
-DEFAULT_LIBRARY = Path(__file__).resolve().parent.parent / "templates"
-DEMO_SCENE = Path(__file__).resolve().parent / "data" / "demo_scene.npz"
+from graspmatch.data import default_library, demo_scene
 
-
-def default_library() -> Path:
-    """The default template library: ``templates/`` beside the package."""
-    return DEFAULT_LIBRARY
+DEMO_SCENE = demo_scene()
 
 
 def _base(text):
@@ -55,8 +51,9 @@ def add_query_arguments(parser, demo=False):
         parser.add_argument("scene", metavar="SCENE",
                             help="scene cloud, world frame: .npz labelled cloud, or a point file "
                                  "(.xyz/.txt/.npy/.ply/.pcd)")
-    parser.add_argument("--library", metavar="DIR", default=str(DEFAULT_LIBRARY),
-                        help="template library folder (default: the bundled templates/)")
+    parser.add_argument("--library", metavar="DIR", default=None,
+                        help="template library folder (default: the bundled library, "
+                             "graspmatch/data/templates)")
     if not demo:
         part = parser.add_mutually_exclusive_group(required=True)
         part.add_argument("--part-obb", metavar="FILE", help="JSON oriented box of the part")
@@ -99,7 +96,8 @@ def _load_part(args, points, labelled):
     return labelled.part_mask(args.part_label)
 
 
-def _print_table(result, file=sys.stdout):
+def _print_table(result, file=None):
+    file = sys.stdout if file is None else file
     print(f"{'rank':>4} {'score':>6} {'template':<40} {'type':<9} {'wrist position (m)':<26} cand",
           file=file)
     for i, g in enumerate(result.grasps):
@@ -159,7 +157,7 @@ def _run(args, scene_path, units, viewpoint_text, part_getter):
             labelled.T_world_base if labelled is not None and labelled.T_world_base is not None
             else np.eye(4))
         arm = load_arm(args.arm, hand=args.hand, T_world_base=T_base)
-    engine = GraspEngine(args.library, args.hand, arm=arm)
+    engine = GraspEngine(_library_dir(args), args.hand, arm=arm)
     cluster = args.cluster
     if cluster is not None and cluster.isdigit():
         cluster = int(cluster)
@@ -182,6 +180,11 @@ def _run(args, scene_path, units, viewpoint_text, part_getter):
     else:
         _print_table(result)
     return 0
+
+
+def _library_dir(args) -> str:
+    """``--library``, or the bundled library when it was not given."""
+    return str(default_library()) if args.library is None else args.library
 
 
 def add_arguments(parser):
@@ -216,9 +219,34 @@ def run_demo(args) -> int:
     if args.cluster is None:  # the templates of the part's own cluster, as the source does
         from graspmatch.library import TemplateLibrary
 
-        found = TemplateLibrary.load(args.library).cluster_of_part(args.part)
+        found = TemplateLibrary.load(_library_dir(args)).cluster_of_part(args.part)
         args.cluster = found.name if found is not None else None
     print(f"demo scene: {DEMO_SCENE.name}, a simulated 640x480 depth view of a {cloud.target!r} "
-          f"(novel object), {len(cloud.points)} points; part {args.part!r}; library {args.library}",
+          f"(novel object), {len(cloud.points)} points; part {args.part!r}; "
+          f"library {_library_dir(args)}",
           file=sys.stderr)
     return _run(args, DEMO_SCENE, "m", None, lambda points, labelled: labelled.part_mask(args.part))
+
+
+def add_prepare_arguments(parser):
+    return run_prepare
+
+
+def run_prepare(args) -> int:
+    """Compile the kernels now: one small query on the demo scene runs every kernel a query uses.
+
+    numba caches what it compiles (``NUMBA_CACHE_DIR``), so later processes load the kernels
+    instead of compiling them; on a warm cache this takes a few seconds.
+    """
+    import argparse
+    import contextlib
+    import io
+    import time
+
+    t0 = time.perf_counter()
+    demo = argparse.Namespace(library=None, hand="franka", cluster=None, arm="panda", base=None,
+                              k=1, seed=0, json=False, html=None, png=None, part="body")
+    with contextlib.redirect_stdout(io.StringIO()):
+        _run(demo, DEMO_SCENE, "m", None, lambda points, labelled: labelled.part_mask(demo.part))
+    print(f"graspmatch kernels ready ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
+    return 0

@@ -33,11 +33,18 @@ def _query(parser):
     return add_arguments(parser)
 
 
-@verb("demo", "the main job on bundled defaults: query a simulated novel object with templates/")
+@verb("demo", "the main job on bundled defaults: query a simulated novel object with the bundled library")
 def _demo(parser):
     from graspmatch.cmd_query import add_demo_arguments
 
     return add_demo_arguments(parser)
+
+
+@verb("prepare", "compile the kernels now (once per install) so the first query is fast")
+def _prepare(parser):
+    from graspmatch.cmd_query import add_prepare_arguments
+
+    return add_prepare_arguments(parser)
 
 
 @verb("bench", "the grasp-template experiments: transfer (Table 1), align accuracy, speed")

@@ -7,13 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from graspmatch.data import default_library
 from graspmatch import bench
 from graspmatch.cli import main
 from graspmatch.exceptions import InputError, MissingDependencyError
 from graspmatch.library import TemplateLibrary
 from graspmatch.poses import random_transforms
 
-TEMPLATES = Path(__file__).resolve().parents[1] / "templates"
+TEMPLATES = default_library()
 
 
 @pytest.fixture(scope="module")
@@ -234,7 +235,8 @@ def test_the_true_pose_puts_the_template_on_the_object(full_library):
     """The truth of the align benchmark: the demonstrated wrist moved by the object's pose."""
     from graspmatch.sim.labelled import simulated_view
 
-    t = full_library["container-body-franka-parallel-004"]
+    t = next(t for t in full_library.select(hand="franka", cluster="body")
+             if (t.source.object, t.source.part) == ("container", "body"))
     truth = bench._demonstrated_poses(full_library, TEMPLATES, [t])[t.id]
     scene, _, _ = simulated_view("container", seed=5)
     mesh = scene.object_mesh_world(scene.target_index)
@@ -253,7 +255,10 @@ def test_align_benchmark_on_a_training_object():
     res = bench.run_align(TEMPLATES, "franka", ["container"], "body", scenes=1, seed=2,
                           executor=bench.SerialExecutor())
     ids = {t.template_id for t in res.trials}
-    assert ids == {"container-body-franka-parallel-004", "container-rim-franka-parallel-016"}
+    # every franka body template demonstrated on the container, and only those
+    expected = {t.id for t in TemplateLibrary.load(TEMPLATES).select(hand="franka", cluster="body")
+                if t.source.object == "container"}
+    assert len(expected) >= 2 and ids == expected
     for t in res.trials:
         assert t.candidates >= 1 and t.symmetry == "z4"  # the square container's quarter turns
         # the demonstrated grasp moved with the object still holds it: the truth is a grasp

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from graspmatch.data import default_library
 from graspmatch.engine import GraspEngine
 from graspmatch.exceptions import InputError
 from graspmatch.library import TemplateLibrary
@@ -12,7 +13,7 @@ from graspmatch.poses import random_transforms
 from graspmatch.robot import load_arm
 from graspmatch.sim.labelled import simulated_view
 
-TEMPLATES = Path(__file__).resolve().parents[1] / "templates"
+TEMPLATES = default_library()
 
 
 @pytest.fixture(scope="module")
