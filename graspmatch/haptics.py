@@ -91,7 +91,8 @@ haptics only, alignment score only."""
 DATASET_FORMAT = "graspmatch-haptics"
 DATASET_VERSION = 1
 
-_SKLEARN_HINT = "install the haptics extra: pip install 'graspmatch[haptics]' (scikit-learn)"
+_SKLEARN_HINT = ("scikit-learn is a dependency of graspmatch: pip install 'scikit-learn>=1.3' "
+                 "or reinstall graspmatch")
 
 
 # =========================================================================== layout
