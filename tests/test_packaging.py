@@ -17,10 +17,24 @@ from graspmatch.data import default_library, demo_scene
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _local_setuptools_builds() -> bool:
+    """Whether this environment's setuptools reads pyproject.toml (SPDX license: >= 77)."""
+    from importlib import metadata
+
+    try:
+        major = int(metadata.version("setuptools").split(".")[0])
+    except (metadata.PackageNotFoundError, ValueError):
+        return False
+    return major >= 77
+
+
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory):
     out = tmp_path_factory.mktemp("wheel")
-    res = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+    # build with the environment's setuptools when it can (quick, offline); otherwise let
+    # pip make the isolated build environment that pyproject.toml asks for
+    isolation = ["--no-build-isolation"] if _local_setuptools_builds() else []
+    res = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", *isolation,
                           "--quiet", "-w", str(out), str(ROOT)],
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
