@@ -1,7 +1,7 @@
 """How reliable and how fast is template alignment, on real sensor data and on an engine-like query?
 
 Part 1 runs Nuklei's two example cases (bottle in a table top, spray can in
-its view; files in mm under ../shared/data/nuklei) through graspmatch.align
+its view; files in mm under ../shared/data/nuklei) through graspmatch.core.alignment
 and through Open3D's FPFH + RANSAC + point-to-plane ICP in one process, over
 several seeds, on the scene as recorded (prepared once, then reused, as the
 engine does) and moved by a random rigid transform (a new scene each time,
@@ -44,8 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, write_json  # noqa: E402
+from graspmatch.bench.report import machine_info, write_json
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "nuklei"
 CASES = [("bottle_in_tabletop", "bottle.xyz", "tabletop.xyz", 3.5),
@@ -99,9 +98,9 @@ def _summary(rows, key="seconds"):
 
 
 def nuklei_part(args, ref):
-    from graspmatch.align import align, clear_scene_cache
+    from graspmatch.core.alignment import align, clear_scene_cache
     from graspmatch.poses import random_transforms
-    from graspmatch.surface import SurfaceDistribution
+    from graspmatch.core.surface import SurfaceDistribution
 
     out = {}
     print(f"{'case':22} {'method':11} {'ok':>7} {'median s':>9} {'p90 s':>7}  "
@@ -179,7 +178,7 @@ def wrist_templates(obj, part, n, rng, eye_obj, roi=0.08, back=0.06):
     """
     import trimesh
 
-    from graspmatch.surface import SurfaceDistribution
+    from graspmatch.core.surface import SurfaceDistribution
 
     pts, face = trimesh.sample.sample_surface_even(obj.mesh, 4000, seed=int(rng.integers(1 << 30)))
     nrm = obj.mesh.face_normals[face]
@@ -205,7 +204,7 @@ def wrist_templates(obj, part, n, rng, eye_obj, roi=0.08, back=0.06):
 
 
 def engine_part(args):
-    from graspmatch.align import AlignConfig, clear_scene_cache
+    from graspmatch.core.alignment import AlignConfig, clear_scene_cache
 
     out = {}
     for name, cfg in (("default", AlignConfig()), ("for_parts", AlignConfig.for_parts())):
@@ -221,12 +220,12 @@ def _engine_queries(args, cfg):
     import trimesh
     from scipy.spatial import cKDTree
 
-    from graspmatch.align import align, prepare_scene
+    from graspmatch.core.alignment import align, prepare_scene
     from graspmatch.native import search as _search
     from graspmatch.obb import OrientedBox
     from graspmatch.sim.scene import make_scene
     from graspmatch.sim.sensor import DepthCamera, default_view
-    from graspmatch.surface import SurfaceDistribution
+    from graspmatch.core.surface import SurfaceDistribution
 
     queries = []
     print(f"{'scene':28} {'points':>7} {'first s':>8} {'median s':>9} {'mean s':>7} "
@@ -289,7 +288,7 @@ def _engine_queries(args, cfg):
 
 
 def synthetic_part(args):
-    from graspmatch.align import AlignConfig, align
+    from graspmatch.core.alignment import AlignConfig, align
     from graspmatch.sim import synthetic
 
     cases = synthetic.cases(args.synthetic, seed=args.synthetic_seed)
@@ -340,7 +339,7 @@ def main(argv=None):
     if not (DATA / "reference.json").is_file():
         print(f"reference data not found at {DATA}", file=sys.stderr)
         return 2
-    from graspmatch.align import AlignConfig
+    from graspmatch.core.alignment import AlignConfig
 
     ref = json.loads((DATA / "reference.json").read_text())
     load_before = os.getloadavg()

@@ -30,12 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, write_json  # noqa: E402
+from graspmatch.bench.report import machine_info, write_json
 
-from graspmatch.collision import Environment, _hand_links, check_hand  # noqa: E402
-from graspmatch.hands import load_hand  # noqa: E402
-from graspmatch.robot import grasp_waypoints, load_arm  # noqa: E402
+from graspmatch.robots.collision import Environment, _hand_links, check_hand  # noqa: E402
+from graspmatch.robots.hands import load_hand  # noqa: E402
+from graspmatch.robots.arm import grasp_waypoints, load_arm  # noqa: E402
 
 
 def table_scene(n, rng):

@@ -51,11 +51,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, write_json  # noqa: E402
+from graspmatch.bench.report import machine_info, write_json
 
-from graspmatch.hands import load_hand  # noqa: E402
-from graspmatch.haptics import (  # noqa: E402
+from graspmatch.robots.hands import load_hand  # noqa: E402
+from graspmatch.learn.haptics import (  # noqa: E402
     FEATURE_SETS,
     HapticsDataset,
     PredictorConfig,

@@ -21,12 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import best_of, machine_info, write_json  # noqa: E402
+from graspmatch.bench.report import best_of, machine_info, write_json
 
-from graspmatch import native_api  # noqa: E402
+from graspmatch.core import density as native_api  # noqa: E402
 from graspmatch.poses import random_rotations  # noqa: E402
-from graspmatch.surface import SurfaceDistribution, concentration  # noqa: E402
+from graspmatch.core.surface import SurfaceDistribution, concentration  # noqa: E402
 
 
 def surface_cloud(n, rng):

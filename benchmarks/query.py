@@ -23,15 +23,14 @@ import numpy as np
 
 from graspmatch.data import default_library
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine_info, write_json  # noqa: E402
+from graspmatch.bench.report import machine_info, write_json
 
 
 def main(argv=None):
-    from graspmatch.align import AlignConfig
+    from graspmatch.core.alignment import AlignConfig
     from graspmatch.engine import EngineConfig, GraspEngine
-    from graspmatch.library import TemplateLibrary
-    from graspmatch.robot import load_arm
+    from graspmatch.library.templates import TemplateLibrary
+    from graspmatch.robots.arm import load_arm
     from graspmatch.sim.judge import GraspJudge
     from graspmatch.sim.labelled import simulated_view
 

@@ -1,6 +1,6 @@
 """The grasp inference engine: argmax over wrist poses of S * C * R.
 
-For each template of the part's cluster, :func:`graspmatch.align.align` gives
+For each template of the part's cluster, :func:`graspmatch.core.alignment.align` gives
 the template's best distinct poses in the scene (S, with C inside the search:
 the template's box must meet the part's box). Since templates live in the
 wrist frame, a template pose *is* a wrist pose, ``T_world_wrist``. The costly
@@ -49,7 +49,7 @@ class EngineConfig:
     retreat_lift : retreat pose height above the grasp, along world +z (0.15).
     check_arm_collision : also check the arm's links at each IK solution.
     ik_restarts : random restarts of an IK solve after the warm start (6).
-    align : an :class:`graspmatch.align.AlignConfig`, or None for
+    align : an :class:`graspmatch.core.alignment.AlignConfig`, or None for
         ``AlignConfig.for_parts()``: a query always has a part box, which
         confines the search, and the half-size search ran in 0.7 of the full
         one's time with the same grasp figures (docs/alignment.md).
@@ -84,7 +84,7 @@ class EngineConfig:
 
     def align_config(self):
         """The AlignConfig the engine's alignments run with (see ``align``)."""
-        from graspmatch.align import AlignConfig
+        from graspmatch.core.alignment import AlignConfig
 
         return self.align if self.align is not None else AlignConfig.for_parts()
 
@@ -179,10 +179,10 @@ class QueryResult:
         ----------
         index : int
             The grasp that was executed (0 is the best).
-        reading : graspmatch.haptics.TactileReading
+        reading : graspmatch.learn.haptics.TactileReading
             The tactile and joint reading after closing; its demonstrated joints
             should be the grasp's ``q_grasp``.
-        predictor : graspmatch.haptics.SuccessPredictor
+        predictor : graspmatch.learn.haptics.SuccessPredictor
             A trained predictor; the grasp's score S* is passed as its score feature.
         threshold : float
             Success probability below which to regrasp.
@@ -193,7 +193,7 @@ class QueryResult:
             The prediction, and the next-best grasp to try when it says regrasp
             (None when it does not, or when no grasp is left).
         """
-        from graspmatch.haptics import predict_success
+        from graspmatch.learn.haptics import predict_success
 
         grasp = self.grasps[index]
         pred = predict_success(predictor, reading, score=grasp.score, threshold=threshold)
@@ -266,7 +266,7 @@ def _canonical_frame(points, plane, viewpoint):
 
 def _voxel_means(points, voxel):
     """The mean of the points in each occupied voxel of edge ``voxel`` (metres)."""
-    from graspmatch.collision import _linear
+    from graspmatch.robots.collision import _linear
 
     # one int64 per voxel (collision._linear) sorts like the (x, y, z) rows; the same means
     # as unique(axis=0) + add.at in half the time (0.44 against 0.93 s on 300k points)
@@ -298,8 +298,8 @@ class GraspEngine:
     """
 
     def __init__(self, library, hand, arm=None, config=EngineConfig()):
-        from graspmatch.hands import load_hand
-        from graspmatch.library import TemplateLibrary
+        from graspmatch.robots.hands import load_hand
+        from graspmatch.library.templates import TemplateLibrary
 
         self.library = library if isinstance(library, TemplateLibrary) else TemplateLibrary.load(library)
         self.hand = load_hand(hand)
@@ -317,7 +317,7 @@ class GraspEngine:
     def _template_distribution(self, template):
         dist = self._templates.get(template.id)
         if dist is None:
-            from graspmatch.surface import SurfaceDistribution
+            from graspmatch.core.surface import SurfaceDistribution
 
             dist = SurfaceDistribution(np.asarray(template.points_wrist, np.float64),
                                        np.asarray(template.normals_wrist, np.float64),
@@ -366,9 +366,9 @@ class GraspEngine:
             saw (docs/alignment.md). Default: the file's VIEWPOINT (.pcd),
             else normals face the origin and free space is not scored.
         """
-        from graspmatch.collision import Environment, fit_support_plane
+        from graspmatch.robots.collision import Environment, fit_support_plane
         from graspmatch.pointio import read_points
-        from graspmatch.surface import SurfaceDistribution
+        from graspmatch.core.surface import SurfaceDistribution
 
         if isinstance(scene, PreparedScene):
             return scene
@@ -480,8 +480,8 @@ class GraspEngine:
         QueryResult
             Possibly empty; its report says what each filter rejected.
         """
-        from graspmatch.align import align
-        from graspmatch.collision import check_arm, check_hand
+        from graspmatch.core.alignment import align
+        from graspmatch.robots.collision import check_arm, check_hand
         from graspmatch.poses import invert
 
         t_start = time.perf_counter()

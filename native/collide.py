@@ -3,7 +3,7 @@ them against the occupied voxels, freeing the target's voxels in the closing
 region, and pairing links with single voxels.
 
 Kernels trust their inputs (contiguous float64 / int64 / bool arrays of the
-documented shapes, rigid transforms); ``graspmatch.collision`` checks and
+documented shapes, rigid transforms); ``graspmatch.robots.collision`` checks and
 allocates. Each has a numpy twin in tests/naive.py.
 """
 

@@ -3,7 +3,7 @@ step on the wrist pose error, with joint limits, and the small SPD solve it
 needs.
 
 Kernels trust their inputs (contiguous float64 arrays of the documented
-shapes); ``graspmatch.robot`` checks and allocates. Each has a numpy twin in
+shapes); ``graspmatch.robots.arm`` checks and allocates. Each has a numpy twin in
 tests/naive.py.
 """
 

@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 
 import naive
-from graspmatch.align import (AlignConfig, PreparedAlignScene, _scoring_index, align,
+from graspmatch.core.alignment import (AlignConfig, PreparedAlignScene, _scoring_index, align,
                               clear_scene_cache, prepare_scene, view_image)
 from graspmatch.exceptions import InputError
 from graspmatch.obb import OrientedBox, obb_intersects
 from graspmatch.poses import random_transforms, rotation_angle
 from graspmatch.sim import synthetic
-from graspmatch.surface import SurfaceDistribution
+from graspmatch.core.surface import SurfaceDistribution
 
 
 # ----------------------------------------------------------- synthetic data
@@ -97,7 +97,7 @@ def _cloud(rng, n=400, kind="s2p", position_kernel="triangle", h=0.012):
 
 
 def _level(dist, part=None, margin=0.0, mode=0, cell_factor=1.0, voxel_factor=0.0):
-    from graspmatch.align import _Level
+    from graspmatch.core.alignment import _Level
 
     return _Level(dist, dist.h, dist.sigma, voxel_factor, 1e-3, part, margin, mode, cell_factor)
 
@@ -193,7 +193,7 @@ def _mh_schedule(rng, C, S):
 
 @pytest.mark.parametrize("use_part", [False, True])
 def test_refine_chains_match_naive_twin_early_rejection_is_exact(rng, use_part):
-    from graspmatch.align import _box_arrays
+    from graspmatch.core.alignment import _box_arrays
     from graspmatch.native import search
 
     d = _cloud(rng, n=500, h=0.015)
@@ -231,7 +231,7 @@ def test_refine_chains_match_naive_twin_early_rejection_is_exact(rng, use_part):
 
 def test_keep_above_plane_matches_naive_twin(rng):
     """A pose that puts any keep point below the plane is never proposed nor accepted."""
-    from graspmatch.align import _box_arrays, _keep_arrays
+    from graspmatch.core.alignment import _box_arrays, _keep_arrays
     from graspmatch.native import search
 
     d = _cloud(rng, n=500, h=0.015)
@@ -277,7 +277,7 @@ def test_keep_above_plane_matches_naive_twin(rng):
 
 
 def test_top_proposals_are_the_exact_top_k(rng):
-    from graspmatch.align import _top_proposals
+    from graspmatch.core.alignment import _top_proposals
     from graspmatch.native import search
 
     d = _cloud(rng, n=800, h=0.01)
@@ -315,7 +315,7 @@ def test_pair_features_match_naive_twin(rng):
 
 
 def test_non_maximum_suppression_matches_naive_twin(rng):
-    from graspmatch.align import _suppress
+    from graspmatch.core.alignment import _suppress
 
     from scipy.spatial.transform import Rotation
 
@@ -379,7 +379,7 @@ def test_view_image_marks_what_the_sensor_saw_through(rng):
 
 
 def test_free_space_kernels_match_naive_twin(rng):
-    from graspmatch.align import _Level
+    from graspmatch.core.alignment import _Level
     from graspmatch.native import search
 
     scene = _one_view(rng)
@@ -420,7 +420,7 @@ def test_free_space_kernels_match_naive_twin(rng):
 
 
 def test_refine_chains_with_free_space_match_naive_twin(rng):
-    from graspmatch.align import _Level, _box_arrays
+    from graspmatch.core.alignment import _Level, _box_arrays
     from graspmatch.native import search
 
     T_true = random_object_pose(rng)

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from graspmatch.data import default_library
-from graspmatch import bench
+from graspmatch.bench import experiments as bench
 from graspmatch.cli import main
 from graspmatch.exceptions import InputError, MissingDependencyError
-from graspmatch.library import TemplateLibrary
+from graspmatch.library.templates import TemplateLibrary
 from graspmatch.poses import random_transforms
 
 TEMPLATES = default_library()
@@ -325,7 +325,7 @@ def test_cli_speed_writes_table_json_and_plot(tiny_library, tmp_path, capsys):
 def test_engine_options_of_the_bench_commands():
     import argparse
 
-    from graspmatch.cmd_bench import add_arguments, _engine_config
+    from graspmatch.cli.bench import add_arguments, _engine_config
 
     p = argparse.ArgumentParser()
     add_arguments(p)

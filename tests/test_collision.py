@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from graspmatch.collision import (Environment, _hand_links, _linear, check_hand,
+from graspmatch.robots.collision import (Environment, _hand_links, _linear, check_hand,
                                   encode_octomap, fit_support_plane)
 import naive
 from graspmatch.exceptions import InputError
-from graspmatch.hands import load_hand
+from graspmatch.robots.hands import load_hand
 from graspmatch.native import collide
 
 

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from graspmatch.demos import (Demonstration, HeuristicConfig, Observation, heuristic_demonstrations,
+from graspmatch.library.demos import (Demonstration, HeuristicConfig, Observation, heuristic_demonstrations,
                               load_demonstrations, sensor_observation)
 from graspmatch.exceptions import FileFormatError, InputError
 from graspmatch.sim.objects import make_object
@@ -183,7 +183,7 @@ def test_heuristic_keeps_only_judged_grasps_from_above_or_the_side(container, ri
         np.testing.assert_allclose(d.q_grasp, v.q_final)
         assert d.part == "rim" and d.meta["epsilon"] > 0
         # the pads straddle the rim: their midpoint lies within a pad's reach of the part
-        from graspmatch.hands import load_hand
+        from graspmatch.robots.hands import load_hand
 
         pads = load_hand("franka").contact_points(load_hand("franka").preshape("pinch"), "pinch")
         mid_obj = d.T_obj_wrist[:3, :3] @ pads.mean(0) + d.T_obj_wrist[:3, 3]

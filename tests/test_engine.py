@@ -8,9 +8,9 @@ import pytest
 from graspmatch.data import default_library
 from graspmatch.engine import GraspEngine
 from graspmatch.exceptions import InputError
-from graspmatch.library import TemplateLibrary
+from graspmatch.library.templates import TemplateLibrary
 from graspmatch.poses import random_transforms
-from graspmatch.robot import load_arm
+from graspmatch.robots.arm import load_arm
 from graspmatch.sim.labelled import simulated_view
 
 TEMPLATES = default_library()
@@ -92,7 +92,7 @@ def test_an_obstacle_on_the_best_grasp_gives_the_next_feasible_one(library, box_
     part = np.concatenate([cloud.part_mask("body"), np.zeros(len(slab), bool)])
     blocked = engine.query(points, part, k=3, seed=3, viewpoint=cloud.viewpoint)
     # the best grasp's pose now collides with the clutter ...
-    from graspmatch.collision import check_hand
+    from graspmatch.robots.collision import check_hand
 
     prepared = engine.prepare_scene(points, cloud.viewpoint)
     T_canon_best = np.linalg.inv(prepared.T_world_canon) @ best.T_world_wrist
@@ -150,7 +150,7 @@ def test_bad_input(library, box_view):
 
 
 def test_predict_success_says_when_to_regrasp(box_result):
-    from graspmatch.haptics import SuccessPredictor, load_dataset, reading_features
+    from graspmatch.learn.haptics import SuccessPredictor, load_dataset, reading_features
 
     _, result = box_result
     data = load_dataset(Path(__file__).resolve().parent / "data" / "haptics_small")
@@ -168,7 +168,7 @@ def test_predict_success_says_when_to_regrasp(box_result):
 def test_the_search_keeps_the_hand_above_the_table(library, box_view):
     """With the support plane in the search, no candidate puts the preshape hand more
     than the largest back-off into the table; without it many do."""
-    from graspmatch.align import align
+    from graspmatch.core.alignment import align
 
     _, cloud = box_view
     engine = GraspEngine(library, "franka")
@@ -193,7 +193,7 @@ def test_the_search_keeps_the_hand_above_the_table(library, box_view):
 
 
 def test_query_cli_viewpoint_is_parsed_in_scene_units():
-    from graspmatch.cmd_query import _viewpoint
+    from graspmatch.cli.query import _viewpoint
 
     np.testing.assert_array_equal(_viewpoint("350,-250,400"), [350.0, -250.0, 400.0])
     for bad in ("1,2", "a,b,c", "1,2,nan"):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from graspmatch.exceptions import InputError, RobotModelError
-from graspmatch.hands import GRASP_TYPES, Hand, example_robot_data_dir, load_hand
+from graspmatch.robots.hands import GRASP_TYPES, Hand, example_robot_data_dir, load_hand
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from graspmatch.exceptions import FileFormatError, InputError, RobotModelError
-from graspmatch.haptics import (
+from graspmatch.learn.haptics import (
     ACTIVE_THRESHOLD,
     FEATURE_SETS,
     HapticsDataset,
@@ -27,7 +27,7 @@ from graspmatch.haptics import (
     simulate_reading,
     tactile_layout,
 )
-from graspmatch.hands import load_hand
+from graspmatch.robots.hands import load_hand
 from graspmatch.sim.judge import Verdict
 
 SMALL = Path(__file__).resolve().parent / "data" / "haptics_small"
@@ -172,7 +172,7 @@ def test_thin_rim_gives_a_strong_central_reading(franka, layout, rng):
 
 
 def test_readings_saturate_and_stay_non_negative(franka, layout, rng):
-    from graspmatch.haptics import TactileSimConfig
+    from graspmatch.learn.haptics import TactileSimConfig
 
     q = np.array([0.02, 0.02])
     v = _synthetic_verdict(franka, layout, q, [(0.0, 0.0)])
@@ -383,7 +383,7 @@ def test_cli_train_writes_a_model_and_errors_exit_1(tmp_path, capsys):
 
 
 def test_cli_copies_of_the_constants_agree():
-    from graspmatch import cmd_haptics
+    from graspmatch.cli import haptics as cmd_haptics
 
     assert cmd_haptics.FEATURE_SETS == FEATURE_SETS
     assert cmd_haptics.ACTIVE_THRESHOLD == ACTIVE_THRESHOLD

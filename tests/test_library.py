@@ -9,9 +9,9 @@ import warnings
 import numpy as np
 import pytest
 
-from graspmatch.demos import Demonstration, Observation, sensor_observation
+from graspmatch.library.demos import Demonstration, Observation, sensor_observation
 from graspmatch.exceptions import InputError, TemplateLibraryError
-from graspmatch.library import (DEFAULT_CLUSTERS, SparseTemplateWarning, Template,
+from graspmatch.library.templates import (DEFAULT_CLUSTERS, SparseTemplateWarning, Template,
                                 TemplateLibrary, build_library, make_template,
                                 select_demonstrations)
 from graspmatch.poses import rotation_angle
@@ -81,7 +81,7 @@ def lib(demos):
 
 
 def test_template_is_the_cube_roi_around_the_contacts_in_the_wrist_frame(demos, mug):
-    from graspmatch.hands import load_hand
+    from graspmatch.robots.hands import load_hand
 
     demo = demos[0]
     t = make_template(demo, roi_size=0.06, n_points=3000)
@@ -130,7 +130,7 @@ def test_small_templates_warn_and_an_empty_roi_is_an_error(demos):
         make_template(far, n_points=2000)
 
 
-@pytest.mark.filterwarnings("ignore::graspmatch.library.SparseTemplateWarning")
+@pytest.mark.filterwarnings("ignore::graspmatch.library.templates.SparseTemplateWarning")
 def test_adaptive_roi_follows_the_part_size(demos, mug):
     from graspmatch.obb import OrientedBox
     from graspmatch.sim.objects import part_mesh
@@ -282,7 +282,7 @@ def _tree(path):
 
 
 def test_an_interrupted_build_leaves_the_old_library_whole(lib, demos, saved, monkeypatch):
-    import graspmatch.library as library
+    import graspmatch.library.templates as library
 
     before = _tree(saved)
     bigger = build_library(demos[:1], roi_size=0.1, n_points=2000)
@@ -356,7 +356,7 @@ def test_selection_takes_turns_between_objects_and_groups(demos):
 
 
 def test_a_template_aligned_back_lands_on_the_demonstrated_pose(mug, scene, demos):
-    align = pytest.importorskip("graspmatch.align", reason="graspmatch.align is not there yet")
+    align = pytest.importorskip("graspmatch.core.alignment", reason="graspmatch.core.alignment is not there yet")
     view = sensor_observation(scene, 0, seed=1)
     demo = Demonstration("view-rim-pinch", view, demos[0].T_obj_wrist, "franka", "pinch",
                          demos[0].q_grasp, "rim", scene.T_world_target)

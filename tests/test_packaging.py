@@ -64,8 +64,10 @@ def test_wheel_carries_the_bundled_library(wheel):
 
 def test_wheel_carries_hands_demo_scene_and_every_package(wheel):
     names = wheel["names"]
-    for hand in (ROOT / "graspmatch" / "hands").glob("*.json"):
-        assert f"graspmatch/hands/{hand.name}" in names
+    hands = sorted((ROOT / "graspmatch" / "robots" / "descriptions").glob("*.json"))
+    assert hands
+    for hand in hands:
+        assert f"graspmatch/robots/descriptions/{hand.name}" in names
     assert "graspmatch/data/demo_scene.npz" in names
     packages = [p for p in (ROOT / "graspmatch").rglob("__init__.py")]
     assert packages
@@ -82,7 +84,7 @@ def test_wheel_metadata_names_the_dependencies_the_code_imports(wheel):
     requires = {re.split(r"[<>=!; \[]", line.split(":", 1)[1].strip())[0].lower()
                 for line in meta.splitlines() if line.startswith("Requires-Dist:")
                 and "extra ==" not in line}
-    # the sampler (graspmatch.sampler) and the haptics predictor both need scikit-learn
+    # the sampler (graspmatch.learn.sampler) and the haptics predictor both need scikit-learn
     for dist in ("numpy", "scipy", "numba", "open3d", "trimesh", "manifold3d", "python-fcl",
                  "pin", "example-robot-data", "scikit-learn"):
         assert dist in requires, f"{dist} is not a dependency of the wheel"
@@ -118,9 +120,9 @@ def test_library_list_and_query_default_to_the_bundled_library(capsys):
     assert len(out) == len(json.loads(
         (default_library() / "manifest.json").read_text())["templates"])
     from graspmatch.cli import build_parser
-    from graspmatch import commands  # noqa: F401  (registers the verbs)
 
-    args = build_parser().parse_args(["query", "scene.npz", "--part-label", "body"])
+    argv = ["query", "scene.npz", "--part-label", "body"]
+    args = build_parser(argv).parse_args(argv)
     assert args.library is None  # resolved to the bundled library at use
 
 

@@ -4,10 +4,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from graspmatch.collision import Environment, check_arm
+from graspmatch.robots.collision import Environment, check_arm
 from graspmatch.exceptions import InputError, RobotModelError
-from graspmatch.hands import example_robot_data_dir
-from graspmatch.robot import REASONS, grasp_waypoints, load_arm
+from graspmatch.robots.hands import example_robot_data_dir
+from graspmatch.robots.arm import REASONS, grasp_waypoints, load_arm
 
 
 @pytest.fixture(scope="module")

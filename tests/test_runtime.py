@@ -42,7 +42,7 @@ def _run(code, **env):
 def test_open3d_beside_numba_prints_no_threading_warning():
     code = (
         "import graspmatch, open3d, numpy as np\n"
-        "from graspmatch.surface import SurfaceDistribution\n"
+        "from graspmatch.core.surface import SurfaceDistribution\n"
         "d = SurfaceDistribution(np.random.rand(500, 3), np.random.rand(500, 3), h=0.1)\n"
         "d.evaluate(np.random.rand(50, 3), np.random.rand(50, 3))\n"
         "import numba; print(numba.threading_layer())\n"

@@ -9,7 +9,7 @@ import pytest
 
 from graspmatch.exceptions import FileFormatError, InputError
 from graspmatch.poses import as_transform, quat_wxyz_to_matrix, rotation_angle
-from graspmatch.sampler import (
+from graspmatch.learn.sampler import (
     VARIANTS,
     GaussianMixture,
     GraspDataset,
@@ -217,7 +217,7 @@ def test_sampler_round_trips_through_npz(tmp_path, samplers):
 
 def test_broken_files_are_file_format_errors(tmp_path, samplers):
     """Truncated archives, empty files and unreadable headers, for every saved kind."""
-    from graspmatch.sampler import GraspDataset
+    from graspmatch.learn.sampler import GraspDataset
     from graspmatch.sim.labelled import LabelledCloud
 
     good = next(iter(samplers.values())).save(tmp_path / "good.npz").read_bytes()
@@ -296,7 +296,7 @@ def can_cache(tmp_path_factory):
 
 
 def test_heuristic_dataset_is_cached(can_cache, monkeypatch):
-    import graspmatch.demos
+    import graspmatch.library.demos
 
     folder, ds = can_cache
     assert len(ds) > 5 and set(ds.grasp_type) == {"pinch"}
@@ -305,7 +305,7 @@ def test_heuristic_dataset_is_cached(can_cache, monkeypatch):
     def boom(*a, **k):
         raise AssertionError("the cache was not used")
 
-    monkeypatch.setattr(graspmatch.demos, "heuristic_demonstrations", boom)
+    monkeypatch.setattr(graspmatch.library.demos, "heuristic_demonstrations", boom)
     again = heuristic_dataset(["watering-can"], "franka", seed=0, grasp_types=["pinch"],
                               cache_dir=folder)
     np.testing.assert_array_equal(again.T_obj_wrist, ds.T_obj_wrist)
@@ -315,7 +315,7 @@ def test_heuristic_dataset_is_cached(can_cache, monkeypatch):
 
 
 def test_benchmark_runs_and_tabulates(can_cache):
-    from graspmatch.sampler_bench import format_table, run_sampler_benchmark
+    from graspmatch.bench.sampler import format_table, run_sampler_benchmark
 
     folder, ds = can_cache
     r = run_sampler_benchmark(["watering-can"], "franka", 4, 0, grasp_types=["pinch"],
@@ -336,7 +336,7 @@ def test_benchmark_runs_and_tabulates(can_cache):
 
 
 def test_cli_options():
-    from graspmatch.sampler_bench import DEFAULT_OBJECTS, add_sampler_arguments
+    from graspmatch.bench.sampler import DEFAULT_OBJECTS, add_sampler_arguments
 
     p = argparse.ArgumentParser()
     add_sampler_arguments(p)

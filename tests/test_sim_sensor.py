@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from graspmatch.exceptions import InputError
-from graspmatch.sim.pictures import save_view_png
+from graspmatch.viz.sensor import save_view_png
 from graspmatch.sim.scene import TABLE_ID, make_scene
 from graspmatch.sim.sensor import DepthCamera, DepthNoise, default_view, look_at
 

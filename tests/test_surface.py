@@ -4,7 +4,7 @@ import pytest
 import naive
 from graspmatch.exceptions import FileFormatError, InputError
 from graspmatch.poses import quat_wxyz_to_matrix, random_transforms
-from graspmatch.surface import SurfaceDistribution, concentration
+from graspmatch.core.surface import SurfaceDistribution, concentration
 
 
 def random_cloud(rng, n, kind):
@@ -239,7 +239,7 @@ def test_fast_exp_matches_exp():
 def test_large_query_batches_keep_their_order(rng, kind, position_kernel, mode):
     """Large batches are evaluated in cell order (and, on normals, on the cell lists
     of graspmatch.native.search); every value comes back to its query."""
-    from graspmatch import native_api
+    from graspmatch.core import density as native_api
 
     p, o, w = random_cloud(rng, 2000, kind)
     dist = SurfaceDistribution(p, o, w, kind=kind, h=0.01, position_kernel=position_kernel)
@@ -260,7 +260,7 @@ def test_large_query_batches_keep_their_order(rng, kind, position_kernel, mode):
 
 
 def test_cell_order_is_a_stable_counting_sort(rng):
-    from graspmatch import native_api
+    from graspmatch.core import density as native_api
     from graspmatch.native import search
 
     p, o, w = random_cloud(rng, 3000, "s2p")

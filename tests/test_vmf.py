@@ -7,7 +7,7 @@ import pytest
 from scipy import integrate, special, stats
 
 from graspmatch.exceptions import InputError
-from graspmatch.vmf import (
+from graspmatch.learn.vmf import (
     align_signs,
     fit_vmf,
     kappa_from_resultant,
@@ -222,7 +222,7 @@ def test_inputs_are_checked():
 
 def test_corrected_resultant_is_fit_vmfs_correction(rng):
     """The vectorised correction the sampler uses is the one fit_vmf applies."""
-    from graspmatch.vmf import corrected_resultant, fit_vmf, kappa_from_resultant
+    from graspmatch.learn.vmf import corrected_resultant, fit_vmf, kappa_from_resultant
 
     for n in (1, 2, 5, 40):
         x = rng.normal(size=(n, 3)) + [3.0, 0.0, 0.0]

@@ -1,7 +1,8 @@
 """A simulated tabletop world: part-labelled objects, scenes, a depth sensor and a grasp judge.
 
 Data flow: :func:`make_object` -> :func:`make_scene` -> :meth:`DepthCamera.capture`
-(a :class:`DepthView` with ground-truth labels) -> :func:`save_view_png` for a look.
+(a :class:`DepthView` with ground-truth labels); :func:`graspmatch.viz.sensor.save_view_png`
+draws what the sensor saw.
 Names are loaded lazily, so importing the package pulls in neither Open3D nor matplotlib.
 """
 
@@ -21,7 +22,6 @@ _LAZY = {
     "DepthView": "graspmatch.sim.sensor",
     "default_view": "graspmatch.sim.sensor",
     "look_at": "graspmatch.sim.sensor",
-    "save_view_png": "graspmatch.sim.pictures",
 }
 
 __all__ = sorted(_LAZY)

@@ -125,7 +125,7 @@ class GraspJudge:
     Parameters
     ----------
     scene : graspmatch.sim.scene.Scene
-    hand : graspmatch.hands.Hand or str
+    hand : graspmatch.robots.hands.Hand or str
     object_index : int, optional
         The object to grasp (default the scene's target).
     config : JudgeConfig
@@ -134,7 +134,7 @@ class GraspJudge:
     def __init__(self, scene, hand, object_index=None, config=JudgeConfig()):
         import fcl
 
-        from graspmatch.hands import load_hand
+        from graspmatch.robots.hands import load_hand
 
         self.scene = scene
         self.hand = load_hand(hand)

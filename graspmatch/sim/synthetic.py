@@ -58,7 +58,7 @@ def random_object_pose(rng) -> np.ndarray:
 def one_sided_case(rng, T_scene_object, eye=EYE, n_template=600):
     """(template, scene): the whole mesh sampled in its own frame, and its noisy view
     from ``eye`` with the object at ``T_scene_object`` (the scene keeps the viewpoint)."""
-    from graspmatch.surface import SurfaceDistribution
+    from graspmatch.core.surface import SurfaceDistribution
 
     mesh = asymmetric_mesh()
     moved = mesh.copy()

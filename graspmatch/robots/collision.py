@@ -23,7 +23,7 @@ The closing-region rule
 -----------------------
 When the preshape is checked at a grasp pose, the target part sits between the
 fingers. Points of the target part (``ignore_points_world``) that lie inside
-the hand's closing region (:meth:`graspmatch.hands.Hand.closing_region`, placed
+the hand's closing region (:meth:`graspmatch.robots.hands.Hand.closing_region`, placed
 at ``T_world_wrist``) are not obstacles: every occupied voxel that holds at
 least one such point is freed for that query. Target points outside the region
 (under the palm, beside the fingers) still collide, and so does every other
@@ -666,7 +666,7 @@ def check_hand(env: Environment, hand, T_world_wrist, q, ignore_points_world=Non
     ----------
     env : Environment
     hand : Hand or str
-        A :class:`graspmatch.hands.Hand` or a name for :func:`graspmatch.hands.load_hand`.
+        A :class:`graspmatch.robots.hands.Hand` or a name for :func:`graspmatch.robots.hands.load_hand`.
     T_world_wrist : array-like, shape (4, 4)
         Wrist pose in the world frame.
     q : array-like, shape (n,)
@@ -686,7 +686,7 @@ def check_hand(env: Environment, hand, T_world_wrist, q, ignore_points_world=Non
         ``bool(report)`` is True when the hand collides; ``report.link`` and
         ``report.obstacle`` say which link hit what.
     """
-    from graspmatch.hands import load_hand
+    from graspmatch.robots.hands import load_hand
 
     hand = load_hand(hand)
     T_world_wrist = _check_T(T_world_wrist, "T_world_wrist")
@@ -720,7 +720,7 @@ def check_arm(env: Environment, arm, q, hand_q=None, plane_clearance: float = 0.
     Parameters
     ----------
     env : Environment
-    arm : graspmatch.robot.Arm
+    arm : graspmatch.robots.arm.Arm
     q : array-like, shape (7,)
         Arm configuration.
     hand_q : array-like, optional

@@ -364,7 +364,7 @@ class _LibrarySource:
                    meta=tuple(sorted(dict(library.meta).items())))
 
     def load(self):
-        from graspmatch.library import TemplateLibrary
+        from graspmatch.library.templates import TemplateLibrary
 
         if self.path is not None:
             return TemplateLibrary.load(self.path)
@@ -373,7 +373,7 @@ class _LibrarySource:
 
 def _load_library(library):
     """(TemplateLibrary, folder or None) from a library, a folder or None (the bundled one)."""
-    from graspmatch.library import TemplateLibrary
+    from graspmatch.library.templates import TemplateLibrary
 
     if isinstance(library, TemplateLibrary):
         return library, None
@@ -385,7 +385,7 @@ def _load_library(library):
 
 
 def _hand_name(hand) -> str:
-    from graspmatch.hands import load_hand
+    from graspmatch.robots.hands import load_hand
 
     return load_hand(hand).name
 
@@ -616,7 +616,7 @@ class _TransferJob:
         return {"engine": engine, "templates": library.select(cluster=self.cluster, hand=self.hand)}
 
     def run(self, state, task: SceneTask) -> SceneTrial:
-        from graspmatch.robot import load_arm
+        from graspmatch.robots.arm import load_arm
         from graspmatch.sim.judge import GraspJudge
         from graspmatch.sim.labelled import simulated_view
 
@@ -1126,7 +1126,7 @@ class _AlignJob:
         return {"library": library, "templates": templates, "engine": engine}
 
     def run(self, state, task: SceneTask) -> tuple:
-        from graspmatch.align import align
+        from graspmatch.core.alignment import align
         from graspmatch.sim.judge import GraspJudge
         from graspmatch.sim.labelled import simulated_view
 
@@ -1234,7 +1234,7 @@ def format_align_table(summary) -> str:
 
 def _demonstrated_poses(library, folder, templates) -> dict:
     """template id -> T_obj_wrist of its source demonstration (4, 4)."""
-    from graspmatch.demos import Demonstration
+    from graspmatch.library.demos import Demonstration
 
     if folder is None:
         raise InputError("The align benchmark needs the demonstrations stored with the library; "
@@ -1423,8 +1423,8 @@ def run_speed(library=None, hand="franka", cluster="body", object_name="box", se
         log-log growth exponent of the total time with each.
     """
     from graspmatch.engine import GraspEngine
-    from graspmatch.library import TemplateLibrary
-    from graspmatch.robot import load_arm
+    from graspmatch.library.templates import TemplateLibrary
+    from graspmatch.robots.arm import load_arm
     from graspmatch.sim.labelled import simulated_view
 
     t0 = time.perf_counter()

@@ -151,7 +151,7 @@ def _run(args, scene_path, units, viewpoint_text, part_getter):
     points = points[finite]
     arm = None
     if args.arm != "none":
-        from graspmatch.robot import load_arm
+        from graspmatch.robots.arm import load_arm
 
         T_base = _base(args.base) if args.base else (
             labelled.T_world_base if labelled is not None and labelled.T_world_base is not None
@@ -167,11 +167,11 @@ def _run(args, scene_path, units, viewpoint_text, part_getter):
     if isinstance(part, np.ndarray):
         part_points = points[part]
     if args.html:
-        from graspmatch.view import write_html
+        from graspmatch.viz.query import write_html
 
         print(f"3D view: {write_html(result, engine, points, args.html, part_points)}", file=sys.stderr)
     if args.png:
-        from graspmatch.view import write_png
+        from graspmatch.viz.query import write_png
 
         print(f"snapshot: {write_png(result, engine, points, args.png, part_points)}", file=sys.stderr)
     if args.json:
@@ -217,7 +217,7 @@ def run_demo(args) -> int:
     args.png = args.png or str(out / "demo.png")
     cloud = LabelledCloud.load(DEMO_SCENE)
     if args.cluster is None:  # the templates of the part's own cluster, as the source does
-        from graspmatch.library import TemplateLibrary
+        from graspmatch.library.templates import TemplateLibrary
 
         found = TemplateLibrary.load(_library_dir(args)).cluster_of_part(args.part)
         args.cluster = found.name if found is not None else None

@@ -1,8 +1,8 @@
 """Arm reachability: the Panda arm of example-robot-data with a hand at its flange.
 
 :func:`load_arm` reads the Panda URDF with Pinocchio (the finger joints are
-locked; see :mod:`graspmatch.hands` for why the URDFs are read directly) and
-mounts a :class:`~graspmatch.hands.Hand` at the flange (``panda_link8``) through
+locked; see :mod:`graspmatch.robots.hands` for why the URDFs are read directly) and
+mounts a :class:`~graspmatch.robots.hands.Hand` at the flange (``panda_link8``) through
 the hand's mount transform ``T_flange_wrist`` (the Franka hand as in the URDF,
 the Allegro hand by a fixed adapter), or one that is passed in.
 
@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from graspmatch.exceptions import InputError, RobotModelError
-from graspmatch.hands import (Hand, _geometry_mesh, _inv, example_robot_data_dir,
+from graspmatch.robots.hands import (Hand, _geometry_mesh, _inv, example_robot_data_dir,
                               joint_vector, load_hand)
 from graspmatch.native import ik as _ik
 
@@ -216,7 +216,7 @@ class Arm:
 
     def _collision_links(self, q, hand_q=None):
         """(_Links, T_world_base, T_base_links (L, 4, 4)) of the arm (and hand) at q."""
-        from graspmatch.collision import _Links
+        from graspmatch.robots.collision import _Links
 
         with_hand = hand_q is not None
         links = self._links_cache.get(with_hand)
@@ -326,7 +326,7 @@ class Arm:
                         break
             if converged:
                 if env is not None:
-                    from graspmatch.collision import check_arm
+                    from graspmatch.robots.collision import check_arm
 
                     report = check_arm(env, self, q, hand_q=hand_q)
                     if report:
@@ -398,7 +398,7 @@ def load_arm(name: str = "panda", hand: Hand | str = "franka", T_world_base=np.e
     name : str
         ``"panda"`` (example-robot-data's Franka Emika Panda).
     hand : Hand or str
-        The mounted hand, or a name/description path for :func:`~graspmatch.hands.load_hand`.
+        The mounted hand, or a name/description path for :func:`~graspmatch.robots.hands.load_hand`.
     T_world_base : array-like, shape (4, 4)
         Pose of the arm's base (``panda_link0``) in the world.
     T_flange_wrist : array-like, shape (4, 4), optional

@@ -111,7 +111,7 @@ class PadGrid:
     Attributes
     ----------
     name : str
-        The link the pad sits on (a key of :meth:`graspmatch.hands.Hand.pads`).
+        The link the pad sits on (a key of :meth:`graspmatch.robots.hands.Hand.pads`).
     rows, cols : int
         Taxels along the pad's x and y axes.
     pitch : float
@@ -192,8 +192,8 @@ def tactile_layout(hand, spec: dict | None = None) -> TactileLayout:
 
     Parameters
     ----------
-    hand : graspmatch.hands.Hand or str
-        The hand (or a name/path for :func:`graspmatch.hands.load_hand`).
+    hand : graspmatch.robots.hands.Hand or str
+        The hand (or a name/path for :func:`graspmatch.robots.hands.load_hand`).
     spec : dict, optional
         A ``"tactile"`` block to use instead of the description file's::
 
@@ -214,7 +214,7 @@ def tactile_layout(hand, spec: dict | None = None) -> TactileLayout:
     RobotModelError
         If the hand has no tactile block or the block is malformed.
     """
-    from graspmatch.hands import load_hand
+    from graspmatch.robots.hands import load_hand
 
     hand = load_hand(hand)
     if spec is None:
@@ -578,7 +578,7 @@ def simulate_reading(verdict, hand, T_world_wrist, grasp_type: str, q_demo, rng,
     verdict : graspmatch.sim.judge.Verdict
         The judge's answer; ``contact_points`` / ``contact_normals`` (k, 3)
         world frame, ``contact_links`` (k,), ``q_final`` (n,).
-    hand : graspmatch.hands.Hand or str
+    hand : graspmatch.robots.hands.Hand or str
     T_world_wrist : array-like, shape (4, 4)
         The wrist pose the verdict was judged at.
     grasp_type : str
@@ -596,7 +596,7 @@ def simulate_reading(verdict, hand, T_world_wrist, grasp_type: str, q_demo, rng,
     TactileReading
         One image per pad of the layout, in its order.
     """
-    from graspmatch.hands import load_hand
+    from graspmatch.robots.hands import load_hand
     from graspmatch.poses import as_transform
 
     hand = load_hand(hand)

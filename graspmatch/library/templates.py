@@ -36,7 +36,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from graspmatch.demos import Demonstration, check_id, load_npy, resolve_inside
+from graspmatch.library.demos import Demonstration, check_id, load_npy, resolve_inside
 from graspmatch.exceptions import InputError, TemplateLibraryError
 from graspmatch.obb import OrientedBox
 
@@ -248,7 +248,7 @@ class Template:
     __hash__ = None
 
     def distribution(self, sigma=0.4, h=None):
-        """The patch as a :class:`~graspmatch.surface.SurfaceDistribution` in the wrist frame.
+        """The patch as a :class:`~graspmatch.core.surface.SurfaceDistribution` in the wrist frame.
 
         Parameters
         ----------
@@ -257,7 +257,7 @@ class Template:
         h : float, optional
             Position bandwidth, metres (default the template's :attr:`h`).
         """
-        from graspmatch.surface import SurfaceDistribution
+        from graspmatch.core.surface import SurfaceDistribution
 
         return SurfaceDistribution(self.points_wrist.astype(np.float64),
                                    self.normals_wrist.astype(np.float64), self.weights,
@@ -353,7 +353,7 @@ def make_template(demo: Demonstration, roi_size=0.08, adaptive=False, *, adaptiv
         On an unknown hand or grasp type, joints of the wrong length, a part
         that cannot be told or belongs to no cluster, or an empty ROI.
     """
-    from graspmatch.hands import load_hand
+    from graspmatch.robots.hands import load_hand
     from graspmatch.poses import invert, rotate_vectors, transform_points
 
     if not isinstance(demo, Demonstration):
@@ -669,7 +669,7 @@ class _Reader:
 
 
 def _read_template(r: _Reader, e, path, clusters) -> Template:
-    from graspmatch.hands import GRASP_TYPES
+    from graspmatch.robots.hands import GRASP_TYPES
 
     tid = r.ident(e, "id", path)
     cid = r.integer(e, "cluster_id", path)
@@ -1128,7 +1128,7 @@ def save_template_png(template: Template, path, draw_hand=True, dpi=110):
         try:
             import trimesh
 
-            from graspmatch.hands import load_hand
+            from graspmatch.robots.hands import load_hand
 
             for _, m in load_hand(t.hand).collision_meshes(t.q_grasp):
                 pts_m, _ = trimesh.sample.sample_surface(m, 400, seed=0)

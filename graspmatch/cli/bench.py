@@ -51,7 +51,7 @@ def _engine_options(p):
 
 def _engine_config(args):
     """The EngineConfig the engine-options ask for (the defaults when none is given)."""
-    from graspmatch.align import AlignConfig
+    from graspmatch.core.alignment import AlignConfig
     from graspmatch.engine import EngineConfig
 
     align = AlignConfig.for_parts(free_space=0.0) if args.no_free_space else None
@@ -109,7 +109,7 @@ def add_arguments(parser):
     s.add_argument("--repeats", type=int, default=2, help="queries per size (default 2)")
     s.add_argument("--arm", choices=("panda", "none"), default="panda")
 
-    from graspmatch.sampler_bench import add_sampler_arguments
+    from graspmatch.bench.sampler import add_sampler_arguments
 
     add_sampler_arguments(sub.add_parser(
         "sampler", help="factorised grasp sampling against its baselines, judged",
@@ -121,10 +121,10 @@ def add_arguments(parser):
 
 def run_bench(args) -> int:
     if args.experiment == "sampler":
-        from graspmatch.sampler_bench import run_sampler_cli
+        from graspmatch.bench.sampler import run_sampler_cli
 
         return run_sampler_cli(args)
-    from graspmatch import bench
+    from graspmatch.bench import experiments as bench
 
     progress = not args.no_progress
     arm = None if getattr(args, "arm", "panda") == "none" else "panda"

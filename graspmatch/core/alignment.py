@@ -340,7 +340,7 @@ def _snap_up(x, ladder=2):
 
 
 def _check(template, scene, part, config):
-    from graspmatch.surface import SurfaceDistribution
+    from graspmatch.core.surface import SurfaceDistribution
 
     for name, d in (("template", template), ("scene", scene)):
         if not isinstance(d, SurfaceDistribution):
@@ -493,7 +493,7 @@ class _Level:
     def __init__(self, scene, h, sigma, voxel_factor, spacing, part, margin, mode,
                  cell_factor, view=None, normalise=True):
         from graspmatch.native import search as _search
-        from graspmatch.surface import concentration
+        from graspmatch.core.surface import concentration
 
         self.h = float(h)
         self.kappa = float(concentration(sigma, scene.kind))
@@ -622,7 +622,7 @@ class PreparedAlignScene:
     """
 
     def __init__(self, scene):
-        from graspmatch.surface import SurfaceDistribution
+        from graspmatch.core.surface import SurfaceDistribution
 
         if not isinstance(scene, SurfaceDistribution):
             raise InputError(f"Expected the scene as a SurfaceDistribution, got "
@@ -803,7 +803,7 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None,
         suggest mismatched units.
     """
     from graspmatch.native import search as _search
-    from graspmatch.surface import SurfaceDistribution
+    from graspmatch.core.surface import SurfaceDistribution
 
     config = AlignConfig() if config is None else config
     t0 = time.perf_counter()

@@ -134,8 +134,8 @@ def _print_summary(lib, path, size, extra=None, as_json=False):
 def _build(args):
     import warnings
 
-    from graspmatch.demos import load_demonstrations
-    from graspmatch.library import SparseTemplateWarning, build_library, library_size
+    from graspmatch.library.demos import load_demonstrations
+    from graspmatch.library.templates import SparseTemplateWarning, build_library, library_size
 
     demos = load_demonstrations(args.demos)
     with warnings.catch_warnings(record=True) as caught:
@@ -154,15 +154,15 @@ def _build(args):
 def _generate(args):
     import warnings
 
-    from graspmatch.demos import HeuristicConfig, heuristic_demonstrations
-    from graspmatch.library import (DEFAULT_CLUSTERS, SparseTemplateWarning, TemplateLibrary,
+    from graspmatch.library.demos import HeuristicConfig, heuristic_demonstrations
+    from graspmatch.library.templates import (DEFAULT_CLUSTERS, SparseTemplateWarning, TemplateLibrary,
                                     library_size, make_template, select_demonstrations)
     from graspmatch.sim.objects import TRAINING_OBJECTS
 
     objects = list(args.objects or TRAINING_OBJECTS)
     config = HeuristicConfig(n_spin=args.n_spin)
     heuristic, demos = [], []
-    from graspmatch.hands import load_hand
+    from graspmatch.robots.hands import load_hand
     from graspmatch.sim.objects import make_object
 
     for hand in args.hand:
@@ -223,7 +223,7 @@ def _generate(args):
 
 def _list(args):
     from graspmatch.data import default_library
-    from graspmatch.library import TemplateLibrary
+    from graspmatch.library.templates import TemplateLibrary
 
     if args.library is None:
         args.library = str(default_library())
@@ -247,13 +247,13 @@ def _list(args):
 
 
 def _show(args):
-    from graspmatch.library import TemplateLibrary
+    from graspmatch.library.templates import TemplateLibrary
 
     lib = TemplateLibrary.load(args.library)
     t = lib[args.id]
     info = t.summary()
     if args.png:
-        from graspmatch.library import save_template_png
+        from graspmatch.library.templates import save_template_png
 
         save_template_png(t, args.png)
         info["png"] = str(args.png)

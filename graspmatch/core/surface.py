@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graspmatch import native_api as _nat
+from graspmatch.core import density as _nat
 from graspmatch.exceptions import FileFormatError, InputError
 from graspmatch.pointio import POINT_FORMATS, read_points, unit_scale
 

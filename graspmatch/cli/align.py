@@ -39,11 +39,11 @@ def run(args) -> int:
     """Handler of ``graspmatch align``: 0 on a pose found, 1 when none (reason on stderr)."""
     import time
 
-    from graspmatch.align import AlignConfig, align
+    from graspmatch.core.alignment import AlignConfig, align
     from graspmatch.exceptions import InputError
     from graspmatch.obb import OrientedBox
     from graspmatch.pointio import unit_scale
-    from graspmatch.surface import SurfaceDistribution
+    from graspmatch.core.surface import SurfaceDistribution
 
     if args.n_results < 1:
         raise InputError(f"--n-results must be at least 1, got {args.n_results}")

@@ -3,7 +3,7 @@
 A :class:`Hand` is built from a URDF (parsed by Pinocchio) and a small JSON
 description file that names the finger joints, the wrist frame, the tool centre
 point, the finger pads and one preset per grasp type. Two descriptions ship in
-``graspmatch/hands/``: ``franka.json`` (the Franka hand of example-robot-data's
+``graspmatch/robots/descriptions/``: ``franka.json`` (the Franka hand of example-robot-data's
 Panda) and ``allegro.json`` (the right Allegro hand). Any other hand needs only
 its URDF and such a file; the format is documented in ``docs/hands.md``.
 
@@ -55,7 +55,7 @@ __all__ = [
 
 GRASP_TYPES = ("pinch", "spherical", "parallel")
 
-_HANDS_DIR = Path(__file__).resolve().parent / "hands"
+_HANDS_DIR = Path(__file__).resolve().parent / "descriptions"
 _ERD_TAIL = ("cmeel.prefix", "share", "example-robot-data", "robots")
 
 
@@ -113,7 +113,7 @@ def example_robot_data_dir() -> Path:
 
 
 def available_hands() -> tuple[str, ...]:
-    """Names of the hand descriptions shipped in ``graspmatch/hands/``."""
+    """Names of the hand descriptions shipped in ``graspmatch/robots/descriptions/``."""
     return tuple(sorted(p.stem for p in _HANDS_DIR.glob("*.json")))
 
 

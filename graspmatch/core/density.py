@@ -34,7 +34,7 @@ def make_density_index(dist):
 
 
 def _queries(dist, positions, orientations):
-    from graspmatch.surface import _coerce_orientations
+    from graspmatch.core.surface import _coerce_orientations
 
     p = np.asarray(positions, dtype=np.float64)
     if p.ndim == 1 and p.shape == (3,):
@@ -57,7 +57,7 @@ def cell_lists(dist):
     """The distribution's kernels listed per cell of side h (built once, kept)."""
     lists = dist._cells
     if lists is None:
-        from graspmatch.align import _Level
+        from graspmatch.core.alignment import _Level
 
         # the search's index of the whole distribution: no voxel merge, cells of h
         lists = _Level(dist, dist.h, dist.sigma, voxel_factor=0.0, spacing=0.0, part=None,

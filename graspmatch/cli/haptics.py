@@ -13,7 +13,7 @@ import json
 import sys
 
 _COLUMNS = ("accuracy", "precision", "recall", "f1", "tp", "tn", "fp", "fn")
-# Copies of graspmatch.haptics.FEATURE_SETS and ACTIVE_THRESHOLD, so that building the
+# Copies of graspmatch.learn.haptics.FEATURE_SETS and ACTIVE_THRESHOLD, so that building the
 # parser imports no numpy (tests/test_haptics.py checks they agree).
 FEATURE_SETS = ("haptics+score", "haptics", "score")
 ACTIVE_THRESHOLD = 100.0
@@ -65,7 +65,7 @@ def _check_threshold(value, name):
 
 
 def _evaluate(args) -> int:
-    from graspmatch.haptics import PredictorConfig, evaluate, load_dataset
+    from graspmatch.learn.haptics import PredictorConfig, evaluate, load_dataset
 
     _check_threshold(args.threshold, "--threshold")
     ds = load_dataset(args.data)
@@ -97,7 +97,7 @@ def _evaluate(args) -> int:
 
 
 def _train(args) -> int:
-    from graspmatch.haptics import PredictorConfig, SuccessPredictor, feature_matrix, load_dataset
+    from graspmatch.learn.haptics import PredictorConfig, SuccessPredictor, feature_matrix, load_dataset
 
     ds = load_dataset(args.data)
     X = feature_matrix(ds.haptic_features(args.active_threshold), ds.score, args.feature_set)

@@ -2,7 +2,7 @@
 
 :func:`run_sampler_benchmark` builds the training set (the heuristic's
 judge-accepted grasps of each object, cached under ``out/``), fits every
-variant of :data:`graspmatch.sampler.VARIANTS`, draws ``n`` grasps per
+variant of :data:`graspmatch.learn.sampler.VARIANTS`, draws ``n`` grasps per
 object and grasp type from each, and judges them in a scene with the object
 on a table (:func:`graspmatch.sim.scene.make_scene`, placed with a seed other
 than the training scene's). Two protocols:
@@ -96,7 +96,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     holdout : bool
         Also run the leave-one-object-out protocol (True).
     variants : sequence of str, optional
-        Default: :data:`graspmatch.sampler.VARIANTS`.
+        Default: :data:`graspmatch.learn.sampler.VARIANTS`.
     cache_dir : str or Path or None
         Where the heuristic's grasps are cached (None: not cached).
     config : SamplerConfig, optional
@@ -112,8 +112,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     import numpy as np
 
     from graspmatch.exceptions import InputError
-    from graspmatch.hands import load_hand
-    from graspmatch.sampler import VARIANTS, GraspSampler, SamplerConfig, heuristic_dataset
+    from graspmatch.robots.hands import load_hand
+    from graspmatch.learn.sampler import VARIANTS, GraspSampler, SamplerConfig, heuristic_dataset
     from graspmatch.sim.judge import GraspJudge, JudgeConfig
     from graspmatch.sim.scene import make_scene
 
@@ -266,14 +266,14 @@ def run_sampler_cli(args) -> int:
     """Run the benchmark from parsed arguments; print a table (or JSON) and write the JSON."""
     from pathlib import Path
 
-    from graspmatch.sampler import SamplerConfig
+    from graspmatch.learn.sampler import SamplerConfig
 
     config = SamplerConfig(position_frame=getattr(args, "position_frame", "object"))
     result = run_sampler_benchmark(args.objects, args.hand, args.n, args.seed,
                                    grasp_types=args.grasp_types, progress=True,
                                    holdout=not args.no_holdout, cache_dir=args.cache_dir,
                                    config=config)
-    from graspmatch.bench import _json_ready
+    from graspmatch.bench.experiments import _json_ready
 
     ready = _json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:

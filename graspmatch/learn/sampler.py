@@ -22,7 +22,7 @@ factor is its own model, and sampling runs the chain:
   a training grasp is drawn with probability proportional to its kernel
   weight, the neighbours whose rotation lies within ``mode_angle`` of its
   rotation are averaged (sign-aligned, kernel-weighted) into the mean
-  direction, and their spread gives kappa (:func:`graspmatch.vmf.fit_vmf`).
+  direction, and their spread gives kappa (:func:`graspmatch.learn.vmf.fit_vmf`).
   Drawing the anchor first keeps distinct rotation modes (a parallel-jaw
   gripper turned by 180 degrees, two spins of one approach) from being
   averaged into a rotation between them that holds nothing.
@@ -52,7 +52,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from graspmatch.exceptions import FileFormatError, InputError
-from graspmatch.vmf import align_signs, sample_vmf
+from graspmatch.learn.vmf import align_signs, sample_vmf
 
 __all__ = [
     "DATASET_VERSION",
@@ -312,7 +312,7 @@ class GraspDataset:
 
     @classmethod
     def from_demonstrations(cls, demonstrations, hand=None, objects=None) -> "GraspDataset":
-        """Rows from :class:`graspmatch.demos.Demonstration` objects.
+        """Rows from :class:`graspmatch.library.demos.Demonstration` objects.
 
         Parameters
         ----------
@@ -324,7 +324,7 @@ class GraspDataset:
             Properties by object name (anything :meth:`ObjectProperties.of`
             takes). Default: the catalogue object named by each observation.
         """
-        from graspmatch.hands import load_hand
+        from graspmatch.robots.hands import load_hand
 
         demos = list(demonstrations)
         if not demos and hand is None:
@@ -440,7 +440,7 @@ def heuristic_dataset(objects, hand, seed=0, grasp_types=None, cache_dir="out/sa
                       config=None, progress=False) -> GraspDataset:
     """Successful grasps of catalogue objects from the heuristic and the judge, cached.
 
-    Runs :func:`graspmatch.demos.heuristic_demonstrations` per object (10 to
+    Runs :func:`graspmatch.library.demos.heuristic_demonstrations` per object (10 to
     40 s each on two cores) and keeps the accepted grasps. Each object's rows
     are cached as ``<cache_dir>/<hand>-<object>-s<seed>-<key>.npz``, the key
     a hash of the object's shape parameters, the hand description, the seed,
@@ -466,8 +466,8 @@ def heuristic_dataset(objects, hand, seed=0, grasp_types=None, cache_dir="out/sa
     -------
     GraspDataset
     """
-    from graspmatch.demos import HeuristicConfig, heuristic_demonstrations
-    from graspmatch.hands import load_hand
+    from graspmatch.library.demos import HeuristicConfig, heuristic_demonstrations
+    from graspmatch.robots.hands import load_hand
 
     hand = load_hand(hand)
     grasp_types = tuple(hand.grasp_types if grasp_types is None else grasp_types)
@@ -800,10 +800,10 @@ def _local_vmf(K, anchors, Q, cos_half, kappa_min, kappa_max, exclude=None):
     Row r of the kernel weights ``K`` (m, N) is restricted to the training
     rotations within the mode of ``Q[anchors[r]]`` (``|q . q_a| >= cos_half``),
     sign-aligned with the anchor and averaged; kappa comes from the
-    bias-corrected mean resultant length (:func:`graspmatch.vmf.fit_vmf`).
+    bias-corrected mean resultant length (:func:`graspmatch.learn.vmf.fit_vmf`).
     ``exclude`` (m,) drops one training row per row (leave-one-out).
     """
-    from graspmatch.vmf import corrected_resultant, kappa_from_resultant
+    from graspmatch.learn.vmf import corrected_resultant, kappa_from_resultant
 
     dots = Q[anchors] @ Q.T  # (m, N)
     W = K * (np.abs(dots) >= cos_half)
@@ -904,7 +904,7 @@ def _loo_log_likelihood(F, Q, config, n_queries=120, n_anchors=8) -> float:
     sum; otherwise a narrow kernel, which keeps too few neighbours to see
     every mode, is never chosen.
     """
-    from graspmatch.vmf import vmf_log_pdf
+    from graspmatch.learn.vmf import vmf_log_pdf
 
     n = len(F)
     rng = np.random.default_rng(config.seed)

@@ -378,7 +378,7 @@ class Observation:
         """
         import trimesh
 
-        from graspmatch.surface import SurfaceDistribution, estimate_normals
+        from graspmatch.core.surface import SurfaceDistribution, estimate_normals
 
         if self.kind == "mesh":
             mesh = self.trimesh()
@@ -500,7 +500,7 @@ class Demonstration:
         Wrist pose at the grasp, in the observation's frame, metres.
     hand : str
         A hand name (``"franka"``, ``"allegro"``) or description path, see
-        :func:`graspmatch.hands.load_hand`.
+        :func:`graspmatch.robots.hands.load_hand`.
     grasp_type : str
         One of the hand's grasp types.
     q_grasp : ndarray, shape (n,)
@@ -951,7 +951,7 @@ def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
     """
     import trimesh
 
-    from graspmatch.hands import load_hand
+    from graspmatch.robots.hands import load_hand
     from graspmatch.obb import OrientedBox
     from graspmatch.poses import rotation_to_align
     from graspmatch.sim.judge import GraspJudge, JudgeConfig

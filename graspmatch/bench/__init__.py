@@ -1,0 +1,1 @@
+"""bench: the experiments (transfer, align accuracy, speed, sampler) and their reports."""

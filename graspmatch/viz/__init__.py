@@ -1,0 +1,1 @@
+"""viz: every picture: query views (``query``), what the sensor saw (``sensor``)."""
