@@ -45,6 +45,14 @@ from pathlib import Path
 import numpy as np
 
 from graspmatch.bench.report import machine_info, write_json
+from graspmatch.core.alignment import AlignConfig, align, clear_scene_cache, prepare_scene
+from graspmatch.core.surface import SurfaceDistribution
+from graspmatch.native import search
+from graspmatch.obb import OrientedBox
+from graspmatch.poses import random_transforms
+from graspmatch.sim import synthetic
+from graspmatch.sim.scene import make_scene
+from graspmatch.sim.sensor import DepthCamera, default_view
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "nuklei"
 CASES = [("bottle_in_tabletop", "bottle.xyz", "tabletop.xyz", 3.5),
@@ -98,10 +106,6 @@ def _summary(rows, key="seconds"):
 
 
 def nuklei_part(args, ref):
-    from graspmatch.core.alignment import align, clear_scene_cache
-    from graspmatch.poses import random_transforms
-    from graspmatch.core.surface import SurfaceDistribution
-
     out = {}
     print(f"{'case':22} {'method':11} {'ok':>7} {'median s':>9} {'p90 s':>7}  "
           "(graspmatch: recorded scene, prepared once / moved scene, prepared per run)")
@@ -178,8 +182,6 @@ def wrist_templates(obj, part, n, rng, eye_obj, roi=0.08, back=0.06):
     """
     import trimesh
 
-    from graspmatch.core.surface import SurfaceDistribution
-
     pts, face = trimesh.sample.sample_surface_even(obj.mesh, 4000, seed=int(rng.integers(1 << 30)))
     nrm = obj.mesh.face_normals[face]
     facing = np.sum(nrm * (eye_obj - pts), axis=1) > 0
@@ -204,8 +206,6 @@ def wrist_templates(obj, part, n, rng, eye_obj, roi=0.08, back=0.06):
 
 
 def engine_part(args):
-    from graspmatch.core.alignment import AlignConfig, clear_scene_cache
-
     out = {}
     for name, cfg in (("default", AlignConfig()), ("for_parts", AlignConfig.for_parts())):
         clear_scene_cache()
@@ -219,13 +219,6 @@ def engine_part(args):
 def _engine_queries(args, cfg):
     import trimesh
     from scipy.spatial import cKDTree
-
-    from graspmatch.core.alignment import align, prepare_scene
-    from graspmatch.native import search as _search
-    from graspmatch.obb import OrientedBox
-    from graspmatch.sim.scene import make_scene
-    from graspmatch.sim.sensor import DepthCamera, default_view
-    from graspmatch.core.surface import SurfaceDistribution
 
     queries = []
     print(f"{'scene':28} {'points':>7} {'first s':>8} {'median s':>9} {'mean s':>7} "
@@ -255,8 +248,8 @@ def _engine_queries(args, cfg):
             lev = next(lv for lv in reversed(prep._levels.values())
                        if lv.h == res.h and lv.index is not None)
             true_raw = np.empty(1)
-            _search.score_poses(lev.index, np.ascontiguousarray(T_true[None]), tmpl.positions,
-                                tmpl.orientations, tmpl.weights, 0, true_raw)
+            search.score_poses(lev.index, np.ascontiguousarray(T_true[None]), tmpl.positions,
+                               tmpl.orientations, tmpl.weights, 0, true_raw)
             rows.append({"template": k, "points": len(tmpl), "seconds": dt,
                          "phases": res.seconds, "on_surface_mm": on_surface * 1e3,
                          "score": float(res.scores[0]),
@@ -288,9 +281,6 @@ def _engine_queries(args, cfg):
 
 
 def synthetic_part(args):
-    from graspmatch.core.alignment import AlignConfig, align
-    from graspmatch.sim import synthetic
-
     cases = synthetic.cases(args.synthetic, seed=args.synthetic_seed)
     out = {"cases": args.synthetic, "case_seed": args.synthetic_seed,
            "seeds_per_case": args.synthetic_seeds}
@@ -335,11 +325,10 @@ def main(argv=None):
     ap.add_argument("--skip-open3d", action="store_true")
     args = ap.parse_args(argv)
     if args.omp_wait == "passive":
-        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"  # read when OpenMP starts: before the imports
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"  # read when OpenMP starts (first kernel)
     if not (DATA / "reference.json").is_file():
         print(f"reference data not found at {DATA}", file=sys.stderr)
         return 2
-    from graspmatch.core.alignment import AlignConfig
 
     ref = json.loads((DATA / "reference.json").read_text())
     load_before = os.getloadavg()

@@ -15,17 +15,15 @@ within the kernel's support; both sides count the same pairs.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from graspmatch.bench.report import best_of, machine_info, write_json
-
-from graspmatch.core import density as native_api  # noqa: E402
-from graspmatch.poses import random_rotations  # noqa: E402
-from graspmatch.core.surface import SurfaceDistribution, concentration  # noqa: E402
+from graspmatch.core import density
+from graspmatch.core.kernels import concentration
+from graspmatch.core.surface import SurfaceDistribution
+from graspmatch.poses import random_rotations
 
 
 def surface_cloud(n, rng):
@@ -80,11 +78,11 @@ def main(argv=None):
     qpos += rng.normal(0, 0.003, qpos.shape)
     t = time.perf_counter()
     # compile (or load from cache) and build the index large batches use (cell lists)
-    native_api.evaluate(scene, qpos[:native_api.CELL_LISTS_ABOVE], qnor[:native_api.CELL_LISTS_ABOVE])
+    density.evaluate(scene, qpos[:density.CELL_LISTS_ABOVE], qnor[:density.CELL_LISTS_ABOVE])
     compile_s = time.perf_counter() - t
     secs, (vals, _) = best_of(
-        lambda: native_api.evaluate(scene, qpos, qnor, count=False), 3)
-    pairs = native_api.evaluate(scene, qpos, qnor)[1]  # counted apart, untimed
+        lambda: density.evaluate(scene, qpos, qnor, count=False), 3)
+    pairs = density.evaluate(scene, qpos, qnor)[1]  # counted apart, untimed
     sub = max(1, n_query // 20)
     ref_secs, (ref_vals, ref_pairs) = best_of(
         lambda: reference_density(scene, qpos[:sub], qnor[:sub]), 1)
@@ -113,13 +111,13 @@ def main(argv=None):
     T[:, :3, 3] = rng.normal(0, 0.01, (n_poses, 3))
     T[np.linalg.det(T[:, :3, :3]) < 0, :3, 2] *= -1
     t = time.perf_counter()
-    native_api.correlate(scene, template, T[:2], n_samples, 0)
+    density.correlate(scene, template, T[:2], n_samples, 0)
     compile_s = time.perf_counter() - t
-    secs, (scores, pairs) = best_of(lambda: native_api.correlate(scene, template, T, n_samples, 0), 3)
+    secs, (scores, pairs) = best_of(lambda: density.correlate(scene, template, T, n_samples, 0), 3)
 
     def reference_corr(k):
         rng_s = np.random.default_rng(0)
-        sel = native_api.draw_samples(template, n_samples, rng_s)
+        sel = density.draw_samples(template, n_samples, rng_s)
         sp, so = template.positions[sel], template.orientations[sel]
         out, tot = [], 0
         for Tp in T[:k]:

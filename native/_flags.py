@@ -11,7 +11,7 @@ CACHE = True
 JIT = dict(cache=CACHE, fastmath=FASTMATH, nogil=True)
 JIT_PARALLEL = dict(JIT, parallel=True)
 
-# Kernel codes, shared with graspmatch.core.surface.
+# Kernel codes, exported by graspmatch.native and named in graspmatch.core.kernels.
 POSITION_TRIANGLE = 0
 POSITION_GAUSSIAN = 1
 ORIENT_S2P = 0  # axial normals: n and -n are one

@@ -11,14 +11,12 @@ import numba
 import numpy as np
 
 from ._flags import JIT
-from .obb import moved_box_intersects
+from .obb import boxes_overlap_in_frame, moved_box_intersects
 
 #: the lowest plane distance of a link with no hull vertex tested (finite: the
 #: kernels compile with fastmath, which assumes no inf)
 NO_PLANE = 1e300
 
-#: added to |R_ij| in the voxel-box test so near-parallel edges never separate
-SAT_EPS = 1e-9
 #: the largest AABB (in cells) whose occupied cells are tested one by one
 MAX_SCAN_CELLS = 1 << 14
 
@@ -28,30 +26,14 @@ def voxel_meets_box(T, c, hb, hw, cx, cy, cz, hv):
     """Does the axis-aligned cube (centre cx, cy, cz, half edge hv) meet an oriented box?
 
     The box: axes the columns of T[:3, :3], centre c (3,), half extents hb (3,),
-    world half extents hw (3,). Separating axes: the world axes, the box's axes
-    and their 9 cross products. Touching counts as meeting.
+    world half extents hw (3,). The world AABBs are compared first, then the
+    separating axes (:func:`graspmatch.native.obb.boxes_overlap_in_frame`, in
+    the cube's frame). Touching counts as meeting.
     """
-    t0, t1, t2 = c[0] - cx, c[1] - cy, c[2] - cz
-    if abs(t0) > hv + hw[0] or abs(t1) > hv + hw[1] or abs(t2) > hv + hw[2]:
+    t = (c[0] - cx, c[1] - cy, c[2] - cz)
+    if abs(t[0]) > hv + hw[0] or abs(t[1]) > hv + hw[1] or abs(t[2]) > hv + hw[2]:
         return False
-    for j in range(3):
-        a0 = abs(T[0, j]) + SAT_EPS
-        a1 = abs(T[1, j]) + SAT_EPS
-        a2 = abs(T[2, j]) + SAT_EPS
-        if abs(t0 * T[0, j] + t1 * T[1, j] + t2 * T[2, j]) > hv * (a0 + a1 + a2) + hb[j]:
-            return False
-    t = (t0, t1, t2)
-    for i in range(3):
-        i1 = (i + 1) % 3
-        i2 = (i + 2) % 3
-        for j in range(3):
-            j1 = (j + 1) % 3
-            j2 = (j + 2) % 3
-            ra = hv * (abs(T[i2, j]) + abs(T[i1, j]) + 2 * SAT_EPS)
-            rb = (hb[j1] * (abs(T[i, j2]) + SAT_EPS) + hb[j2] * (abs(T[i, j1]) + SAT_EPS))
-            if abs(t[i2] * T[i1, j] - t[i1] * T[i2, j]) > ra + rb:
-                return False
-    return True
+    return boxes_overlap_in_frame(T, t, (hv, hv, hv), hb)
 
 
 @numba.njit(**JIT)

@@ -85,10 +85,23 @@ def make_index(positions, orientations, weights, h, kappa, position_kernel, orie
 
 
 @numba.njit(inline="always", **JIT)
+def position_kernel_at(d2, triangle, inv_two_h, g, table):
+    """The position kernel at squared distance d2 (m^2) from its centre, inside its support.
+
+    ``triangle``: ``1 - d / (2 h)`` with ``inv_two_h = 0.5 / h`` (1/m); otherwise the
+    Gaussian ``exp(g d2)`` with ``g = -0.5 / h^2`` (1/m^2), by :func:`fast_exp` on
+    ``table``. The caller keeps d2 below the squared support radius.
+    """
+    if triangle:
+        return 1.0 - np.sqrt(d2) * inv_two_h
+    return fast_exp(g * d2, table)
+
+
+@numba.njit(inline="always", **JIT)
 def _kernel_run(idx, b, e, x, y, z, o0, o1, o2, o3, total, peak, n_in):
     """Accumulate the kernels of points b..e: (sum, largest, count within support)."""
     r2 = idx.cell * idx.cell
-    two_h = 2.0 * idx.h
+    inv_two_h = 0.5 / idx.h
     g = -0.5 / (idx.h * idx.h)
     kappa = idx.kappa
     tri = idx.position_kernel == POSITION_TRIANGLE
@@ -104,10 +117,7 @@ def _kernel_run(idx, b, e, x, y, z, o0, o1, o2, o3, total, peak, n_in):
         ez = pos[j, 2] - z
         d2 = ex * ex + ey * ey + ez * ez
         if d2 < r2:
-            if tri:
-                kp = 1.0 - np.sqrt(d2) / two_h
-            else:
-                kp = fast_exp(g * d2, table)
+            kp = position_kernel_at(d2, tri, inv_two_h, g, table)
             dot = ori[j, 0] * o0 + ori[j, 1] * o1 + ori[j, 2] * o2 + ori[j, 3] * o3
             dot = a * abs(dot) + (1.0 - a) * dot
             v = w[j] * kp * fast_exp(kappa * (dot - 1.0), table)

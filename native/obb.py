@@ -19,31 +19,25 @@ from ._flags import JIT, JIT_PARALLEL
 PARALLEL_EPS = 1e-9
 
 
-@numba.njit(**JIT)
-def boxes_intersect(ca, Ra, ha, cb, Rb, hb):
-    """True when two oriented boxes, given in one common frame, overlap or touch.
+@numba.njit(inline="always", **JIT)
+def boxes_overlap_in_frame(R, t, ha, hb):
+    """The separating axis test, in box A's frame: True when the boxes overlap or touch.
 
-    ca, cb: centres (3,); Ra, Rb: rotations (3, 3) whose columns are the box
-    axes; ha, hb: half side lengths (3,). Same length unit for all.
+    Box A is centred at the origin with the unit axes; box B has centre ``t``
+    (3,) and axes the columns of ``R``, read from its top-left (3, 3) block (a
+    (4, 4) transform serves); ``ha``, ``hb`` (3,) are half side lengths. Same
+    length unit for all; arrays or tuples. Allocates nothing.
     """
-    R = np.empty((3, 3))
-    A = np.empty((3, 3))
-    t = np.empty(3)
-    for i in range(3):
-        t[i] = (Ra[0, i] * (cb[0] - ca[0]) + Ra[1, i] * (cb[1] - ca[1])
-                + Ra[2, i] * (cb[2] - ca[2]))
-        for j in range(3):
-            r = Ra[0, i] * Rb[0, j] + Ra[1, i] * Rb[1, j] + Ra[2, i] * Rb[2, j]
-            R[i, j] = r
-            A[i, j] = abs(r) + PARALLEL_EPS
     # A's face normals
     for i in range(3):
-        rb = hb[0] * A[i, 0] + hb[1] * A[i, 1] + hb[2] * A[i, 2]
+        rb = (hb[0] * (abs(R[i, 0]) + PARALLEL_EPS) + hb[1] * (abs(R[i, 1]) + PARALLEL_EPS)
+              + hb[2] * (abs(R[i, 2]) + PARALLEL_EPS))
         if abs(t[i]) > ha[i] + rb:
             return False
     # B's face normals
     for j in range(3):
-        ra = ha[0] * A[0, j] + ha[1] * A[1, j] + ha[2] * A[2, j]
+        ra = (ha[0] * (abs(R[0, j]) + PARALLEL_EPS) + ha[1] * (abs(R[1, j]) + PARALLEL_EPS)
+              + ha[2] * (abs(R[2, j]) + PARALLEL_EPS))
         tj = t[0] * R[0, j] + t[1] * R[1, j] + t[2] * R[2, j]
         if abs(tj) > ra + hb[j]:
             return False
@@ -54,12 +48,29 @@ def boxes_intersect(ca, Ra, ha, cb, Rb, hb):
         for j in range(3):
             j1 = (j + 1) % 3
             j2 = (j + 2) % 3
-            ra = ha[i1] * A[i2, j] + ha[i2] * A[i1, j]
-            rb = hb[j1] * A[i, j2] + hb[j2] * A[i, j1]
+            ra = ha[i1] * (abs(R[i2, j]) + PARALLEL_EPS) + ha[i2] * (abs(R[i1, j]) + PARALLEL_EPS)
+            rb = hb[j1] * (abs(R[i, j2]) + PARALLEL_EPS) + hb[j2] * (abs(R[i, j1]) + PARALLEL_EPS)
             tl = t[i2] * R[i1, j] - t[i1] * R[i2, j]
             if abs(tl) > ra + rb:
                 return False
     return True
+
+
+@numba.njit(**JIT)
+def boxes_intersect(ca, Ra, ha, cb, Rb, hb):
+    """True when two oriented boxes, given in one common frame, overlap or touch.
+
+    ca, cb: centres (3,); Ra, Rb: rotations (3, 3) whose columns are the box
+    axes; ha, hb: half side lengths (3,). Same length unit for all.
+    """
+    R = np.empty((3, 3))
+    t = np.empty(3)
+    for i in range(3):
+        t[i] = (Ra[0, i] * (cb[0] - ca[0]) + Ra[1, i] * (cb[1] - ca[1])
+                + Ra[2, i] * (cb[2] - ca[2]))
+        for j in range(3):
+            R[i, j] = Ra[0, i] * Rb[0, j] + Ra[1, i] * Rb[1, j] + Ra[2, i] * Rb[2, j]
+    return boxes_overlap_in_frame(R, t, ha, hb)
 
 
 @numba.njit(**JIT)

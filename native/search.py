@@ -23,6 +23,7 @@ import numba
 import numpy as np
 
 from ._flags import JIT, JIT_PARALLEL, MODE_MAX, POSITION_TRIANGLE
+from .density import position_kernel_at
 from .fastexp import fast_exp
 from .obb import moved_box_intersects
 
@@ -227,6 +228,48 @@ def _x_ranges(positions, offset, cell, support, nx):
     return lo, hi
 
 
+@numba.njit(inline="always", **JIT)
+def _walk_plane(ix, positions, weights, xlo, xhi, offset, dims, cell, support, fill, counts,
+                slot, items, bound, triangle, inv_two_h, g, table, mode):
+    """The cell walk of both passes: every (kernel, cell) pair of plane ix (fixed x)
+    whose distance is below ``support``, kernels in ascending order.
+
+    The count pass (``fill`` False) adds one to ``counts[c]``. The fill pass
+    writes kernel j at ``items[slot[c]]``, advances ``slot[c]`` and adds the
+    kernel's bound to ``bound[c]`` (see :func:`fill_cell_items`); it reads
+    ``weights`` and the kernel parameters, which the count pass ignores.
+    """
+    ny, nz = dims[1], dims[2]
+    r2 = support * support
+    for j in range(positions.shape[0]):
+        if ix < xlo[j] or ix > xhi[j]:
+            continue
+        gx = _axis_gap(positions[j, 0], cell, offset[0] + ix)
+        y0, y1 = _cell_range(positions[j, 1], offset[1], cell, support, ny)
+        z0, z1 = _cell_range(positions[j, 2], offset[2], cell, support, nz)
+        for iy in range(y0, y1 + 1):
+            gy = _axis_gap(positions[j, 1], cell, offset[1] + iy)
+            gxy = gx * gx + gy * gy
+            if gxy >= r2:
+                continue
+            base = (ix * ny + iy) * nz
+            for iz in range(z0, z1 + 1):
+                gz = _axis_gap(positions[j, 2], cell, offset[2] + iz)
+                d2 = gxy + gz * gz
+                if d2 < r2:
+                    c = base + iz
+                    if not fill:
+                        counts[c] += 1
+                        continue
+                    items[slot[c]] = j
+                    slot[c] += 1
+                    v = weights[j] * position_kernel_at(d2, triangle, inv_two_h, g, table)
+                    if mode == MODE_MAX:
+                        bound[c] = max(bound[c], v)
+                    else:
+                        bound[c] += v
+
+
 @numba.njit(**JIT_PARALLEL)
 def count_cell_items(positions, offset, dims, cell, support, counts):
     """counts[c] = number of kernels whose support meets cell c (counts (ncell,) int64, zeroed).
@@ -235,76 +278,40 @@ def count_cell_items(positions, offset, dims, cell, support, counts):
     below ``support`` (the kernels vanish at the support radius). Parallel
     over planes of cells (fixed x): each plane's cells are its own.
     """
-    nx, ny, nz = dims[0], dims[1], dims[2]
-    r2 = support * support
+    nx = dims[0]
     xlo, xhi = _x_ranges(positions, offset, cell, support, nx)
+    unused_i = np.zeros(1, dtype=np.int64)
+    unused_f = np.zeros(1)
     for ix in numba.prange(nx):
-        for j in range(positions.shape[0]):
-            if ix < xlo[j] or ix > xhi[j]:
-                continue
-            gx = _axis_gap(positions[j, 0], cell, offset[0] + ix)
-            y0, y1 = _cell_range(positions[j, 1], offset[1], cell, support, ny)
-            z0, z1 = _cell_range(positions[j, 2], offset[2], cell, support, nz)
-            for iy in range(y0, y1 + 1):
-                gy = _axis_gap(positions[j, 1], cell, offset[1] + iy)
-                gxy = gx * gx + gy * gy
-                if gxy >= r2:
-                    continue
-                base = (ix * ny + iy) * nz
-                for iz in range(z0, z1 + 1):
-                    gz = _axis_gap(positions[j, 2], cell, offset[2] + iz)
-                    if gxy + gz * gz < r2:
-                        counts[base + iz] += 1
+        _walk_plane(ix, positions, unused_f, xlo, xhi, offset, dims, cell, support, False,
+                    counts, unused_i, unused_i, unused_f, True, 0.0, 0.0, unused_f, 0)
     return counts.sum()
 
 
 @numba.njit(**JIT_PARALLEL)
 def fill_cell_items(positions, weights, offset, dims, cell, support, h, position_kernel,
-                    mode, start, items, bound):
+                    exp_table, mode, start, items, bound):
     """Write each cell's kernel list (ascending kernel index) and its density bound.
 
     ``start`` (ncell + 1,) int32 is the prefix sum of :func:`count_cell_items`;
-    ``items`` (start[-1],) int32; ``bound`` (ncell,) zeroed. A kernel's bound
-    in a cell is its weight times its position kernel at the cell's nearest
-    point (the orientation kernel is at most 1); the cell's bound is their
-    sum (mode 0) or their largest (mode 1). Parallel over planes of cells.
+    ``items`` (start[-1],) int32; ``bound`` (ncell,) zeroed; ``exp_table``
+    fastexp's table. A kernel's bound in a cell is its weight times its
+    position kernel at the cell's nearest point (the orientation kernel is at
+    most 1); the cell's bound is their sum (mode 0) or their largest (mode 1).
+    Parallel over planes of cells.
     """
     nx, ny, nz = dims[0], dims[1], dims[2]
-    r2 = support * support
-    g = -0.5 / (h * h)
     xlo, xhi = _x_ranges(positions, offset, cell, support, nx)
-    fill = np.empty(nx * ny * nz, dtype=np.int64)  # each cell's next free slot
-    for c in range(fill.shape[0]):
-        fill[c] = start[c]
+    slot = np.empty(nx * ny * nz, dtype=np.int64)  # each cell's next free slot
+    for c in range(slot.shape[0]):
+        slot[c] = start[c]
+    unused = np.zeros(1, dtype=np.int64)
+    triangle = position_kernel == POSITION_TRIANGLE
+    inv_two_h = 0.5 / h
+    g = -0.5 / (h * h)
     for ix in numba.prange(nx):
-        for j in range(positions.shape[0]):
-            if ix < xlo[j] or ix > xhi[j]:
-                continue
-            w = weights[j]
-            gx = _axis_gap(positions[j, 0], cell, offset[0] + ix)
-            y0, y1 = _cell_range(positions[j, 1], offset[1], cell, support, ny)
-            z0, z1 = _cell_range(positions[j, 2], offset[2], cell, support, nz)
-            for iy in range(y0, y1 + 1):
-                gy = _axis_gap(positions[j, 1], cell, offset[1] + iy)
-                gxy = gx * gx + gy * gy
-                if gxy >= r2:
-                    continue
-                base = (ix * ny + iy) * nz
-                for iz in range(z0, z1 + 1):
-                    gz = _axis_gap(positions[j, 2], cell, offset[2] + iz)
-                    d2 = gxy + gz * gz
-                    if d2 < r2:
-                        c = base + iz
-                        items[fill[c]] = j
-                        fill[c] += 1
-                        if position_kernel == POSITION_TRIANGLE:
-                            v = w * (1.0 - np.sqrt(d2) / (2.0 * h))
-                        else:
-                            v = w * np.exp(g * d2)
-                        if mode == MODE_MAX:
-                            bound[c] = max(bound[c], v)
-                        else:
-                            bound[c] += v
+        _walk_plane(ix, positions, weights, xlo, xhi, offset, dims, cell, support, True,
+                    unused, slot, items, bound, triangle, inv_two_h, g, exp_table, mode)
 
 
 # -------------------------------------------------------------------- queries
@@ -353,7 +360,7 @@ def density_in_cell(si, c, x, y, z, n0, n1, n2, mode):
             d2 = ex * ex + ey * ey + ez * ez
             if d2 < r2:
                 dot = abs(nrm[j, 0] * n0 + nrm[j, 1] * n1 + nrm[j, 2] * n2)
-                total += (w[j] * (1.0 - np.sqrt(d2) * inv_two_h)
+                total += (w[j] * position_kernel_at(d2, True, inv_two_h, 0.0, table)
                           * fast_exp(kappa * (dot - 1.0), table))
         return total
     tri = si.position_kernel == POSITION_TRIANGLE
@@ -366,10 +373,7 @@ def density_in_cell(si, c, x, y, z, n0, n1, n2, mode):
         ez = pos[j, 2] - z
         d2 = ex * ex + ey * ey + ez * ez
         if d2 < r2:
-            if tri:
-                kp = 1.0 - np.sqrt(d2) * inv_two_h
-            else:
-                kp = fast_exp(g * d2, table)
+            kp = position_kernel_at(d2, tri, inv_two_h, g, table)
             dot = nrm[j, 0] * n0 + nrm[j, 1] * n1 + nrm[j, 2] * n2
             dot = a * abs(dot) + (1.0 - a) * dot
             v = w[j] * kp * fast_exp(kappa * (dot - 1.0), table)

@@ -8,15 +8,19 @@ def kappa_of(sigma, kind):
     return 1.0 / (1.0 - np.cos(half))
 
 
-def density(positions, orientations, weights, h, sigma, kind, position_kernel,
+def position_kernel(d, h, position_kernel):
+    """The position kernel at distances d (metres), zero beyond its support."""
+    if position_kernel == "triangle":
+        return np.maximum(0.0, 1.0 - d / (2.0 * h))
+    return np.where(d < 3.0 * h, np.exp(-d ** 2 / (2.0 * h * h)), 0.0)
+
+
+def density(positions, orientations, weights, h, sigma, kind, position_kernel_name,
             query_positions, query_orientations, mode="sum"):
     """Brute force over all (query, kernel) pairs."""
     w = weights / weights.sum()
     d = np.linalg.norm(query_positions[:, None, :] - positions[None, :, :], axis=2)
-    if position_kernel == "triangle":
-        kp = np.maximum(0.0, 1.0 - d / (2.0 * h))
-    else:
-        kp = np.where(d < 3.0 * h, np.exp(-d ** 2 / (2.0 * h * h)), 0.0)
+    kp = position_kernel(d, h, position_kernel_name)
     dot = query_orientations @ orientations.T
     if kind != "s2":
         dot = np.abs(dot)

@@ -5,13 +5,18 @@ import numpy as np
 import pytest
 
 import naive
-from graspmatch.core.alignment import (AlignConfig, PreparedAlignScene, _scoring_index, align,
-                              clear_scene_cache, prepare_scene, view_image)
+from graspmatch.cli import main
+from graspmatch.core.alignment import (AlignConfig, PreparedAlignScene, _box_arrays,
+                                       _keep_arrays, _scoring_index, _suppress,
+                                       _top_proposals, align, clear_scene_cache, prepare_scene,
+                                       view_image)
+from graspmatch.core.levels import SceneLevel
+from graspmatch.core.surface import SurfaceDistribution
 from graspmatch.exceptions import InputError
+from graspmatch.native import search
 from graspmatch.obb import OrientedBox, obb_intersects
 from graspmatch.poses import random_transforms, rotation_angle
 from graspmatch.sim import synthetic
-from graspmatch.core.surface import SurfaceDistribution
 
 
 # ----------------------------------------------------------- synthetic data
@@ -28,8 +33,6 @@ def add_error(template, T_a, T_b):
 
 # --------------------------------------------------------------- kernels
 def test_pair_proposals_match_naive_twin(rng):
-    from graspmatch.native import search
-
     tp = rng.normal(0, 0.05, (50, 3))
     tn = rng.normal(size=(50, 3))
     tn /= np.linalg.norm(tn, axis=1, keepdims=True)
@@ -53,13 +56,10 @@ def test_pair_proposals_match_naive_twin(rng):
 
 
 def test_two_point_proposals_put_both_points_in_place(rng):
-    from graspmatch.native import search
-    from graspmatch.poses import random_transforms as rt
-
     tp = rng.normal(0, 0.05, (60, 3))
     tn = rng.normal(size=(60, 3))
     tn /= np.linalg.norm(tn, axis=1, keepdims=True)
-    G = rt(1, rng, 0.3)[0]
+    G = random_transforms(1, rng, 0.3)[0]
     sp = tp @ G[:3, :3].T + G[:3, 3]
     sn = -(tn @ G[:3, :3].T)  # axial normals: the sign must not matter
     a = rng.integers(60, size=100)
@@ -73,8 +73,6 @@ def test_two_point_proposals_put_both_points_in_place(rng):
 
 def test_crop_merge_equals_voxel_downsample(rng):
     """The levels' compiled voxel merge (no crop) against SurfaceDistribution's."""
-    from graspmatch.native import search
-
     p = rng.uniform(-0.1, 0.1, (3000, 3))
     n = rng.normal(size=(3000, 3))
     d = SurfaceDistribution(p, n, rng.uniform(0.5, 2, 3000), h=0.01)
@@ -97,9 +95,7 @@ def _cloud(rng, n=400, kind="s2p", position_kernel="triangle", h=0.012):
 
 
 def _level(dist, part=None, margin=0.0, mode=0, cell_factor=1.0, voxel_factor=0.0):
-    from graspmatch.core.alignment import _Level
-
-    return _Level(dist, dist.h, dist.sigma, voxel_factor, 1e-3, part, margin, mode, cell_factor)
+    return SceneLevel(dist, dist.h, dist.sigma, voxel_factor, 1e-3, part, margin, mode, cell_factor)
 
 
 def _queries(rng, dist, n=300):
@@ -113,8 +109,6 @@ def _queries(rng, dist, n=300):
     ("s2p", "gaussian", "sum"), ("s2", "gaussian", "max")])
 @pytest.mark.parametrize("cell_factor", [0.4, 1.0, 2.5])
 def test_search_index_density_matches_naive_twin(rng, kind, position_kernel, mode, cell_factor):
-    from graspmatch.native import search
-
     d = _cloud(rng, kind=kind, position_kernel=position_kernel)
     m = {"sum": 0, "max": 1}[mode]
     lev = _level(d, mode=m, cell_factor=cell_factor)
@@ -129,8 +123,6 @@ def test_search_index_density_matches_naive_twin(rng, kind, position_kernel, mod
 
 
 def test_cell_bounds_bound_the_density_whatever_the_normal(rng):
-    from graspmatch.native import search
-
     d = _cloud(rng, n=600)
     si = _level(d, cell_factor=1.0).index
     q, o = _queries(rng, d, 2000)
@@ -156,8 +148,6 @@ def test_cell_bounds_bound_the_density_whatever_the_normal(rng):
 
 def test_part_level_equals_the_whole_scene_around_the_part(rng):
     """Cropping the scene to whole voxels around the part changes no density there."""
-    from graspmatch.native import search
-
     d = _cloud(rng, n=3000, h=0.008)
     part = OrientedBox(np.array([0.02, -0.01, 0.0]), random_transforms(1, rng)[0][:3, :3],
                        np.array([0.05, 0.03, 0.04]))
@@ -193,9 +183,6 @@ def _mh_schedule(rng, C, S):
 
 @pytest.mark.parametrize("use_part", [False, True])
 def test_refine_chains_match_naive_twin_early_rejection_is_exact(rng, use_part):
-    from graspmatch.core.alignment import _box_arrays
-    from graspmatch.native import search
-
     d = _cloud(rng, n=500, h=0.015)
     lev = _level(d)
     C, S, M = 6, 25, 24
@@ -231,9 +218,6 @@ def test_refine_chains_match_naive_twin_early_rejection_is_exact(rng, use_part):
 
 def test_keep_above_plane_matches_naive_twin(rng):
     """A pose that puts any keep point below the plane is never proposed nor accepted."""
-    from graspmatch.core.alignment import _box_arrays, _keep_arrays
-    from graspmatch.native import search
-
     d = _cloud(rng, n=500, h=0.015)
     lev = _level(d)
     pts = rng.uniform(-0.05, 0.05, (40, 3))
@@ -277,9 +261,6 @@ def test_keep_above_plane_matches_naive_twin(rng):
 
 
 def test_top_proposals_are_the_exact_top_k(rng):
-    from graspmatch.core.alignment import _top_proposals
-    from graspmatch.native import search
-
     d = _cloud(rng, n=800, h=0.01)
     lev = _level(d)
     P, M, K = 600, 20, 50
@@ -301,8 +282,6 @@ def test_top_proposals_are_the_exact_top_k(rng):
 
 
 def test_pair_features_match_naive_twin(rng):
-    from graspmatch.native import search
-
     p = rng.normal(0, 0.05, (100, 3))
     n = rng.normal(size=(100, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -315,8 +294,6 @@ def test_pair_features_match_naive_twin(rng):
 
 
 def test_non_maximum_suppression_matches_naive_twin(rng):
-    from graspmatch.core.alignment import _suppress
-
     from scipy.spatial.transform import Rotation
 
     base = random_transforms(10, rng, 0.05)
@@ -379,12 +356,9 @@ def test_view_image_marks_what_the_sensor_saw_through(rng):
 
 
 def test_free_space_kernels_match_naive_twin(rng):
-    from graspmatch.core.alignment import _Level
-    from graspmatch.native import search
-
     scene = _one_view(rng)
     prep = PreparedAlignScene(scene)
-    lev = _Level(scene, 0.008, 0.4, 1.0, prep.spacing, None, 0.0, 0, 1.0, prep.view)
+    lev = SceneLevel(scene, 0.008, 0.4, 1.0, prep.spacing, None, 0.0, 0, 1.0, prep.view)
     cfg = AlignConfig()
     idx = _scoring_index(lev, cfg)
     assert idx.view_margin == pytest.approx(0.008) and idx.view_penalty == pytest.approx(lev.norm)
@@ -420,13 +394,10 @@ def test_free_space_kernels_match_naive_twin(rng):
 
 
 def test_refine_chains_with_free_space_match_naive_twin(rng):
-    from graspmatch.core.alignment import _Level, _box_arrays
-    from graspmatch.native import search
-
     T_true = random_object_pose(rng)
     template, scene = make_case(rng, T_true)
     prep = PreparedAlignScene(scene)
-    lev = _Level(scene, 0.009, 0.4, 1.0, prep.spacing, None, 0.0, 0, 1.0, prep.view)
+    lev = SceneLevel(scene, 0.009, 0.4, 1.0, prep.spacing, None, 0.0, 0, 1.0, prep.view)
     idx = _scoring_index(lev, AlignConfig())
     C, S, M = 5, 20, 30
     sel = rng.choice(len(template), M, replace=False)
@@ -468,8 +439,6 @@ def test_moving_the_view_moves_its_free_space(rng):
 
 def test_a_viewpoint_that_does_not_fit_turns_free_space_off(tmp_path, capsys):
     """A whole sampled mesh is no depth view: half of it hides behind the other half."""
-    from graspmatch.cli import main
-
     mesh = object_mesh()
     whole = SurfaceDistribution.from_mesh(mesh, n_points=4000, seed=2)
     seen = whole.replace(viewpoint=np.array([0.35, -0.25, 0.4]))
@@ -520,7 +489,6 @@ def test_free_space_rejects_the_flipped_placement(synthetic_cases):
     assert add_error(template, off.best, T_true) > 0.05
     on = align(template, scene, seed=0)
     assert add_error(template, on.best, T_true) < 0.01
-    from graspmatch.native import search
 
     lev = prepare_scene(scene).level(on.h, 0.4, 1.0)
     idx = _scoring_index(lev, AlignConfig())
@@ -677,8 +645,6 @@ def test_bad_inputs(rng):
 
 # -------------------------------------------------------------------- CLI
 def test_cli_align_json_in_millimetres(tmp_path, capsys, synthetic_cases):
-    from graspmatch.cli import main
-
     T_true, template, scene = synthetic_cases[3]
     np.savetxt(tmp_path / "scene.xyz", np.column_stack([scene.positions, scene.orientations])
                * np.r_[1000, 1000, 1000, 1, 1, 1])

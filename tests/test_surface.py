@@ -2,9 +2,14 @@ import numpy as np
 import pytest
 
 import naive
-from graspmatch.exceptions import FileFormatError, InputError
-from graspmatch.poses import quat_wxyz_to_matrix, random_transforms
+from graspmatch.core import density as native_api
 from graspmatch.core.surface import SurfaceDistribution, concentration
+from graspmatch.exceptions import FileFormatError, InputError
+from graspmatch.native import search
+from graspmatch.native.density import position_kernel_at
+from graspmatch.native.fastexp import fast_exp, make_table
+from graspmatch.poses import (invert, matrix_to_quat_wxyz, quat_multiply, quat_wxyz_to_matrix,
+                              random_transforms)
 
 
 def random_cloud(rng, n, kind):
@@ -49,7 +54,6 @@ def test_correlation_peaks_at_true_pose(rng):
     p, o, _ = random_cloud(rng, 2000, "s2p")
     scene = SurfaceDistribution(p, o, kind="s2p", h=0.01)
     T_true = random_transforms(1, rng, 0.05)[0]
-    from graspmatch.poses import invert
 
     template = scene.subset(np.arange(300)).transform(invert(T_true))
     near = np.repeat(T_true[None], 20, axis=0)
@@ -189,7 +193,6 @@ def test_transform_moves_density(rng):
     qp[:20] = p[:20]
     before = d.evaluate(qp, qo)
     R = T[:3, :3]
-    from graspmatch.poses import matrix_to_quat_wxyz, quat_multiply
 
     after = moved.evaluate(qp @ R.T + T[:3, 3], quat_multiply(matrix_to_quat_wxyz(R)[None], qo))
     np.testing.assert_allclose(after, before, rtol=1e-9, atol=1e-15)
@@ -217,15 +220,24 @@ def test_concentration_and_quaternion_helpers(rng):
     assert np.isclose(np.exp(-concentration(0.3, "s2p") * (1 - np.cos(0.3))), np.exp(-1))
     q = rng.standard_normal((10, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
-    from graspmatch.poses import matrix_to_quat_wxyz
 
     back = matrix_to_quat_wxyz(quat_wxyz_to_matrix(q))
     np.testing.assert_allclose(np.abs(np.sum(back * q, axis=1)), 1.0, atol=1e-9)
 
 
-def test_fast_exp_matches_exp():
-    from graspmatch.native.fastexp import fast_exp, make_table
+@pytest.mark.parametrize("position_kernel", ["triangle", "gaussian"])
+def test_position_kernel_matches_naive(rng, position_kernel):
+    h = 0.01
+    support = (2.0 if position_kernel == "triangle" else 3.0) * h
+    d = rng.uniform(0.0, support, 500)
+    table = make_table()
+    got = np.array([position_kernel_at(v * v, position_kernel == "triangle", 0.5 / h,
+                                       -0.5 / (h * h), table) for v in d])
+    np.testing.assert_allclose(got, naive.position_kernel(d, h, position_kernel), rtol=1e-9,
+                               atol=1e-15)
 
+
+def test_fast_exp_matches_exp():
     table = make_table()
     x = np.concatenate([-np.logspace(-12, np.log10(739.0), 2000), [0.0, 1e-12, -745.0]])
     got = np.array([fast_exp(v, table) for v in x])
@@ -239,8 +251,6 @@ def test_fast_exp_matches_exp():
 def test_large_query_batches_keep_their_order(rng, kind, position_kernel, mode):
     """Large batches are evaluated in cell order (and, on normals, on the cell lists
     of graspmatch.native.search); every value comes back to its query."""
-    from graspmatch.core import density as native_api
-
     p, o, w = random_cloud(rng, 2000, kind)
     dist = SurfaceDistribution(p, o, w, kind=kind, h=0.01, position_kernel=position_kernel)
     n = max(native_api.SORT_QUERIES_ABOVE, native_api.CELL_LISTS_ABOVE) + 10
@@ -260,9 +270,6 @@ def test_large_query_batches_keep_their_order(rng, kind, position_kernel, mode):
 
 
 def test_cell_order_is_a_stable_counting_sort(rng):
-    from graspmatch.core import density as native_api
-    from graspmatch.native import search
-
     p, o, w = random_cloud(rng, 3000, "s2p")
     dist = SurfaceDistribution(p, o, w, h=0.01)
     si = native_api.cell_lists(dist)

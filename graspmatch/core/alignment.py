@@ -32,26 +32,24 @@ from typing import NamedTuple
 
 import numpy as np
 
+from graspmatch.core.kernels import MODE_CODES
+from graspmatch.core.levels import BOUND_SLACK, MAX_CELLS, MAX_ITEMS, SceneLevel
+from graspmatch.core.surface import SurfaceDistribution
+from graspmatch.core.views import (VIEW_BEHIND_SPACINGS, VIEW_BIN_FACTOR, VIEW_MAX_BEHIND,
+                                   ViewImage, view_image)
 from graspmatch.exceptions import InputError
+from graspmatch.native import search as native_search
 from graspmatch.obb import OrientedBox
 
-_MODE = {"sum": 0, "max": 1}
+__all__ = ["BOUND_SLACK", "LEVELS_PER_SCENE", "MAX_CELLS", "MAX_ITEMS", "SCENE_CACHE_SIZE",
+           "VIEW_BEHIND_SPACINGS", "VIEW_BIN_FACTOR", "VIEW_MAX_BEHIND", "AlignConfig",
+           "Alignment", "PreparedAlignScene", "ViewImage", "align", "clear_scene_cache",
+           "prepare_scene", "view_image"]
 
 #: scenes :func:`align` keeps prepared (most recent first out last), each with its levels
 SCENE_CACHE_SIZE = 2
 #: levels (one bandwidth around one part) kept per prepared scene
 LEVELS_PER_SCENE = 8
-#: grid limits of a search index: cells, and kernel entries over all cell lists
-MAX_CELLS = 1 << 22
-MAX_ITEMS = 1 << 25
-#: relative slack on the cell bounds, so that rounding never makes them too small
-BOUND_SLACK = 1e-6
-#: bins of the free-space image, in the view's median angular point spacings
-VIEW_BIN_FACTOR = 2.0
-#: a viewpoint is rejected when more than this share of the cloud's points lies
-#: more than VIEW_BEHIND_SPACINGS point spacings behind the nearest point of its bin
-VIEW_MAX_BEHIND = 0.04
-VIEW_BEHIND_SPACINGS = 10.0
 
 
 @dataclass(frozen=True)
@@ -340,8 +338,6 @@ def _snap_up(x, ladder=2):
 
 
 def _check(template, scene, part, config):
-    from graspmatch.core.surface import SurfaceDistribution
-
     for name, d in (("template", template), ("scene", scene)):
         if not isinstance(d, SurfaceDistribution):
             raise InputError(f"Expected the {name} as a SurfaceDistribution"
@@ -360,7 +356,7 @@ def _check(template, scene, part, config):
     if part is not None and not isinstance(part, OrientedBox):
         raise InputError(f"Expected part as an OrientedBox in the scene frame, got "
                          f"{type(part).__name__}")
-    if config.mode not in _MODE:
+    if config.mode not in MODE_CODES:
         raise InputError(f"Unknown mode {config.mode!r}; use 'sum' or 'max'")
     for name in ("free_space", "free_space_margin"):
         v = getattr(config, name)
@@ -369,229 +365,6 @@ def _check(template, scene, part, config):
 
 
 # ------------------------------------------------------------ the prepared scene
-class ViewImage(NamedTuple):
-    """What a depth view saw along each ray: the nearest range per image bin.
-
-    ``rot`` (3, 3): rows x, y, z of the view frame, z from the sensor towards
-    the cloud's centroid; ``eye`` (3,) the sensor, metres; a point p falls in
-    bin ``floor(((x, y) / z - lo) * inv_bin)`` of its view-frame coordinates
-    ``(x, y, z) = rot @ (p - eye)``; ``range`` (nu, nv) metres,
-    ``graspmatch.native.search.NOTHING_SEEN`` where nothing was seen;
-    ``bin_metres`` the width of a bin at the view's median range.
-    """
-
-    rot: np.ndarray
-    eye: np.ndarray
-    lo: np.ndarray
-    inv_bin: float
-    range: np.ndarray
-    bin_metres: float = 1.0
-
-    def grown(self, radius):
-        """The image where each bin keeps the nearest range seen within ``radius``
-        metres (at the median range) of it: a point that close to what the sensor
-        saw, across its ray, is not in free space."""
-        from scipy.ndimage import minimum_filter
-
-        from graspmatch.native import search as _search
-
-        rb = max(float(radius), 0.0) / self.bin_metres
-        k = int(np.ceil(rb))
-        if k == 0:
-            return self
-        yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
-        disc = (xx * xx + yy * yy) <= rb * rb + 1e-9
-        img = minimum_filter(self.range, footprint=disc, mode="constant",
-                             cval=_search.NOTHING_SEEN)
-        return self._replace(range=np.ascontiguousarray(img))
-
-
-_NO_VIEW = ViewImage(np.eye(3), np.zeros(3), np.zeros(2), 1.0, np.full((1, 1), 1e9))
-_NO_KEEP = (np.zeros((0, 3)), np.zeros(4))
-
-
-def view_image(points, eye, spacing, bin_factor=VIEW_BIN_FACTOR, n_spacing=5000):
-    """The free-space image of a depth view: points (N, 3) seen from eye (3,), metres.
-
-    Bins are ``bin_factor`` median angular spacings of the points wide, and
-    each keeps the smallest range seen in it (:meth:`ViewImage.grown` widens
-    what was seen). The image's in-plane axes follow the points' principal
-    direction, so that moving the cloud and the sensor together moves the
-    image with them. ``spacing`` is the points' median 3D spacing, metres.
-
-    Returns (ViewImage, None), or (None, why) when the points do not look like
-    one view from ``eye``: in a depth view each ray meets the nearest surface
-    only, so few points lie far behind the nearest point of their bin (at most
-    2.3% beyond 10 spacings on the synthetic, Nuklei and simulated views
-    measured; 7-18% with a wrong viewpoint).
-    """
-    from scipy.spatial import cKDTree
-
-    from graspmatch.native import search as _search
-
-    eye = np.asarray(eye, dtype=np.float64).reshape(3)
-    q = np.asarray(points, dtype=np.float64) - eye
-    c = q.mean(axis=0)
-    if np.linalg.norm(c) < 1e-9:
-        return None, "the viewpoint lies at the cloud's centroid"
-    z = c / np.linalg.norm(c)
-    flat = q - np.outer(q @ z, z)
-    _, vecs = np.linalg.eigh(flat.T @ flat)
-    x = vecs[:, 2] - (vecs[:, 2] @ z) * z
-    x /= np.linalg.norm(x)
-    if np.sum((flat @ x) ** 3) < 0:
-        x = -x
-    R = np.stack([x, np.cross(z, x), z])
-    qc = q @ R.T
-    front = qc[:, 2] > 1e-9
-    uv = qc[front, :2] / qc[front, 2:3]
-    r = np.linalg.norm(q[front], axis=1)
-    if len(uv) < 3 or len(uv) < 0.9 * len(q):
-        return None, (f"{len(q) - len(uv)} of {len(q)} points lie behind the viewpoint "
-                      f"{np.round(eye, 4).tolist()} m")
-    rng = np.random.default_rng(0)
-    probe = uv if len(uv) <= n_spacing else uv[rng.choice(len(uv), n_spacing, replace=False)]
-    d, _ = cKDTree(uv).query(probe, k=2)
-    spacing = float(np.median(d[:, 1]))
-    b = max(bin_factor * spacing, 1e-9)
-    lo = uv.min(axis=0) - b
-    ij = np.floor((uv - lo) / b).astype(np.int64)
-    shape = tuple(ij.max(axis=0) + 2)
-    if shape[0] * shape[1] > MAX_CELLS:
-        return None, (f"the view's image would have {shape[0] * shape[1]} bins: the points "
-                      "do not look like one view from there")
-    img = np.full(shape, _search.NOTHING_SEEN)
-    np.minimum.at(img, (ij[:, 0], ij[:, 1]), r)
-    behind = float(np.mean(r - img[ij[:, 0], ij[:, 1]] > VIEW_BEHIND_SPACINGS * spacing))
-    if behind > VIEW_MAX_BEHIND:
-        return None, (f"{100 * behind:.0f}% of the points lie more than "
-                      f"{VIEW_BEHIND_SPACINGS:g} spacings behind others seen along the same "
-                      f"rays from the viewpoint {np.round(eye, 4).tolist()} m: not one depth "
-                      "view from there")
-    return ViewImage(np.ascontiguousarray(R), eye.copy(), np.ascontiguousarray(lo), 1.0 / b,
-                     np.ascontiguousarray(img), float(np.median(r)) * b), None
-
-
-class _Level:
-    """The scene at one bandwidth around one part: cropped, merged, indexed, normalised.
-
-    The region a template can reach is the part's box grown by ``margin``
-    (the whole scene when there is no part). Its grid cells lie on the
-    lattice ``floor(p / cell)``, and the scene is cropped to every whole voxel
-    within reach of those cells, so each kept voxel merges exactly as in the
-    whole scene and each cell lists every kernel that reaches it: a level
-    built for a wider region holds the same lists, hence the same densities
-    bit for bit, in the cells of a narrower one. ``index`` is the search
-    index, ``inside`` the merged points inside the part (the proposal
-    anchors) and ``norm`` the scene's mean density at up to 1000 of them.
-    ``index`` is None when the part's box holds no point (``normalise=False``
-    skips the normaliser, for a plain density index). ``view`` is the
-    scene's free-space image (:func:`view_image`), or None; the index carries
-    it with a zero penalty (:func:`_scoring_index` sets one per alignment).
-    """
-
-    def __init__(self, scene, h, sigma, voxel_factor, spacing, part, margin, mode,
-                 cell_factor, view=None, normalise=True):
-        from graspmatch.native import search as _search
-        from graspmatch.core.surface import concentration
-
-        self.h = float(h)
-        self.kappa = float(concentration(sigma, scene.kind))
-        self.triangle = scene.position_kernel == "triangle"
-        self.support = (2.0 if self.triangle else 3.0) * self.h
-        self.directed = scene.kind == "s2"
-        self.mode = int(mode)
-        self.index = None
-        self.regular = False  # whether its cells are the lattice of cell_factor * h
-        self.norm = 1.0
-        self.view = view
-        self._grown = {}
-        voxel = voxel_factor * h if voxel_factor > 0 and voxel_factor * h > spacing else 0.0
-        # kernels are listed where they reach a cell, with a little slack for rounding
-        reach = self.support * (1.0 + BOUND_SLACK)
-        cell = max(float(cell_factor), 1e-3) * self.h
-        if part is None:
-            lo = scene.positions.min(axis=0) - reach
-            hi = scene.positions.max(axis=0) + reach
-        else:
-            corners = part.corners()
-            lo = corners.min(axis=0) - margin
-            hi = corners.max(axis=0) + margin
-        while True:
-            offset = np.floor(lo / cell).astype(np.int64)
-            dims = np.floor(hi / cell).astype(np.int64) - offset + 1
-            if float(np.prod(dims.astype(np.float64))) > MAX_CELLS:
-                cell *= 1.25
-                continue
-            # every whole voxel within reach of the grid's cells
-            clo = offset * cell - 2.0 * reach
-            chi = (offset + dims) * cell + 2.0 * reach
-            pos, nrm, w = _search.crop_merge(scene.positions, scene.orientations,
-                                             scene.weights, float(voxel), clo, chi,
-                                             scene.kind == "s2p")
-            if part is None:
-                self.inside = np.arange(len(pos))
-            else:
-                self.inside = np.flatnonzero(part.contains(pos))
-            if self.inside.size == 0:
-                break
-            # cells beyond every kernel's reach stay empty: leave them out
-            first = np.maximum(offset, np.floor((pos.min(axis=0) - reach) / cell).astype(np.int64))
-            last = np.minimum(offset + dims - 1,
-                              np.floor((pos.max(axis=0) + reach) / cell).astype(np.int64))
-            offset, dims = first, np.maximum(last - first + 1, 1)
-            counts = np.zeros(int(np.prod(dims)), dtype=np.int64)
-            n_items = _search.count_cell_items(pos, offset, dims, cell, reach, counts)
-            if n_items <= MAX_ITEMS:
-                break
-            cell *= 1.5
-        self.positions = np.ascontiguousarray(pos, dtype=np.float64)
-        self.normals = np.ascontiguousarray(nrm, dtype=np.float64)
-        self.weights = np.ascontiguousarray(w, dtype=np.float64)  # the whole scene's weights
-        if self.inside.size == 0:
-            return
-        self.index = self._index(offset, dims, cell, counts, reach)
-        self.regular = cell == max(float(cell_factor), 1e-3) * self.h
-        self.norm = self._normaliser(mode) if normalise else 1.0
-
-    def _index(self, offset, dims, cell, counts, reach):
-        from graspmatch.native import density as _density
-        from graspmatch.native import search as _search
-
-        start = np.zeros(counts.size + 1, dtype=np.int32)
-        np.cumsum(counts, out=start[1:])
-        items = np.empty(int(start[-1]), dtype=np.int32)
-        bound = np.zeros(counts.size)
-        _search.fill_cell_items(self.positions, self.weights, offset, dims, cell, reach, self.h,
-                                np.int64(0 if self.triangle else 1), np.int64(self.mode), start,
-                                items, bound)
-        bound *= 1.0 + BOUND_SLACK
-        view = self.view if self.view is not None else _NO_VIEW
-        return _search.SearchIndex(
-            self.positions, self.normals, self.weights, offset, dims, float(cell), start, items,
-            bound, np.int64(self.mode), self.h, self.support, self.kappa,
-            np.int64(0 if self.triangle else 1), np.int64(1 if self.directed else 0),
-            _density.make_table(), view.rot, view.eye, view.lo, view.inv_bin, view.range,
-            0.0, 0.0, _NO_KEEP[0], _NO_KEEP[1])
-
-    def _normaliser(self, mode, n=1000):
-        """The scene's mean density at up to n of its own points (inside the part, if any).
-
-        The probe points come from a fixed generator: the normaliser is a
-        property of the scene, not of an alignment's seed.
-        """
-        from graspmatch.native import search as _search
-
-        inside = self.inside
-        rng = np.random.default_rng(0)
-        probe = inside if inside.size <= n else np.sort(rng.choice(inside, n, replace=False))
-        own = np.empty(probe.size)
-        _search.evaluate(self.index, np.ascontiguousarray(self.positions[probe]),
-                         np.ascontiguousarray(self.normals[probe]), int(mode), own)
-        mean = float(own.mean()) if own.size else 0.0
-        return mean if mean > 0 else 1.0
-
-
 class PreparedAlignScene:
     """A scene with what :func:`align` derives from it alone, built once and reused.
 
@@ -622,8 +395,6 @@ class PreparedAlignScene:
     """
 
     def __init__(self, scene):
-        from graspmatch.core.surface import SurfaceDistribution
-
         if not isinstance(scene, SurfaceDistribution):
             raise InputError(f"Expected the scene as a SurfaceDistribution, got "
                              f"{type(scene).__name__}")
@@ -648,7 +419,7 @@ class PreparedAlignScene:
                 f"{len(self._levels)} levels kept)")
 
     def level(self, h, sigma, voxel_factor, part=None, margin=0.0, mode=0,
-              cell_factor=1.0) -> _Level:
+              cell_factor=1.0) -> SceneLevel:
         """The scene at bandwidth h (metres) around a part's box grown by margin (metres).
 
         A level kept for the same part with a larger margin serves too: its cells
@@ -668,7 +439,7 @@ class PreparedAlignScene:
             if hit is not None:
                 self._levels.move_to_end(hit)
                 return self._levels[hit]
-            lev = _Level(self.scene, float(h), float(sigma), float(voxel_factor),
+            lev = SceneLevel(self.scene, float(h), float(sigma), float(voxel_factor),
                          self.spacing, part, margin, int(mode), float(cell_factor), self.view)
             self._levels[(base, margin)] = lev
             while len(self._levels) > LEVELS_PER_SCENE:
@@ -729,11 +500,7 @@ def _scoring_index(level, config, keep=None):
     if level.view is None or config.free_space <= 0.0:
         return index
     margin = float(config.free_space_margin * level.h)
-    key = round(margin, 12)
-    grown = level._grown.get(key)
-    if grown is None:
-        grown = level._grown[key] = level.view.grown(margin).range
-    return index._replace(view_range=grown, view_margin=margin,
+    return index._replace(view_range=level.grown_range(margin), view_margin=margin,
                           view_penalty=float(config.free_space * level.norm))
 
 
@@ -802,11 +569,104 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None,
         On a template with too few points, mismatched kinds, or sizes that
         suggest mismatched units.
     """
-    from graspmatch.native import search as _search
-    from graspmatch.core.surface import SurfaceDistribution
-
     config = AlignConfig() if config is None else config
     t0 = time.perf_counter()
+    raw_scene, n_results, keep = _check_inputs(template, scene, part, n_results, config,
+                                               keep_above)
+    prep = prepare_scene(scene)
+    rng = np.random.default_rng(seed)
+    search = _prepare(template, prep, raw_scene, part, config, keep)
+    if search.coarse.index is None:
+        return _empty(_no_point_in_part(raw_scene, part), h=search.h_fine,
+                      seconds={"total": time.perf_counter() - t0})
+    seconds = {"prepare": time.perf_counter() - t0}
+    t1 = time.perf_counter()
+    proposals = _propose(search, rng)
+    if proposals.poses is None:
+        return _empty(_no_proposal_reason(keep), h=search.h_fine,
+                      n_proposals=proposals.n_drawn,
+                      n_constraint_rejected=proposals.n_constraint,
+                      seconds={**seconds, "total": time.perf_counter() - t0})
+    seconds["propose"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    refined = _refine(search, proposals, rng)
+    seconds["refine"] = time.perf_counter() - t2
+    t3 = time.perf_counter()
+    polished = _polish(search, refined.poses, n_results, rng)
+    seconds["polish"] = time.perf_counter() - t3
+    seconds["total"] = time.perf_counter() - t0
+    return _result(search, proposals, refined, polished, seconds)
+
+
+class _Search(NamedTuple):
+    """What the steps of one alignment share (built by :func:`_prepare`).
+
+    The template and its diagonal (metres), the coarse and fine bandwidths
+    (metres), the mode code, the template-frame pivot (3,) of the rotation
+    steps, the template's and the part's boxes as arrays (:func:`_box_arrays`)
+    and whether the part constrains the poses; the scene levels of the search
+    (``coarse``), of the proposal ranking (``ranking``) and of the polish
+    (``fine``), with their scoring indexes (:func:`_scoring_index`); why free
+    space is off (empty when on). When the part's box holds no point of the
+    coarse level, its index is None and the other levels and indexes too.
+    """
+
+    template: SurfaceDistribution
+    config: AlignConfig
+    diag: float
+    h: float
+    h_fine: float
+    mode: int
+    pivot: np.ndarray
+    box_template: tuple
+    box_part: tuple
+    use_part: bool
+    coarse: SceneLevel
+    ranking: SceneLevel | None
+    fine: SceneLevel | None
+    index_coarse: native_search.SearchIndex | None
+    index_ranking: native_search.SearchIndex | None
+    index_fine: native_search.SearchIndex | None
+    free_space_off: str
+
+
+class _Proposals(NamedTuple):
+    """The proposal step's outcome: the K best poses (None when every proposal broke a
+    constraint), their sample sums when the chains can start from them (else None), the
+    samples they were scored on, and the counts."""
+
+    poses: np.ndarray | None
+    start: np.ndarray | None
+    samples: tuple
+    n_drawn: int
+    n_constraint: int
+    n_kept: int
+    n_early: int
+
+
+class _Refined(NamedTuple):
+    """The refinement's best pose per chain of the last stage, and its counts."""
+
+    poses: np.ndarray
+    n_accepted: int
+    n_early: int
+
+
+class _Polished(NamedTuple):
+    """The polished poses, their raw scores on every template point, the indices of
+    the distinct maxima kept (best first), their free-space shares, and the counts."""
+
+    poses: np.ndarray
+    raw: np.ndarray
+    keep: np.ndarray
+    free: np.ndarray
+    n_accepted: int
+    n_early: int
+
+
+def _check_inputs(template, scene, part, n_results, config, keep_above):
+    """Check align's arguments: returns (the raw scene, n_results as int, the keep-above
+    arrays or None); raises InputError on any wrong one."""
     if not isinstance(scene, (SurfaceDistribution, PreparedAlignScene)):
         _check(template, scene, part, config)  # raises the type error
     raw_scene = scene.scene if isinstance(scene, PreparedAlignScene) else scene
@@ -815,15 +675,11 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None,
     if n_results < 1:
         raise InputError(f"n_results must be at least 1, got {n_results}")
     keep = None if keep_above is None else _keep_arrays(keep_above)
-    prep = prepare_scene(scene)
-    rng = np.random.default_rng(seed)
-    seconds = {}
+    return raw_scene, n_results, keep
 
-    # ----------------------------------------------------------- prepare
-    t_pos = template.positions
-    t_nrm = template.orientations
-    t_w = template.weights
-    diag = _diagonal(t_pos)
+
+def _check_template_size(diag, prep):
+    """Raise InputError when the template's diagonal (metres) suggests mismatched units."""
     if diag > 10.0 * prep.diagonal:
         raise InputError(f"The template spans {diag:.3g} m, {diag / prep.diagonal:.0f} times "
                          f"the scene's {prep.diagonal:.3g} m: check the units of both files "
@@ -832,20 +688,26 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None,
         raise InputError(f"The template spans {diag:.3g} m, less than two scene point spacings "
                          f"({prep.spacing:.3g} m): check the units of both files (units='mm' "
                          "for millimetre files) or use a denser scene")
+
+
+def _prepare(template, prep, raw_scene, part, config, keep):
+    """The bandwidths, boxes and scene levels of one alignment (a :class:`_Search`)."""
+    t_pos = template.positions
+    diag = _diagonal(t_pos)
+    _check_template_size(diag, prep)
     h, h_fine = _bandwidths(diag, prep.spacing, config)
-    mode = _MODE[config.mode]
+    mode = MODE_CODES[config.mode]
     box_t = OrientedBox.from_points(t_pos, config.obb_method)
-    bt = _box_arrays(box_t)
     use_part = part is not None
     bp = _box_arrays(part if use_part else OrientedBox(np.zeros(3), np.eye(3), np.zeros(3)))
     margin = _snap_up(float(np.linalg.norm(box_t.extents)) * (1.0 + 1e-6))
     cf = float(config.cell_factor)
+    pivot = np.ascontiguousarray(t_pos.T @ template.weights)
+    off = _free_space_off(raw_scene, prep, config)
     rc = prep.level(h, config.sigma, config.voxel_factor, part, margin, mode, cf)
     if rc.index is None:
-        raw_inside = int(part.contains(raw_scene.positions).sum()) if use_part else 0
-        return _empty(f"The part's box holds no scene point ({raw_inside} before voxel "
-                      "merging); check its frame and units", h=h_fine,
-                      seconds={"total": time.perf_counter() - t0})
+        return _Search(template, config, diag, h, h_fine, mode, pivot, _box_arrays(box_t), bp,
+                       use_part, rc, None, None, None, None, None, off)
     rw = rc if config.propose_h == 1.0 else prep.level(config.propose_h * h, config.sigma,
                                                        config.voxel_factor, part, margin,
                                                        mode, cf)
@@ -855,15 +717,31 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None,
     if rw.index is None:
         rw = rc
     ic, iw, i_f = (_scoring_index(lev, config, keep) for lev in (rc, rw, rf))
-    off = _free_space_off(raw_scene, prep, config)
-    pivot = np.ascontiguousarray(t_pos.T @ t_w)
-    s_pos = rc.positions
-    s_nrm = rc.normals
-    inside = rc.inside
-    seconds["prepare"] = time.perf_counter() - t0
+    return _Search(template, config, diag, h, h_fine, mode, pivot, _box_arrays(box_t), bp,
+                   use_part, rc, rw, rf, ic, iw, i_f, off)
 
-    # ----------------------------------------------------------- propose
-    t1 = time.perf_counter()
+
+def _no_point_in_part(raw_scene, part):
+    raw_inside = int(part.contains(raw_scene.positions).sum()) if part is not None else 0
+    return (f"The part's box holds no scene point ({raw_inside} before voxel merging); "
+            "check its frame and units")
+
+
+def _no_proposal_reason(keep):
+    why = ("puts the template's box on the part's box"
+           + (" and keeps its points above the plane" if keep is not None else ""))
+    return f"No pair proposal {why}"
+
+
+def _propose(search, rng):
+    """Pair proposals (one-point and two-point), bounded, and the exact top K of them
+    by their sums on ``proposal_samples`` template points (K: the first stage's chains)."""
+    template, config, mode = search.template, search.config, search.mode
+    t_pos = template.positions
+    t_nrm = template.orientations
+    s_pos = search.coarse.positions
+    s_nrm = search.coarse.normals
+    inside = search.coarse.inside
     P = int(config.n_proposals)
     ti = _by_weight(template, P, rng)
     sj = inside[rng.integers(inside.size, size=P)]
@@ -871,56 +749,59 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None,
             else np.ones(P))
     spin = rng.uniform(0.0, 2.0 * np.pi, P)
     T = np.empty((P, 4, 4))
-    _search.pair_proposals(t_pos, t_nrm, s_pos, s_nrm, ti, sj, flip, spin, T)
+    native_search.pair_proposals(t_pos, t_nrm, s_pos, s_nrm, ti, sj, flip, spin, T)
     n2 = int(round(P * float(config.pair2_fraction)))
     if n2 > 0:
-        T2, ok2 = _pair2(template, s_pos, s_nrm, inside, sj[:n2], diag, config, rng)
+        T2, ok2 = _pair2(template, s_pos, s_nrm, inside, sj[:n2], search.diag, config, rng)
         T[:n2][ok2] = T2[ok2]  # where no template pair matches, the one-point pose stays
     m = int(config.proposal_samples)
     sel = _by_weight(template, m, rng)
     sp = np.ascontiguousarray(t_pos[sel])
     so = np.ascontiguousarray(t_nrm[sel])
     ub = np.empty(P)
-    _search.bound_poses(iw, T, sp, mode, use_part, *bt, *bp, ub)
+    native_search.bound_poses(search.index_ranking, T, sp, mode, search.use_part,
+                              *search.box_template, *search.box_part, ub)
     alive = np.flatnonzero(ub >= 0.0)
     n_constraint = P - alive.size
     if alive.size == 0:
-        why = ("puts the template's box on the part's box"
-               + (" and keeps its points above the plane" if keep is not None else ""))
-        return _empty(f"No pair proposal {why}", h=h_fine,
-                      n_proposals=P, n_constraint_rejected=n_constraint,
-                      seconds={**seconds, "total": time.perf_counter() - t0})
+        return _Proposals(None, None, (sp, so), P, n_constraint, 0, 0)
     K = min(int(config.stages[0][0]), alive.size)
-    top, top_scores, n_early = _top_proposals(iw, T, ub, alive, sp, so, mode, K,
-                                              float(config.proposal_first))
-    poses = np.ascontiguousarray(T[top])
-    start = top_scores if rw is rc else None
-    seconds["propose"] = time.perf_counter() - t1
+    top, top_scores, n_early = _top_proposals(search.index_ranking, T, ub, alive, sp, so, mode,
+                                              K, float(config.proposal_first))
+    start = top_scores if search.ranking is search.coarse else None
+    return _Proposals(np.ascontiguousarray(T[top]), start, (sp, so), P, n_constraint, K,
+                      n_early)
 
-    # ------------------------------------------------------------ refine
-    t2 = time.perf_counter()
+
+def _refine(search, proposals, rng):
+    """The refinement stages: each runs annealed MH chains from the best poses of the
+    one before (reranked on its own samples when ``rerank``)."""
+    config, h = search.config, search.h
+    poses = proposals.poses
+    start = proposals.start
+    m = int(config.proposal_samples)
     total_steps = sum(int(st[1]) for st in config.stages)
     step_t = _geometric(config.step_t[0] * h, config.step_t[1] * h, total_steps)
     step_r = _geometric(*config.step_r, total_steps)
     temp = _geometric(*config.temperature, total_steps)
     n_acc = 0
+    n_early = 0
     done = 0
     scores = None
-    samples_prev = (sp, so)
     for k, (chains, steps, samples) in enumerate(config.stages):
         chains = min(int(chains), len(poses))
         if k == 0 and int(samples) == m:
-            sample_pos, sample_nrm = samples_prev
+            sample_pos, sample_nrm = proposals.samples
         else:
-            sample_pos, sample_nrm = _draw(template, int(samples), rng)
+            sample_pos, sample_nrm = _draw(search.template, int(samples), rng)
             start = None
         if scores is not None:
             if config.rerank and len(poses) > chains:
                 # a chain's own score is the best of many noisy estimates on its
                 # stage's samples: rank every chain afresh on the next stage's
                 scores = np.empty(len(poses))
-                _search.score_some(ic, poses, np.arange(len(poses)), sample_pos,
-                                   sample_nrm, mode, scores)
+                native_search.score_some(search.index_coarse, poses, np.arange(len(poses)),
+                                         sample_pos, sample_nrm, search.mode, scores)
                 best = np.argsort(-scores, kind="stable")[:chains]
                 start = scores[best]
             else:
@@ -931,49 +812,67 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None,
             poses = poses[:chains]
             start = None if start is None else start[:chains]
         sl = slice(done, done + int(steps))
-        poses, scores, acc, early = _run_chains(ic, rc.norm, poses, start, sample_pos,
-                                                sample_nrm,
-                                                pivot, step_t[sl], step_r[sl], temp[sl], mode,
-                                                use_part, bt, bp, rng)
+        poses, scores, acc, early = _run_chains(
+            search.index_coarse, search.coarse.norm, poses, start, sample_pos, sample_nrm,
+            search.pivot, step_t[sl], step_r[sl], temp[sl], search.mode, search.use_part,
+            search.box_template, search.box_part, rng)
         n_acc += acc
         n_early += early
         done += int(steps)
-    seconds["refine"] = time.perf_counter() - t2
+    return _Refined(poses, n_acc, n_early)
 
-    # ------------------------------------------------------------ polish
-    t3 = time.perf_counter()
+
+def _polish(search, poses, n_results, rng):
+    """Rank the refined poses on many template points, polish the distinct best at the
+    fine bandwidth, score them on every template point and keep the distinct best."""
+    config, template, mode = search.config, search.template, search.mode
+    t_pos = template.positions
+    t_nrm = template.orientations
+    t_w = template.weights
+    d_max = config.nms_translation * search.diag
     # rank the chains on many template points before choosing which to polish
     rank_pos, rank_nrm, rank_w = _rank_samples(template, int(config.rank_samples), rng)
     scores = np.empty(len(poses))
-    _search.score_poses(ic, poses, rank_pos, rank_nrm, rank_w, mode, scores)
+    native_search.score_poses(search.index_coarse, poses, rank_pos, rank_nrm, rank_w, mode,
+                              scores)
     order = np.argsort(-scores, kind="stable")
     n_pol = max(int(config.n_polish), n_results)
-    keep = _suppress(poses[order], pivot, config.nms_translation * diag, config.nms_rotation,
-                     n_pol)
-    poses = np.ascontiguousarray(poses[order[keep]])
+    distinct = _suppress(poses[order], search.pivot, d_max, config.nms_rotation, n_pol)
+    poses = np.ascontiguousarray(poses[order[distinct]])
+    n_acc = 0
+    n_early = 0
     ps = int(config.polish_steps)
     if ps > 0:
-        pt = _geometric(config.polish_t[0] * h_fine, config.polish_t[1] * h_fine, ps)
+        pt = _geometric(config.polish_t[0] * search.h_fine, config.polish_t[1] * search.h_fine,
+                        ps)
         pr = _geometric(*config.polish_r, ps)
         pol_pos, pol_nrm = _draw(template, int(config.polish_samples), rng)
-        poses, _, acc, early = _run_chains(i_f, rf.norm, poses, None, pol_pos, pol_nrm, pivot,
-                                           pt, pr,
-                                           np.full(ps, 1e-12), mode, use_part, bt, bp, rng)
-        n_acc += acc
-        n_early += early
+        poses, _, n_acc, n_early = _run_chains(
+            search.index_fine, search.fine.norm, poses, None, pol_pos, pol_nrm, search.pivot,
+            pt, pr, np.full(ps, 1e-12), mode, search.use_part, search.box_template,
+            search.box_part, rng)
     raw = np.empty(len(poses))
-    _search.score_poses(i_f, poses, t_pos, t_nrm, t_w, mode, raw)
+    native_search.score_poses(search.index_fine, poses, t_pos, t_nrm, t_w, mode, raw)
     order = np.argsort(-raw, kind="stable")
-    keep = order[_suppress(poses[order], pivot, config.nms_translation * diag,
-                           config.nms_rotation, n_results)]
+    keep = order[_suppress(poses[order], search.pivot, d_max, config.nms_rotation, n_results)]
     free = np.zeros(keep.size)
-    if i_f.view_penalty > 0.0:
-        _search.free_space_fraction(i_f, np.ascontiguousarray(poses[keep]), t_pos, t_w, free)
-    seconds["polish"] = time.perf_counter() - t3
-    seconds["total"] = time.perf_counter() - t0
-    return Alignment(poses[keep], raw[keep] / rf.norm, raw[keep], free, rf.norm, rf.h, P,
-                     n_constraint, n_early, K, n_acc, seconds,
-                     "" if keep.size else "No pose survived refinement", off)
+    if search.index_fine.view_penalty > 0.0:
+        native_search.free_space_fraction(search.index_fine, np.ascontiguousarray(poses[keep]),
+                                          t_pos, t_w, free)
+    return _Polished(poses, raw, keep, free, n_acc, n_early)
+
+
+def _result(search, proposals, refined, polished, seconds):
+    """The :class:`Alignment` of the polished poses, with the counts of every step."""
+    keep = polished.keep
+    norm = search.fine.norm
+    n_early = proposals.n_early + refined.n_early + polished.n_early
+    n_acc = refined.n_accepted + polished.n_accepted
+    return Alignment(polished.poses[keep], polished.raw[keep] / norm, polished.raw[keep],
+                     polished.free, norm, search.fine.h, proposals.n_drawn,
+                     proposals.n_constraint, n_early, proposals.n_kept, n_acc, seconds,
+                     "" if keep.size else "No pose survived refinement",
+                     search.free_space_off)
 
 
 def _top_proposals(index, T, ub, alive, positions, normals, mode, k, first_factor):
@@ -984,17 +883,15 @@ def _top_proposals(index, T, ub, alive, positions, normals, mode, k, first_facto
     parallel pass), then only those whose bound beats the k-th best score so
     far. Returns (indices into T, best first; their sums; poses never scored).
     """
-    from graspmatch.native import search as _search
-
     order = np.ascontiguousarray(alive[np.argsort(-ub[alive], kind="stable")])
     exact = np.full(len(T), -1.0)
     first = order[:min(order.size, max(int(math.ceil(first_factor * k)), k))]
-    _search.score_some(index, T, first, positions, normals, mode, exact)
+    native_search.score_some(index, T, first, positions, normals, mode, exact)
     kth = np.partition(exact[first], first.size - k)[first.size - k] if first.size >= k else -1.0
     rest = order[first.size:]
     rest = np.ascontiguousarray(rest[ub[rest] >= kth])
     if rest.size:
-        _search.score_some(index, T, rest, positions, normals, mode, exact)
+        native_search.score_some(index, T, rest, positions, normals, mode, exact)
     cand = np.concatenate([first, rest])
     # best score first, ties by index: the same k whatever the bounds' visiting order
     top = cand[np.lexsort((cand, -exact[cand]))[:k]]
@@ -1027,8 +924,6 @@ def _rank_samples(template, n, rng):
 def _pair2(tmpl, s_pos, s_nrm, inside, sj, diag, config, rng):
     """Two-point proposals: a scene pair (sj, a partner at a fitting distance) matched
     to a template pair of the same quantised features (distance, normal angles)."""
-    from graspmatch.native import search as _search
-
     n = len(sj)
     d_lo, d_hi = 0.15 * diag, 0.7 * diag
     q = config.pair2_distance_bin * diag
@@ -1043,12 +938,12 @@ def _pair2(tmpl, s_pos, s_nrm, inside, sj, diag, config, rng):
     s_b = np.empty(n, dtype=np.int64)
     has = np.empty(n, dtype=np.bool_)
     sj = np.ascontiguousarray(sj)
-    _search.match_pairs(tmpl.positions, tmpl.orientations, ta, tb, s_pos, s_nrm, sj, cand, u,
-                        d_lo, d_hi, q, nb, t_a, t_b, s_b, has)
+    native_search.match_pairs(tmpl.positions, tmpl.orientations, ta, tb, s_pos, s_nrm, sj, cand,
+                              u, d_lo, d_hi, q, nb, t_a, t_b, s_b, has)
     T2 = np.empty((n, 4, 4))
     ok = np.empty(n, dtype=np.bool_)
-    _search.pair2_proposals(tmpl.positions, tmpl.orientations, s_pos, s_nrm, t_a, t_b, sj, s_b,
-                            T2, ok)
+    native_search.pair2_proposals(tmpl.positions, tmpl.orientations, s_pos, s_nrm, t_a, t_b, sj,
+                                  s_b, T2, ok)
     return T2, ok & has
 
 
@@ -1060,8 +955,6 @@ def _geometric(a, b, n):
 def _run_chains(index, norm, poses, start, positions, normals, pivot, step_t, step_r, temp,
                 mode, use_part, bt, bp, rng):
     """Refine each pose by one annealed MH chain on the given samples (see refine_chains)."""
-    from graspmatch.native import search as _search
-
     C = len(poses)
     S = len(step_t)
     noise = rng.standard_normal((C, S, 6))
@@ -1071,9 +964,9 @@ def _run_chains(index, norm, poses, start, positions, normals, pivot, step_t, st
     n_acc = np.zeros(C, dtype=np.int64)
     n_early = np.zeros(C, dtype=np.int64)
     s0 = np.full(C, -1.0) if start is None else np.ascontiguousarray(start, dtype=np.float64)
-    _search.refine_chains(index, np.ascontiguousarray(poses), s0, positions, normals,
-                          pivot, noise, log_u, step_t, step_r, temp, norm, mode,
-                          use_part, *bt, *bp, T_best, score_best, n_acc, n_early)
+    native_search.refine_chains(index, np.ascontiguousarray(poses), s0, positions, normals,
+                                pivot, noise, log_u, step_t, step_r, temp, norm, mode,
+                                use_part, *bt, *bp, T_best, score_best, n_acc, n_early)
     return T_best, score_best, int(n_acc.sum()), int(n_early.sum())
 
 
@@ -1083,9 +976,8 @@ def _suppress(T_sorted, pivot, d_max, a_max, k):
     Two poses are duplicates when the pivot moves less than d_max metres between
     them and their rotations differ by less than a_max radians.
     """
-    from graspmatch.native import search as _search
-
     out = np.empty(max(int(k), 0), dtype=np.int64)
-    n = _search.select_distinct(np.ascontiguousarray(T_sorted), np.ascontiguousarray(pivot),
-                                float(d_max), float(math.cos(a_max)), int(k), out)
+    n = native_search.select_distinct(np.ascontiguousarray(T_sorted),
+                                      np.ascontiguousarray(pivot), float(d_max),
+                                      float(math.cos(a_max)), int(k), out)
     return out[:n]

@@ -1,14 +1,22 @@
-"""Thin checked wrappers around the compiled kernels (coerce, allocate, call)."""
+"""Density evaluation and Monte Carlo correlation of surface distributions.
+
+Thin checked wrappers around the compiled kernels (coerce, allocate, call):
+small query batches read the distribution's grid
+(:mod:`graspmatch.native.density`), large batches on normals its cell lists
+(:mod:`graspmatch.native.search`, a :class:`~graspmatch.core.levels.SceneLevel`
+of the whole distribution).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
+from graspmatch.core.kernels import KIND_CODES, POSITION_CODES, coerce_orientations, mode_code
+from graspmatch.core.levels import SceneLevel
 from graspmatch.exceptions import InputError
-
-_KIND = {"s2p": 0, "s2": 1, "so3": 2}
-_POS = {"triangle": 0, "gaussian": 1}
-_MODE = {"sum": 0, "max": 1}
+from graspmatch.native import density as native_density
+from graspmatch.native import search
+from graspmatch.poses import as_transform
 
 #: query batches at least this large are evaluated in grid-cell order
 SORT_QUERIES_ABOVE = 20000
@@ -19,23 +27,34 @@ SORT_QUERIES_ABOVE = 20000
 CELL_LISTS_ABOVE = 20000
 
 
-def _mode(mode):
-    try:
-        return _MODE[mode]
-    except KeyError:
-        raise InputError(f"Unknown mode {mode!r}; use 'sum' or 'max'") from None
-
-
 def make_density_index(dist):
-    from graspmatch.native import density
+    """The distribution's kernels gridded (:class:`graspmatch.native.density.DensityIndex`).
 
-    return density.make_index(dist.positions, dist.orientations, dist.weights, dist.h,
-                              dist.kappa, _POS[dist.position_kernel], _KIND[dist.kind])
+    Parameters
+    ----------
+    dist : SurfaceDistribution
+    """
+    return native_density.make_index(dist.positions, dist.orientations, dist.weights, dist.h,
+                                      dist.kappa, POSITION_CODES[dist.position_kernel],
+                                      KIND_CODES[dist.kind])
+
+
+def make_cell_lists(dist):
+    """The distribution's kernels listed per cell of side h (a search index).
+
+    The search's index of the whole distribution: no voxel merge, cells of h,
+    no normaliser. Returns a :class:`graspmatch.native.search.SearchIndex`.
+    """
+    return SceneLevel(dist, dist.h, dist.sigma, voxel_factor=0.0, spacing=0.0, part=None,
+                      margin=0.0, mode=0, cell_factor=1.0, normalise=False).index
+
+
+def cell_lists(dist):
+    """The distribution's cell lists, built once and kept (``dist.cell_lists``)."""
+    return dist.cell_lists
 
 
 def _queries(dist, positions, orientations):
-    from graspmatch.core.surface import _coerce_orientations
-
     p = np.asarray(positions, dtype=np.float64)
     if p.ndim == 1 and p.shape == (3,):
         p = p[None]
@@ -44,26 +63,13 @@ def _queries(dist, positions, orientations):
     o = np.asarray(orientations, dtype=np.float64)
     if o.ndim == 1:
         o = o[None]
-    o = _coerce_orientations(o, dist.kind, p.shape[0], "query orientations")
+    o = coerce_orientations(o, dist.kind, p.shape[0], "query orientations")
     if not (np.isfinite(p).all() and np.isfinite(o).all()):
         raise InputError("Query positions and orientations must be finite")
     n = np.linalg.norm(o, axis=1)
     if np.any(n < 1e-12):
         raise InputError("Query orientations must be non-zero")
     return np.ascontiguousarray(p), np.ascontiguousarray(o / n[:, None])
-
-
-def cell_lists(dist):
-    """The distribution's kernels listed per cell of side h (built once, kept)."""
-    lists = dist._cells
-    if lists is None:
-        from graspmatch.core.alignment import _Level
-
-        # the search's index of the whole distribution: no voxel merge, cells of h
-        lists = _Level(dist, dist.h, dist.sigma, voxel_factor=0.0, spacing=0.0, part=None,
-                       margin=0.0, mode=0, cell_factor=1.0, normalise=False).index
-        dist._cells = lists
-    return lists
 
 
 def _cell_order(p, cell):
@@ -78,17 +84,14 @@ def evaluate(dist, positions, orientations, mode="sum", count=True):
     Large batches on normals use the cell lists, which count only when
     ``count`` is True (a second, cheaper pass); the grid always counts.
     """
-    from graspmatch.native import density
-
     p, o = _queries(dist, positions, orientations)
+    code = mode_code(mode)
     out = np.empty(p.shape[0])
     if p.shape[0] >= CELL_LISTS_ABOVE and dist.kind != "so3":
-        from graspmatch.native import search
-
-        si = cell_lists(dist)
+        si = dist.cell_lists
         order = np.empty(p.shape[0], dtype=np.int64)
         search.cell_order(si, p, order)
-        search.evaluate_in_order(si, p, o, order, _mode(mode), out)
+        search.evaluate_in_order(si, p, o, order, code, out)
         return out, (int(search.count_in_support(si, p)) if count else -1)
     idx = dist.index
     if p.shape[0] >= SORT_QUERIES_ABOVE:
@@ -96,11 +99,11 @@ def evaluate(dist, positions, orientations, mode="sum", count=True):
         # keeps those cells in cache (about 25% faster on large batches)
         order = _cell_order(p, idx.cell)
         sorted_out = np.empty_like(out)
-        n = density.evaluate(idx, np.ascontiguousarray(p[order]),
-                             np.ascontiguousarray(o[order]), _mode(mode), sorted_out)
+        n = native_density.evaluate(idx, np.ascontiguousarray(p[order]),
+                                    np.ascontiguousarray(o[order]), code, sorted_out)
         out[order] = sorted_out
     else:
-        n = density.evaluate(idx, p, o, _mode(mode), out)
+        n = native_density.evaluate(idx, p, o, code, out)
     return out, int(n)
 
 
@@ -115,9 +118,6 @@ def draw_samples(template, n_samples, rng):
 
 def correlate(scene, template, T_scene_template, n_samples=500, seed=None, mode="sum"):
     """(scores (P,), kernels within support)."""
-    from graspmatch.native import density
-    from graspmatch.poses import as_transform
-
     if template.kind != scene.kind:
         raise InputError(f"Template kind {template.kind!r} differs from scene kind {scene.kind!r}")
     if int(n_samples) < 1:
@@ -128,5 +128,5 @@ def correlate(scene, template, T_scene_template, n_samples=500, seed=None, mode=
     pos = np.ascontiguousarray(template.positions[sel])
     ori = np.ascontiguousarray(template.orientations[sel])
     out = np.empty(T.shape[0])
-    n = density.correlate(scene.index, T, pos, ori, _mode(mode), out)
+    n = native_density.correlate(scene.index, T, pos, ori, mode_code(mode), out)
     return out, int(n)

@@ -12,26 +12,17 @@ from pathlib import Path
 
 import numpy as np
 
-from graspmatch.core import density as _nat
+from graspmatch.core import density
+from graspmatch.core.kernels import (KINDS, MODES, POSITION_KERNELS, check_kind,
+                                     coerce_orientations, concentration, support_radius)
 from graspmatch.exceptions import FileFormatError, InputError
 from graspmatch.pointio import POINT_FORMATS, read_points, unit_scale
+from graspmatch.poses import as_transform, matrix_to_quat_wxyz, quat_multiply
 
-KINDS = ("s2p", "s2", "so3")
-POSITION_KERNELS = ("triangle", "gaussian")
-MODES = ("sum", "max")
+__all__ = ["KINDS", "MESH_FORMATS", "MODES", "POSITION_KERNELS", "CleaningReport",
+           "SurfaceDistribution", "concentration", "estimate_normals", "suggest_bandwidth"]
+
 MESH_FORMATS = (".stl", ".obj", ".off", ".glb", ".gltf")
-
-
-def concentration(sigma: float, kind: str) -> float:
-    """von Mises-Fisher concentration of an orientation bandwidth.
-
-    The kernel falls to exp(-1) at an angle of ``sigma`` radians between the
-    orientations: ``kappa = 1 / (1 - cos(sigma))`` for normals, and
-    ``kappa = 1 / (1 - cos(sigma / 2))`` for quaternions (a rotation by
-    sigma moves a unit quaternion by sigma / 2 on S^3), as Nuklei defines it.
-    """
-    half = sigma / 2.0 if kind == "so3" else sigma
-    return 1.0 / (1.0 - np.cos(half))
 
 
 def suggest_bandwidth(positions) -> float:
@@ -62,32 +53,6 @@ class CleaningReport:
     nonfinite: int = 0  # rows with NaN or inf dropped
     zero_orientation: int = 0  # rows with a zero-length normal or quaternion dropped
     renormalised: int = 0  # non-unit orientations scaled to unit length
-
-
-def _check_kind(kind):
-    if kind not in KINDS:
-        raise InputError(f"Unknown orientation kind {kind!r}; use one of {KINDS}")
-
-
-def _orientation_width(kind):
-    return 4 if kind == "so3" else 3
-
-
-def _coerce_orientations(orientations, kind, n, name="orientations"):
-    o = np.asarray(orientations)
-    if not np.issubdtype(o.dtype, np.number):
-        raise InputError(f"Expected numeric {name}, got dtype {o.dtype}")
-    o = o.astype(np.float64, copy=False)
-    d = _orientation_width(kind)
-    if o.ndim != 2 or o.shape != (n, d):
-        hint = ""
-        if o.ndim == 2 and o.shape[1] == 4 and d == 3:
-            hint = '; pass quaternions with kind="so3"'
-        elif o.ndim == 2 and o.shape[1] == 3 and d == 4:
-            hint = '; pass normals with kind="s2p" (axial) or kind="s2" (directed)'
-        raise InputError(f"Expected {name} with shape ({n}, {d}) for kind={kind!r}, "
-                         f"got {o.shape}{hint}")
-    return o
 
 
 class SurfaceDistribution:
@@ -130,7 +95,7 @@ class SurfaceDistribution:
     def __init__(self, positions, orientations, weights=None, *, kind="s2p", h=None,
                  sigma=0.4, position_kernel="triangle", units="m", h_in_units=False,
                  viewpoint=None):
-        _check_kind(kind)
+        check_kind(kind)
         if position_kernel not in POSITION_KERNELS:
             raise InputError(f"Unknown position_kernel {position_kernel!r}; use one of {POSITION_KERNELS}")
         scale = unit_scale(units)
@@ -141,7 +106,7 @@ class SurfaceDistribution:
         if p.ndim != 2 or p.shape[1] != 3:
             raise InputError(f"Expected positions with shape (N, 3), got {p.shape}")
         n = p.shape[0]
-        o = _coerce_orientations(orientations, kind, n)
+        o = coerce_orientations(orientations, kind, n)
         if weights is None:
             w = np.ones(n)
         else:
@@ -213,7 +178,7 @@ class SurfaceDistribution:
     @property
     def support(self) -> float:
         """Radius (metres) beyond which the position kernel is zero."""
-        return (2.0 if self.position_kernel == "triangle" else 3.0) * self.h
+        return support_radius(self.h, self.position_kernel)
 
     def replace(self, **changes) -> "SurfaceDistribution":
         """A copy with some of positions, orientations, weights, kind, h, sigma,
@@ -235,8 +200,6 @@ class SurfaceDistribution:
 
     def transform(self, T_new_old) -> "SurfaceDistribution":
         """The distribution (and its viewpoint) moved by a rigid transform T_new_old (4, 4), metres."""
-        from graspmatch.poses import as_transform, matrix_to_quat_wxyz, quat_multiply
-
         T = as_transform(T_new_old, "T_new_old")
         pos = self.positions @ T[:3, :3].T + T[:3, 3]
         if self.kind == "so3":
@@ -284,8 +247,16 @@ class SurfaceDistribution:
     def index(self):
         """The gridded kernels (built once, on first use)."""
         if self._index is None:
-            self._index = _nat.make_density_index(self)
+            self._index = density.make_density_index(self)
         return self._index
+
+    @property
+    def cell_lists(self):
+        """The kernels listed per cell of side h (built once, on first use): the index of
+        large query batches on normals (:func:`graspmatch.core.density.make_cell_lists`)."""
+        if self._cells is None:
+            self._cells = density.make_cell_lists(self)
+        return self._cells
 
     def evaluate(self, positions, orientations, mode="sum") -> np.ndarray:
         """Density at query points.
@@ -303,7 +274,7 @@ class SurfaceDistribution:
         -------
         values : ndarray, shape (Q,)
         """
-        return _nat.evaluate(self, positions, orientations, mode, count=False)[0]
+        return density.evaluate(self, positions, orientations, mode, count=False)[0]
 
     def correlate(self, template: "SurfaceDistribution", T_self_template, n_samples=500,
                   seed=None, mode="sum") -> np.ndarray:
@@ -325,7 +296,7 @@ class SurfaceDistribution:
         scores : ndarray, shape (P,)
             Mean density of this distribution at the moved samples.
         """
-        return _nat.correlate(self, template, T_self_template, n_samples, seed, mode)[0]
+        return density.correlate(self, template, T_self_template, n_samples, seed, mode)[0]
 
     # ---------------------------------------------------------- constructors
     @classmethod
