@@ -26,15 +26,13 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from graspmatch.bench.report import machine_info, write_json
-
-from graspmatch.robots.collision import Environment, _hand_links, check_hand  # noqa: E402
-from graspmatch.robots.hands import load_hand  # noqa: E402
-from graspmatch.robots.arm import grasp_waypoints, load_arm  # noqa: E402
+from graspmatch.robots.arm import grasp_waypoints, load_arm
+from graspmatch.robots.collision import Environment, check_hand, hand_links
+from graspmatch.robots.hands import load_hand
 
 
 def table_scene(n, rng):
@@ -87,7 +85,7 @@ def naive_check(env, hand, T, q):
     """The peer: place every link and ask fcl, no prefilter (points obstacle only)."""
     import fcl
 
-    links = _hand_links(hand)
+    links = hand_links(hand)
     T_links = T @ hand.collision_piece_poses(q)
     for i in range(len(links.names)):
         obj = links.place(i, T_links[i])
@@ -216,8 +214,9 @@ def bench_ik(n_targets, rng):
             d[2] = abs(d[2])
             d /= np.linalg.norm(d)
             T = np.eye(4)
-            p7 = arm._shoulder + rng.uniform(0.82, 0.87) * d
-            T[:3, 3] = p7 + arm._R_jw.T @ arm._t_jw
+            p7 = arm.shoulder + rng.uniform(0.82, 0.87) * d
+            T_jw = arm.T_joint_wrist
+            T[:3, 3] = p7 + T_jw[:3, :3].T @ T_jw[:3, 3]
             far.append(T)
         dt, out, dc = time_per_call(lambda T: arm.ik(T, seed=1), far, repeats=1)
         results.append({"arm": f"panda+{hand_name}",

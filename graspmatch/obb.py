@@ -15,9 +15,19 @@ from pathlib import Path
 import numpy as np
 
 from graspmatch.exceptions import FileFormatError, InputError
-from graspmatch.pointio import unit_scale
+from graspmatch.native import obb as _obb
+from graspmatch.pointio import read_json, unit_scale
+from graspmatch.poses import as_transform
 
 OBB_METHODS = ("pca", "tight")
+
+#: The 12 edges of a box as pairs of indices into :meth:`OrientedBox.corners`.
+BOX_EDGES = ((0, 1), (0, 2), (0, 4), (1, 3), (1, 5), (2, 3), (2, 6), (3, 7), (4, 5), (4, 6),
+             (5, 7), (6, 7))
+
+
+_CORNER_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
+                         dtype=np.float64)
 
 
 def _vector3(x, name):
@@ -39,13 +49,11 @@ def _rotation(R, name="rotation"):
     if err > 1e-5:
         raise InputError(f"{name} is not orthonormal (off by {err:.2g}); its columns must be "
                          "the box axes as unit vectors (see poses.orthonormalize)")
-    if np.linalg.det(a) < 0:  # a reflection spans the same box; keep a proper rotation
-        a = a.copy()
-        a[:, 2] *= -1
-    return a
+    return _right_handed(a)  # a reflection spans the same box; keep a proper rotation
 
 
 def _right_handed(R):
+    """R, or R with its third column negated where it is a reflection."""
     if np.linalg.det(R) < 0:
         R = R.copy()
         R[:, 2] *= -1
@@ -127,8 +135,6 @@ class OrientedBox:
     @classmethod
     def from_transform(cls, T_frame_box, extents) -> "OrientedBox":
         """From the box pose (4, 4) and its full side lengths (3,), metres."""
-        from graspmatch.poses import as_transform
-
         T = as_transform(T_frame_box, "T_frame_box")
         return cls(T[:3, 3], T[:3, :3], extents)
 
@@ -148,20 +154,25 @@ class OrientedBox:
 
     def transform(self, T_new_old) -> "OrientedBox":
         """The box moved by a rigid transform (4, 4): from frame old to frame new."""
-        from graspmatch.poses import as_transform
-
         T = as_transform(T_new_old, "T_new_old")
         return OrientedBox(T[:3, :3] @ self.centre + T[:3, 3], T[:3, :3] @ self.rotation,
                            self.extents)
 
     def corners(self) -> np.ndarray:
-        """The 8 corners (8, 3), metres, in the box's frame."""
-        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
-                         dtype=np.float64)
-        return self.centre + (signs * (self.extents / 2.0)) @ self.rotation.T
+        """The 8 corners (8, 3), metres, in the box's frame.
+
+        Corner ``4 i + 2 j + k`` lies on the negative (0) or positive (1) side
+        of the box's x, y and z axes by ``i``, ``j`` and ``k``; :data:`BOX_EDGES`
+        joins those that differ in one of them.
+        """
+        return self.centre + (_CORNER_SIGNS * (self.extents / 2.0)) @ self.rotation.T
+
+    def edges(self) -> np.ndarray:
+        """The 12 edges (12, 2, 3) as pairs of corners, metres, in the box's frame."""
+        return self.corners()[np.array(BOX_EDGES)]
 
     def contains(self, points, tol=0.0) -> np.ndarray:
-        """Which points (N, 3), metres, lie inside the box grown by ``tol`` metres. Returns bool (N,)."""
+        """Which points (N, 3), metres, lie inside the box grown by ``tol`` metres: bool (N,)."""
         p = np.asarray(points, dtype=np.float64)
         if p.ndim == 1 and p.shape == (3,):
             p = p[None]
@@ -210,8 +221,6 @@ class OrientedBox:
     @classmethod
     def load(cls, path, units="m") -> "OrientedBox":
         """Read a JSON box (see :meth:`from_dict`); ``units`` applies when the file names none."""
-        from graspmatch.pointio import read_json
-
         path = Path(path)
         d = read_json(path)
         try:
@@ -220,7 +229,8 @@ class OrientedBox:
             raise type(exc)(f"{path}: {exc}") from None
 
 
-def obb_intersects(box_template: OrientedBox, T_scene_template, box_scene: OrientedBox) -> np.ndarray:
+def obb_intersects(box_template: OrientedBox, T_scene_template,
+                   box_scene: OrientedBox) -> np.ndarray:
     """For each pose, whether the template's box moved into the scene meets the scene box.
 
     Parameters
@@ -237,9 +247,6 @@ def obb_intersects(box_template: OrientedBox, T_scene_template, box_scene: Orien
     hits : ndarray of bool, shape (P,)
         True where the boxes overlap or touch (exact separating-axis test).
     """
-    from graspmatch.native import obb as _obb
-    from graspmatch.poses import as_transform
-
     T = as_transform(T_scene_template, "T_scene_template", batch=True)
     return _obb.obb_intersects(box_template.centre, box_template.rotation, box_template.extents,
                                T, box_scene.centre, box_scene.rotation, box_scene.extents)

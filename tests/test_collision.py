@@ -5,12 +5,14 @@ import numpy as np
 import pytest
 import trimesh
 
-from graspmatch.robots.collision import (Environment, _hand_links, _linear, check_hand,
+from graspmatch.core.voxels import linear_keys
+from graspmatch.robots.collision import (Environment, hand_links, check_hand,
                                   encode_octomap, fit_support_plane)
 import naive
 from graspmatch.exceptions import InputError
 from graspmatch.robots.hands import load_hand
 from graspmatch.native import collide
+from graspmatch.poses import random_transforms
 
 
 @pytest.fixture(scope="module")
@@ -186,7 +188,7 @@ def test_prefilter_kernel_matches_numpy(rng):
     allegro = load_hand("allegro")
     pts = rng.uniform(-0.12, 0.12, (1500, 3))
     env = Environment.from_points(pts, 0.01, support_plane=([0.1, 0.2, 1.0], 0.05))
-    links = _hand_links(allegro)
+    links = hand_links(allegro)
     T_wrist_links = np.ascontiguousarray(allegro.collision_piece_poses(allegro.preshape("pinch")))
     L = len(links.names)
     keys = env._keys
@@ -231,7 +233,7 @@ def test_compiled_answers_match_fcl_on_every_link(rng):
     pts = np.vstack([np.c_[rng.uniform(-0.2, 0.2, (4000, 2)), rng.normal(0, 0.002, 4000)],
                      rng.normal([0.0, 0.0, 0.05], 0.03, (2000, 3))])
     env = Environment.from_points(pts, 0.01)
-    links = _hand_links(allegro)
+    links = hand_links(allegro)
     q = allegro.preshape("spherical")
     T_wrist_links = allegro.collision_piece_poses(q)
     hits = 0
@@ -256,13 +258,11 @@ def test_bad_inputs(franka):
     env = Environment.from_points(np.zeros((1, 3)))
     with pytest.raises(InputError, match=r"\(4, 4\)"):
         check_hand(env, franka, np.eye(3), franka.preshape("pinch"))
-    assert len(np.unique(_linear(np.array([[1, 2, 3], [1, 2, 4], [-1, 2, 3]])))) == 3
+    assert len(np.unique(linear_keys(np.array([[1, 2, 3], [1, 2, 4], [-1, 2, 3]])))) == 3
 
 
 def test_voxel_pairs_and_region_freeing_match_naive_twins(rng, franka):
-    from graspmatch.poses import random_transforms
-
-    links = _hand_links(franka)
+    links = hand_links(franka)
     L = len(links.names)
     T_world_links = np.ascontiguousarray(random_transforms(L, rng, 0.05))
     res = 0.01

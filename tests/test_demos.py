@@ -6,11 +6,13 @@ import json
 import numpy as np
 import pytest
 
-from graspmatch.library.demos import (Demonstration, HeuristicConfig, Observation, heuristic_demonstrations,
-                              load_demonstrations, sensor_observation)
 from graspmatch.exceptions import FileFormatError, InputError
+from graspmatch.library.demos import Demonstration, Observation, load_demonstrations
+from graspmatch.poses import random_transforms
+from graspmatch.robots.hands import load_hand
+from graspmatch.sim.heuristic import HeuristicConfig, heuristic_demonstrations, sensor_observation
+from graspmatch.sim.judge import GraspJudge, JudgeConfig
 from graspmatch.sim.objects import make_object
-from graspmatch.sim.judge import JudgeConfig
 from graspmatch.sim.scene import make_scene
 
 # few candidates, and the judge at one friction coefficient only: a hull per mu is the cost
@@ -18,8 +20,6 @@ FAST = HeuristicConfig(judge=JudgeConfig(mu_sweep=(0.6,)), n_spin=2, depths=(0.0
 
 
 def _T(rng):
-    from graspmatch.poses import random_transforms
-
     return random_transforms(1, rng, 0.1)[0]
 
 
@@ -166,8 +166,6 @@ def rim_pinches(container):
 
 
 def test_heuristic_keeps_only_judged_grasps_from_above_or_the_side(container, rim_pinches):
-    from graspmatch.sim.judge import GraspJudge
-
     r = rim_pinches
     assert r.n_accepted > 0
     assert r.n_candidates == r.n_from_below + r.n_judged and r.n_from_below > 0
@@ -183,8 +181,6 @@ def test_heuristic_keeps_only_judged_grasps_from_above_or_the_side(container, ri
         np.testing.assert_allclose(d.q_grasp, v.q_final)
         assert d.part == "rim" and d.meta["epsilon"] > 0
         # the pads straddle the rim: their midpoint lies within a pad's reach of the part
-        from graspmatch.robots.hands import load_hand
-
         pads = load_hand("franka").contact_points(load_hand("franka").preshape("pinch"), "pinch")
         mid_obj = d.T_obj_wrist[:3, :3] @ pads.mean(0) + d.T_obj_wrist[:3, 3]
         assert abs(mid_obj[2] - container.extents[2]) < 0.03

@@ -9,13 +9,18 @@ import warnings
 import numpy as np
 import pytest
 
-from graspmatch.library.demos import Demonstration, Observation, sensor_observation
+from graspmatch.cli import main
 from graspmatch.exceptions import InputError, TemplateLibraryError
+from graspmatch.library.demos import Demonstration, Observation
 from graspmatch.library.templates import (DEFAULT_CLUSTERS, SparseTemplateWarning, Template,
-                                TemplateLibrary, build_library, make_template,
-                                select_demonstrations)
+                                          TemplateLibrary, build_library, make_template,
+                                          select_demonstrations)
+from graspmatch.obb import OrientedBox
 from graspmatch.poses import rotation_angle
-from graspmatch.sim.objects import make_object
+from graspmatch.robots.hands import load_hand
+from graspmatch.sim.heuristic import sensor_observation
+from graspmatch.sim.judge import GraspJudge, JudgeConfig
+from graspmatch.sim.objects import make_object, part_mesh
 from graspmatch.sim.scene import make_scene
 
 TCP = 0.1034  # Franka hand: pads' midpoint along the wrist's +z
@@ -53,8 +58,6 @@ def scene(mug):
 @pytest.fixture(scope="module")
 def demos(mug, scene):
     """A rim pinch 45 degrees from the handle, and a handle pinch, on the catalogue mesh."""
-    from graspmatch.sim.judge import GraspJudge, JudgeConfig
-
     judge = GraspJudge(scene, "franka", config=JudgeConfig(mu_sweep=(0.6,)))
     r, w, h = mug.params["radius"], mug.params["wall"], mug.params["height"]
     c = np.cos(np.pi / 4)
@@ -81,8 +84,6 @@ def lib(demos):
 
 
 def test_template_is_the_cube_roi_around_the_contacts_in_the_wrist_frame(demos, mug):
-    from graspmatch.robots.hands import load_hand
-
     demo = demos[0]
     t = make_template(demo, roi_size=0.06, n_points=3000)
     contacts = load_hand("franka").contact_points(demo.q_grasp, "pinch")
@@ -132,9 +133,6 @@ def test_small_templates_warn_and_an_empty_roi_is_an_error(demos):
 
 @pytest.mark.filterwarnings("ignore::graspmatch.library.templates.SparseTemplateWarning")
 def test_adaptive_roi_follows_the_part_size(demos, mug):
-    from graspmatch.obb import OrientedBox
-    from graspmatch.sim.objects import part_mesh
-
     t = make_template(demos[1], adaptive=True, adaptive_factor=0.5, roi_limits=(0.01, 0.5),
                       n_points=3000)
     handle = OrientedBox.from_points(part_mesh(mug, "handle").vertices).extents.max()
@@ -282,6 +280,7 @@ def _tree(path):
 
 
 def test_an_interrupted_build_leaves_the_old_library_whole(lib, demos, saved, monkeypatch):
+    import graspmatch.files as files
     import graspmatch.library.templates as library
 
     before = _tree(saved)
@@ -310,10 +309,10 @@ def test_an_interrupted_build_leaves_the_old_library_whole(lib, demos, saved, mo
             raise OSError("killed during the swap")
         return real_rename(src, dst)
 
-    monkeypatch.setattr(library.os, "rename", dying_rename)
+    monkeypatch.setattr(files.os, "rename", dying_rename)
     with pytest.raises(OSError):
         bigger.save(saved)
-    monkeypatch.setattr(library.os, "rename", real_rename)
+    monkeypatch.setattr(files.os, "rename", real_rename)
     assert _tree(saved) == before
     assert sorted(p.name for p in saved.parent.iterdir()) == ["lib"]
 
@@ -371,8 +370,6 @@ def test_a_template_aligned_back_lands_on_the_demonstrated_pose(mug, scene, demo
 
 
 def test_cli_builds_lists_and_shows_a_library(demos, tmp_path, capsys):
-    from graspmatch.cli import main
-
     for d in demos:
         d.save(tmp_path / "demos" / f"{d.id}.json")
     out = tmp_path / "lib"
@@ -394,8 +391,6 @@ def test_cli_builds_lists_and_shows_a_library(demos, tmp_path, capsys):
 
 
 def test_cli_generate_is_deterministic(tmp_path, capsys):
-    from graspmatch.cli import main
-
     args = ["library", "generate", "--objects", "container", "--n-spin", "2", "--per-cluster",
             "2", "--seed", "1", "--quiet", "--json", "--points", "1500", "--grasp-types", "pinch",
             "--parts", "rim", "handle"]

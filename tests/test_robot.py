@@ -4,10 +4,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from graspmatch.robots.collision import Environment, check_arm
 from graspmatch.exceptions import InputError, RobotModelError
-from graspmatch.robots.hands import example_robot_data_dir
+from graspmatch.native import ik
+from graspmatch.poses import random_transforms
 from graspmatch.robots.arm import REASONS, grasp_waypoints, load_arm
+from graspmatch.robots.collision import Environment, check_arm
+from graspmatch.robots.hands import example_robot_data_dir
 
 
 @pytest.fixture(scope="module")
@@ -163,8 +165,6 @@ def test_ik_kernels_match_naive_twins(rng):
     """The compiled DLS step (clamp-and-resolve at the limits) and its SPD solve
     against numpy, on random Jacobians and targets, with joints near their limits."""
     import naive
-    from graspmatch.native import ik
-    from graspmatch.poses import random_transforms
 
     for _ in range(3):
         A = rng.normal(size=(6, 6))

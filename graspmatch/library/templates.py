@@ -26,9 +26,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import shutil
-import tempfile
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,9 +33,14 @@ from types import MappingProxyType
 
 import numpy as np
 
-from graspmatch.library.demos import Demonstration, check_id, load_npy, resolve_inside
+from graspmatch.core.surface import SurfaceDistribution
 from graspmatch.exceptions import InputError, TemplateLibraryError
+from graspmatch.files import (check_id, fsync_dir, load_npy, npy_bytes, read_only, replace_folder,
+                              resolve_inside, write_durable)
+from graspmatch.library.demos import Demonstration
 from graspmatch.obb import OrientedBox
+from graspmatch.poses import as_transform, invert, rotate_vectors, rotation_angle, transform_points
+from graspmatch.robots.hands import GRASP_TYPES, load_hand
 
 __all__ = [
     "DEFAULT_CLUSTERS",
@@ -50,6 +52,7 @@ __all__ = [
     "TemplateLibrary",
     "TemplateSource",
     "build_library",
+    "library_size",
     "make_template",
     "select_demonstrations",
 ]
@@ -112,14 +115,6 @@ class TemplateSource:
     object: str = ""
     demo: str = ""
     part: str | None = None
-
-
-def _frozen(a, dtype):
-    if a is None:
-        return None
-    a = np.array(a, dtype=dtype, order="C")
-    a.setflags(write=False)
-    return a
 
 
 def _translation(t) -> np.ndarray:
@@ -194,17 +189,15 @@ class Template:
     kinesthetic: np.ndarray | None = None
 
     def __post_init__(self):
-        from graspmatch.poses import as_transform
-
         check_id(self.id, "Template.id", InputError)
         check_id(self.cluster_name, "Template.cluster_name", InputError)
-        p = _frozen(self.points_wrist, np.float32)
-        n = _frozen(self.normals_wrist, np.float32)
+        p = read_only(self.points_wrist, np.float32)
+        n = read_only(self.normals_wrist, np.float32)
         if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
             raise InputError(f"Expected points_wrist with shape (N, 3), N > 0, got {p.shape}")
         if n.shape != p.shape:
             raise InputError(f"Expected normals_wrist with shape {p.shape}, got {n.shape}")
-        w = _frozen(self.weights, np.float64)
+        w = read_only(self.weights, np.float64)
         if w.shape != (len(p),) or np.any(w < 0) or not w.sum() > 0:
             raise InputError(f"Expected non-negative weights with shape ({len(p)},), got {w.shape}")
         for name, v in (("points_wrist", p), ("normals_wrist", n), ("weights", w)):
@@ -214,22 +207,22 @@ class Template:
                              f"got {type(self.obb_wrist).__name__}")
         for name in ("T_wrist_pregrasp", "T_wrist_retreat"):
             T = as_transform(getattr(self, name), name)
-            object.__setattr__(self, name, _frozen(T, np.float64))
-        qp = _frozen(self.q_preshape, np.float64)
-        qg = _frozen(self.q_grasp, np.float64)
+            object.__setattr__(self, name, read_only(T, np.float64))
+        qp = read_only(self.q_preshape, np.float64)
+        qg = read_only(self.q_grasp, np.float64)
         if qp.ndim != 1 or qp.shape != qg.shape:
             raise InputError(f"Expected q_preshape and q_grasp as vectors of one length, got "
                              f"{qp.shape} and {qg.shape}")
         object.__setattr__(self, "q_preshape", qp)
         object.__setattr__(self, "q_grasp", qg)
-        c = _frozen(self.contacts_wrist, np.float64).reshape(-1, 3)
+        c = read_only(self.contacts_wrist, np.float64).reshape(-1, 3)
         object.__setattr__(self, "contacts_wrist", c)
-        object.__setattr__(self, "roi_centre_wrist", _frozen(self.roi_centre_wrist, np.float64))
+        object.__setattr__(self, "roi_centre_wrist", read_only(self.roi_centre_wrist, np.float64))
         object.__setattr__(self, "h", float(self.h))
         object.__setattr__(self, "roi_size", float(self.roi_size))
         object.__setattr__(self, "cluster_id", int(self.cluster_id))
         for name in ("tactile", "kinesthetic"):
-            object.__setattr__(self, name, _frozen(getattr(self, name), np.float64))
+            object.__setattr__(self, name, read_only(getattr(self, name), np.float64))
 
     def __len__(self):
         return len(self.points_wrist)
@@ -257,8 +250,6 @@ class Template:
         h : float, optional
             Position bandwidth, metres (default the template's :attr:`h`).
         """
-        from graspmatch.core.surface import SurfaceDistribution
-
         return SurfaceDistribution(self.points_wrist.astype(np.float64),
                                    self.normals_wrist.astype(np.float64), self.weights,
                                    kind="s2p", h=self.h if h is None else h, sigma=sigma)
@@ -353,9 +344,6 @@ def make_template(demo: Demonstration, roi_size=0.08, adaptive=False, *, adaptiv
         On an unknown hand or grasp type, joints of the wrong length, a part
         that cannot be told or belongs to no cluster, or an empty ROI.
     """
-    from graspmatch.robots.hands import load_hand
-    from graspmatch.poses import invert, rotate_vectors, transform_points
-
     if not isinstance(demo, Demonstration):
         raise InputError(f"Expected a Demonstration, got {type(demo).__name__}")
     hand = load_hand(demo.hand)
@@ -485,8 +473,6 @@ def build_library(demos, roi_size=0.08, adaptive=False, clusters=DEFAULT_CLUSTER
 
 
 def _pose_distance(Ta, Tb, metres_per_radian=0.05):
-    from graspmatch.poses import rotation_angle
-
     return float(np.linalg.norm(Ta[:3, 3] - Tb[:3, 3])
                  + metres_per_radian * rotation_angle(Ta[:3, :3], Tb[:3, :3]))
 
@@ -639,8 +625,6 @@ class _Reader:
         return a
 
     def transform(self, d, k, path):
-        from graspmatch.poses import as_transform
-
         a = self.array(d, k, path, (4, 4))
         try:
             return as_transform(a, k)
@@ -669,8 +653,6 @@ class _Reader:
 
 
 def _read_template(r: _Reader, e, path, clusters) -> Template:
-    from graspmatch.robots.hands import GRASP_TYPES
-
     tid = r.ident(e, "id", path)
     cid = r.integer(e, "cluster_id", path)
     cname = r.string(e, "cluster_name", path)
@@ -742,34 +724,10 @@ def _read_template(r: _Reader, e, path, clusters) -> Template:
 # --------------------------------------------------------------------------- library
 
 
-def _fsync_dir(path: Path):
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _write_bytes(path: Path, data: bytes):
-    with open(path, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-
-
 def _write_array(folder: Path, name: str, arr: np.ndarray) -> dict:
     """Write ``arr`` as ``folder/arrays/name``; returns its manifest entry."""
-    import io
-
-    buf = io.BytesIO()
-    np.save(buf, np.ascontiguousarray(arr), allow_pickle=False)
-    data = buf.getvalue()
-    _write_bytes(folder / ARRAY_DIR / name, data)
+    data = npy_bytes(arr)
+    write_durable(folder / ARRAY_DIR / name, data)
     return {"file": f"{ARRAY_DIR}/{name}", "sha256": hashlib.sha256(data).hexdigest()}
 
 
@@ -942,33 +900,9 @@ class TemplateLibrary:
             if any(target.iterdir()) and not (target / MANIFEST).is_file():
                 raise TemplateLibraryError(f"Refusing to replace {target}: it is not empty and "
                                            f"holds no {MANIFEST}; pick an empty or new folder")
-        parent = target.absolute().parent
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
-        try:
-            self._write(tmp, demonstrations)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        old = None
-        try:
-            if target.exists():
-                old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=parent))
-                os.rmdir(old)
-                os.rename(target, old)
-            os.rename(tmp, target)
-        except BaseException:
-            if old is not None and old.exists() and not target.exists():
-                os.rename(old, target)
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
-        _fsync_dir(parent)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-        return target
+        return replace_folder(target, lambda folder: self._write(folder, demonstrations))
 
     def _write(self, folder: Path, demonstrations):
-        os.chmod(folder, 0o755)
         (folder / ARRAY_DIR).mkdir()
         files = {}
         for t in self._templates:
@@ -989,8 +923,8 @@ class TemplateLibrary:
                 d.save(folder / DEMO_DIR / f"{d.id}.json")
                 names.append(f"{DEMO_DIR}/{d.id}.json")
         text = json.dumps(self.manifest(files, names), indent=1) + "\n"
-        _write_bytes(folder / MANIFEST, text.encode("utf-8"))
-        _fsync_dir(folder)
+        write_durable(folder / MANIFEST, text.encode("utf-8"))
+        fsync_dir(folder)
 
     @classmethod
     def load(cls, path) -> "TemplateLibrary":
@@ -1087,105 +1021,3 @@ def library_size(path) -> dict:
             elif rel[0] == MANIFEST:
                 out["manifest"] += n
     return out
-
-
-# --------------------------------------------------------------------------- pictures
-
-
-def _box_edges(centre, rotation, extents):
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-    corners = centre + (signs * (np.asarray(extents) / 2.0)) @ np.asarray(rotation).T
-    edges = [(i, j) for i in range(8) for j in range(i + 1, 8)
-             if np.count_nonzero(signs[i] != signs[j]) == 1]
-    return [(corners[i], corners[j]) for i, j in edges]
-
-
-def save_template_png(template: Template, path, draw_hand=True, dpi=110):
-    """Draw a template in its wrist frame: points, contacts, axes, ROI, box and hand.
-
-    Three panels: a 3-D view and the projections on the wrist's x-z
-    (closing-approach) and y-z planes. Points are shaded by their wrist z;
-    the contact points are red, the wrist axes red (x, closing), green (y)
-    and blue (z, approach), the ROI cube dashed grey, the template's box
-    orange, and (``draw_hand``) the hand's collision hulls at the
-    demonstrated joints light grey.
-
-    Parameters
-    ----------
-    template : Template
-    path : str or Path
-        A .png file.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    from matplotlib.figure import Figure
-
-    t = template
-    pts = t.points_wrist.astype(np.float64)
-    hulls = []
-    if draw_hand:
-        try:
-            import trimesh
-
-            from graspmatch.robots.hands import load_hand
-
-            for _, m in load_hand(t.hand).collision_meshes(t.q_grasp):
-                pts_m, _ = trimesh.sample.sample_surface(m, 400, seed=0)
-                hulls.append(np.asarray(pts_m))
-        except Exception:  # a hand that cannot be loaded here: draw without it
-            hulls = []
-    roi = _box_edges(t.roi_centre_wrist, np.eye(3), np.full(3, t.roi_size))
-    box = _box_edges(t.obb_wrist.centre, t.obb_wrist.rotation, t.obb_wrist.extents)
-    axis_len = 0.04
-    axes = [(np.eye(3)[i] * axis_len, c)
-            for i, c in enumerate(("tab:red", "tab:green", "tab:blue"))]
-
-    fig = Figure(figsize=(15, 5.2))
-    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
-    ax3.scatter(*pts.T, c=pts[:, 2], cmap="viridis", s=2, depthshade=False)
-    for v in hulls:
-        ax3.scatter(*v.T, color="0.6", s=1, alpha=0.35)
-    for a, b in roi:
-        ax3.plot(*np.stack([a, b]).T, color="0.5", ls="--", lw=0.7)
-    for a, b in box:
-        ax3.plot(*np.stack([a, b]).T, color="tab:orange", lw=0.8)
-    for v, c in axes:
-        ax3.plot([0, v[0]], [0, v[1]], [0, v[2]], color=c, lw=2.5)
-    ax3.scatter(*t.contacts_wrist.T, color="red", s=40, depthshade=False, edgecolor="k")
-    allp = np.vstack([pts, t.contacts_wrist, np.zeros((1, 3))] + hulls)
-    mid = 0.5 * (allp.min(0) + allp.max(0))
-    half = 0.5 * float((allp.max(0) - allp.min(0)).max())
-    ax3.set_xlim(mid[0] - half, mid[0] + half)
-    ax3.set_ylim(mid[1] - half, mid[1] + half)
-    ax3.set_zlim(mid[2] - half, mid[2] + half)
-    ax3.set_xlabel("x (closing) m")
-    ax3.set_ylabel("y m")
-    ax3.set_zlabel("z (approach) m")
-    ax3.view_init(elev=20, azim=-60)
-    ax3.set_title(f"{t.id}\n{t.hand} {t.grasp_type}, {t.cluster_name} cluster, {len(t)} points",
-                  fontsize=9)
-    for k, (i, j, name) in enumerate(((0, 2, "x (closing)"), (1, 2, "y"))):
-        ax = fig.add_subplot(1, 3, 2 + k)
-        ax.scatter(pts[:, i], pts[:, j], c=pts[:, 2], cmap="viridis", s=2)
-        for v in hulls:
-            ax.scatter(v[:, i], v[:, j], color="0.6", s=1, alpha=0.3)
-        for a, b in roi:
-            ax.plot([a[i], b[i]], [a[j], b[j]], color="0.5", ls="--", lw=0.7)
-        for a, b in box:
-            ax.plot([a[i], b[i]], [a[j], b[j]], color="tab:orange", lw=0.8)
-        for v, c in axes:
-            ax.plot([0, v[i]], [0, v[j]], color=c, lw=2.5)
-        ax.scatter(t.contacts_wrist[:, i], t.contacts_wrist[:, j], color="red", s=40,
-                   edgecolor="k", zorder=5, label="contacts")
-        pre = t.T_wrist_pregrasp[:3, 3]
-        ax.scatter([pre[i]], [pre[j]], marker="x", color="k", label="pre-grasp origin")
-        ax.set_aspect("equal")
-        ax.set_xlabel(f"{name} m")
-        ax.set_ylabel("z (approach) m")
-        ax.grid(alpha=0.3)
-        ax.set_title(f"wrist {name.split()[0]}-z projection", fontsize=9)
-        if k == 0:
-            ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    fig.savefig(str(path), dpi=dpi)

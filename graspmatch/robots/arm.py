@@ -25,9 +25,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from graspmatch.exceptions import InputError, RobotModelError
-from graspmatch.robots.hands import (Hand, _geometry_mesh, _inv, example_robot_data_dir,
-                              joint_vector, load_hand)
 from graspmatch.native import ik as _ik
+from graspmatch.poses import invert
+from graspmatch.robots.collision import Links, check_arm
+from graspmatch.robots.hands import (Hand, convex_hull, example_robot_data_dir, joint_vector,
+                                     link_geometry, load_hand)
 
 __all__ = ["Arm", "IKResult", "grasp_waypoints", "load_arm"]
 
@@ -143,7 +145,7 @@ class Arm:
                 raise InputError(
                     f"Expected {what} as a (4, 4) rigid transform, got shape {T.shape}"
                 )
-        self._T_base_world = _inv(self.T_world_base)
+        self._T_base_world = invert(self.T_world_base)
         flange = model.frames[model.getFrameId(spec["flange"])]
         if flange.parentJoint != self._jid:
             raise RobotModelError(f"Expected the flange {spec['flange']!r} on the last arm joint")
@@ -156,30 +158,25 @@ class Arm:
         self.reach = float(sum(np.linalg.norm(model.jointPlacements[j].translation)
                                for j in range(2, self._jid + 1)))
         # Arm link hulls, in link frames (for collision checks).
-        per_link: dict[str, list[np.ndarray]] = {}
-        for go in geom.geometryObjects:
-            link = full.frames[go.parentFrame].name
-            if link not in spec["links"]:
-                continue
-            m = _geometry_mesh(go)
-            T_joint_link = full.frames[go.parentFrame].placement.homogeneous
-            T_link_geom = _inv(T_joint_link) @ go.placement.homogeneous
-            v = m.vertices @ T_link_geom[:3, :3].T + T_link_geom[:3, 3]
-            per_link.setdefault(link, []).append(v)
-        import trimesh
-
-        self._hulls = []
-        for link in spec["links"]:
-            if link in per_link:
-                hull = trimesh.Trimesh(np.vstack(per_link[link])).convex_hull
-                self._hulls.append((link, np.asarray(hull.vertices, dtype=np.float64),
-                                    np.asarray(hull.faces, dtype=np.int64)))
+        per_link = link_geometry(full, geom, spec["links"])
+        self._hulls = [(link, *convex_hull(np.vstack(per_link[link])))
+                       for link in spec["links"] if link in per_link]
         self.link_names = tuple(h[0] for h in self._hulls)
         self._link_fids = [model.getFrameId(n) for n in self.link_names]
         self._links_cache: dict[bool, object] = {}
 
     def __repr__(self) -> str:
         return f"Arm({self.name!r}, hand={self.hand.name!r}, reach={self.reach:.3f} m)"
+
+    @property
+    def shoulder(self) -> np.ndarray:
+        """The first joint's origin (3,) in the base frame, metres; :attr:`reach` is from it."""
+        return self._shoulder.copy()
+
+    @property
+    def T_joint_wrist(self) -> np.ndarray:
+        """The mounted hand's wrist frame (4, 4) in the last arm joint's frame."""
+        return self._T_joint_wrist.copy()
 
     # ------------------------------------------------------------------ kinematics
 
@@ -201,11 +198,9 @@ class Arm:
 
     def collision_meshes(self, q, hand_q=None) -> list[tuple[str, object]]:
         """Per convex piece: (link, trimesh) in the world at ``q`` (the hand's at ``hand_q``)."""
-
-
         import trimesh
 
-        links, T_world_base, T_base_links = self._collision_links(q, hand_q)
+        links, T_world_base, T_base_links = self.collision_links(q, hand_q)
         hulls = list(self._hulls)
         if hand_q is not None:
             hulls += self.hand.collision_pieces()
@@ -214,15 +209,29 @@ class Arm:
             out.append((name, trimesh.Trimesh(v @ T[:3, :3].T + T[:3, 3], f, process=False)))
         return out
 
-    def _collision_links(self, q, hand_q=None):
-        """(_Links, T_world_base, T_base_links (L, 4, 4)) of the arm (and hand) at q."""
-        from graspmatch.robots.collision import _Links
+    def collision_links(self, q, hand_q=None):
+        """The arm's links (and its hand's, with ``hand_q``) placed for a collision check.
 
+        Parameters
+        ----------
+        q : array-like, shape (7,)
+            Arm joints (radians).
+        hand_q : array-like, optional
+            Finger joints; when given, the hand's collision pieces are added.
+
+        Returns
+        -------
+        links : Links
+            The hulls, shared between calls (one per with/without hand).
+        T_world_base : ndarray, shape (4, 4)
+        T_base_links : ndarray, shape (L, 4, 4)
+            Each link's pose in the arm's base frame.
+        """
         with_hand = hand_q is not None
         links = self._links_cache.get(with_hand)
         if links is None:
             hulls = list(self._hulls) + (self.hand.collision_pieces() if with_hand else [])
-            links = _Links(hulls)
+            links = Links(hulls)
             self._links_cache[with_hand] = links
         q = self._check_q(q)
         self._pin.framesForwardKinematics(self._model, self._data, q)
@@ -326,8 +335,6 @@ class Arm:
                         break
             if converged:
                 if env is not None:
-                    from graspmatch.robots.collision import check_arm
-
                     report = check_arm(env, self, q, hand_q=hand_q)
                     if report:
                         collision = report
@@ -341,7 +348,6 @@ class Arm:
 
     def check_sequence(self, poses_world_wrist, seed: int | None = 0, q0=None,
                        **ik_options) -> list[IKResult]:
-
         """IK for a sequence of wrist poses, each warm-started from the previous solution.
 
         Parameters

@@ -40,17 +40,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from graspmatch.core.voxels import linear_keys, voxel_keys
 from graspmatch.exceptions import InputError
 from graspmatch.native import collide as _collide
+from graspmatch.robots.hands import load_hand
 
 __all__ = [
     "CollisionReport",
     "Environment",
+    "Links",
     "check_arm",
     "check_hand",
     "check_links",
     "encode_octomap",
     "fit_support_plane",
+    "hand_links",
 ]
 
 _KEY_OFFSET = 32768  # octomap's key of the cell at the origin (tree depth 16)
@@ -107,18 +111,6 @@ def _check_T(T, what: str) -> np.ndarray:
             f"Expected {what} with shape (4, 4) and finite values, got shape {T.shape}"
         )
     return T
-
-
-def _voxel_keys(points: np.ndarray, resolution: float) -> np.ndarray:
-    if len(points) == 0:
-        return np.zeros((0, 3), dtype=np.int64)
-    return np.unique(np.floor(points / resolution).astype(np.int64), axis=0)
-
-
-def _linear(keys: np.ndarray) -> np.ndarray:
-    """One int64 per voxel key (21 bits per axis), for set operations."""
-    k = keys + (1 << 20)
-    return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
 
 
 def encode_octomap(keys) -> bytes:
@@ -347,8 +339,16 @@ def trimesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
-class _Links:
-    """Convex hulls of rigid links as fcl objects, with their local bounding boxes."""
+class Links:
+    """Convex hulls of rigid links as fcl objects, with their local bounding boxes.
+
+    Parameters
+    ----------
+    hulls : sequence of (str, ndarray (V, 3), ndarray (F, 3))
+        Per link (or convex piece): its name, hull vertices in the link frame
+        (metres) and triangle faces, as :meth:`graspmatch.robots.hands.Hand.collision_pieces`
+        gives them.
+    """
 
     def __init__(self, hulls):
         import fcl
@@ -379,6 +379,7 @@ class _Links:
         return self._buffers
 
     def place(self, i: int, T_world_link: np.ndarray) -> object:
+        """Link ``i``'s fcl object moved to ``T_world_link`` (4, 4); shared, one query at a time."""
         o = self.objects[i]
         o.setRotation(T_world_link[:3, :3])
         o.setTranslation(T_world_link[:3, 3])
@@ -386,8 +387,9 @@ class _Links:
 
 
 @functools.lru_cache(maxsize=16)
-def _hand_links(hand) -> _Links:
-    return _Links(hand.collision_pieces())
+def hand_links(hand) -> Links:
+    """The :class:`Links` of a hand's collision pieces, built once per hand (the last 16)."""
+    return Links(hand.collision_pieces())
 
 
 # --------------------------------------------------------------------------- environment
@@ -495,8 +497,9 @@ class Environment:
             n, d = self.support_plane
             pts = pts[pts @ n + d > tol]
         self.points_world = pts
-        self._keys = _voxel_keys(pts, resolution)
-        self._key_codes = np.sort(_linear(self._keys)) if len(self._keys) else np.zeros(0, np.int64)
+        self._keys = voxel_keys(pts, resolution)
+        self._key_codes = (np.sort(linear_keys(self._keys)) if len(self._keys)
+                           else np.zeros(0, np.int64))
         self.n_voxels = len(self._keys)
         self._voxels = _Voxels(self._keys, resolution, method)
         self.n_boxes = self._voxels.n_boxes
@@ -536,7 +539,7 @@ class Environment:
         p = _check_points(points_world)
         if not self.n_voxels:
             return np.zeros(len(p), dtype=bool)
-        codes = _linear(np.floor(p / self.resolution).astype(np.int64))
+        codes = linear_keys(np.floor(p / self.resolution).astype(np.int64))
         i = np.searchsorted(self._key_codes, codes).clip(0, len(self._key_codes) - 1)
         return self._key_codes[i] == codes
 
@@ -552,10 +555,10 @@ class Environment:
         hit = self._split_cache.get(key)
         if hit is not None:
             return hit
-        point_codes = _linear(np.floor(p / self.resolution).astype(np.int64))
+        point_codes = linear_keys(np.floor(p / self.resolution).astype(np.int64))
         codes = np.unique(point_codes)
         codes = codes[np.isin(codes, self._key_codes)] if self.n_voxels else codes[:0]
-        all_codes = _linear(self._keys) if self.n_voxels else np.zeros(0, np.int64)
+        all_codes = linear_keys(self._keys) if self.n_voxels else np.zeros(0, np.int64)
         is_target = np.isin(all_codes, codes)
         order = np.argsort(all_codes[is_target])
         # aligned with the sorted codes
@@ -576,7 +579,7 @@ class Environment:
 # --------------------------------------------------------------------------- queries
 
 
-def check_links(env: Environment, links: _Links, T_world_wrist: np.ndarray,
+def check_links(env: Environment, links: Links, T_world_wrist: np.ndarray,
                 T_wrist_links: np.ndarray,
                 plane_clearance: float = 0.0, skip_plane=None, voxels: _Voxels | None = None,
                 extra_keys=None, extra_keep=None, freed_voxels: int = 0) -> CollisionReport:
@@ -585,7 +588,7 @@ def check_links(env: Environment, links: _Links, T_world_wrist: np.ndarray,
     Parameters
     ----------
     env : Environment
-    links : _Links
+    links : Links
         The links' hulls (from a hand or an arm).
     T_world_wrist : ndarray, shape (4, 4)
         Pose of the frame the links are given in (the wrist, or an arm's base).
@@ -666,7 +669,8 @@ def check_hand(env: Environment, hand, T_world_wrist, q, ignore_points_world=Non
     ----------
     env : Environment
     hand : Hand or str
-        A :class:`graspmatch.robots.hands.Hand` or a name for :func:`graspmatch.robots.hands.load_hand`.
+        A :class:`graspmatch.robots.hands.Hand`, or a name for
+        :func:`graspmatch.robots.hands.load_hand`.
     T_world_wrist : array-like, shape (4, 4)
         Wrist pose in the world frame.
     q : array-like, shape (n,)
@@ -686,12 +690,10 @@ def check_hand(env: Environment, hand, T_world_wrist, q, ignore_points_world=Non
         ``bool(report)`` is True when the hand collides; ``report.link`` and
         ``report.obstacle`` say which link hit what.
     """
-    from graspmatch.robots.hands import load_hand
-
     hand = load_hand(hand)
     T_world_wrist = _check_T(T_world_wrist, "T_world_wrist")
     T_wrist_links = hand.collision_piece_poses(q)
-    links = _hand_links(hand)
+    links = hand_links(hand)
     if ignore_points_world is None:
         return check_links(env, links, T_world_wrist, T_wrist_links, plane_clearance)
     if grasp_type is None:
@@ -733,7 +735,7 @@ def check_arm(env: Environment, arm, q, hand_q=None, plane_clearance: float = 0.
         Where the environment was built in another frame than the arm's world:
         the arm's world in the environment's frame (default identity).
     """
-    links, T_world_base, T_base_links = arm._collision_links(q, hand_q)
+    links, T_world_base, T_base_links = arm.collision_links(q, hand_q)
     if T_env_world is not None:
         T_world_base = _check_T(T_env_world, "T_env_world") @ T_world_base
     skip = np.array([n in skip_plane_links for n in links.names])

@@ -42,6 +42,7 @@ import numpy as np
 
 from graspmatch.exceptions import InputError, RobotModelError
 from graspmatch.obb import OrientedBox
+from graspmatch.poses import invert
 
 __all__ = [
     "GRASP_TYPES",
@@ -49,7 +50,11 @@ __all__ = [
     "OrientedBox",
     "Pad",
     "available_hands",
+    "convex_hull",
     "example_robot_data_dir",
+    "geometry_mesh",
+    "joint_vector",
+    "link_geometry",
     "load_hand",
 ]
 
@@ -221,16 +226,25 @@ def joint_vector(q, joint_names, what="q", copy=False) -> np.ndarray:
     return q
 
 
-def _inv(T: np.ndarray) -> np.ndarray:
-    Ti = np.eye(4)
-    R = T[:3, :3]
-    Ti[:3, :3] = R.T
-    Ti[:3, 3] = -R.T @ T[:3, 3]
-    return Ti
+def geometry_mesh(go):
+    """A trimesh of one Pinocchio geometry object in its own (geometry) frame.
 
+    Parameters
+    ----------
+    go : pinocchio.GeometryObject
+        A box, sphere, cylinder or capsule (round shapes are circumscribed by
+        the polytope returned), or a mesh file.
 
-def _geometry_mesh(go):
-    """A trimesh of one Pinocchio geometry object in its own (geometry) frame."""
+    Returns
+    -------
+    trimesh.Trimesh
+        Metres, in the geometry object's frame.
+
+    Raises
+    ------
+    RobotModelError
+        For any other kind of geometry.
+    """
     import coal
     import trimesh
 
@@ -258,6 +272,45 @@ def _geometry_mesh(go):
         f"Expected collision geometry of {go.name!r} to be a box, sphere, cylinder, capsule or "
         f"mesh file, got {type(g).__name__} ({path!r}); simplify the URDF's collision element"
     )
+
+
+def link_geometry(model, geom, links) -> dict[str, list[np.ndarray]]:
+    """Vertices of the collision elements of some links, each in its link's frame.
+
+    Parameters
+    ----------
+    model : pinocchio.Model
+        The model ``geom`` was built for (its frames name the links).
+    geom : pinocchio.GeometryModel
+        Collision geometry from the URDF.
+    links : collection of str
+        The links to keep; the others' elements are skipped.
+
+    Returns
+    -------
+    dict of str to list of ndarray, shape (V, 3)
+        Per link that has collision geometry, one vertex array (metres, link
+        frame) per URDF collision element, in the URDF's order.
+    """
+    per_link: dict[str, list[np.ndarray]] = {}
+    for go in geom.geometryObjects:
+        frame = model.frames[go.parentFrame]
+        if frame.name not in links:
+            continue
+        m = geometry_mesh(go)
+        T_link_geom = invert(frame.placement.homogeneous) @ go.placement.homogeneous
+        v = m.vertices @ T_link_geom[:3, :3].T + T_link_geom[:3, 3]
+        per_link.setdefault(frame.name, []).append(v)
+    return per_link
+
+
+def convex_hull(vertices) -> tuple[np.ndarray, np.ndarray]:
+    """The convex hull of points (N, 3): vertices (V, 3) float64 and faces (F, 3) int64."""
+    import trimesh
+
+    hull = trimesh.Trimesh(np.asarray(vertices)).convex_hull
+    return (np.asarray(hull.vertices, dtype=np.float64),
+            np.asarray(hull.faces, dtype=np.int64))
 
 
 # --------------------------------------------------------------------------- the hand
@@ -383,7 +436,7 @@ class Hand:
 
         q0 = self._full_q(np.clip(np.zeros(len(joint_names)), self.lower, self.upper))
         pin.framesForwardKinematics(model, self._data, q0)
-        T_root_wrist = (_inv(self._data.oMf[self._root_fid].homogeneous)
+        T_root_wrist = (invert(self._data.oMf[self._root_fid].homogeneous)
                         @ self._data.oMf[self._wrist_fid].homogeneous @ self.T_link_wrist)
         self._check_rigid(q0, T_root_wrist)
         self.T_flange_wrist = _transform_from_spec(d.get("mount"), "mount") @ T_root_wrist
@@ -392,33 +445,19 @@ class Hand:
         self.T_wrist_tcp = np.eye(4)
         self.T_wrist_tcp[2, 3] = tcp_z
 
-        # Collision hulls, one convex hull per link, in that link's frame.
-        self._hulls: list[tuple[str, np.ndarray, np.ndarray]] = []
+        # Collision hulls, one convex hull per link, in that link's frame,
         links_wanted = d.get("collision_links")
-        per_link: dict[str, list[np.ndarray]] = {}
-        import trimesh
-
-        for go in geom.geometryObjects:
-            link = full.frames[go.parentFrame].name
-            if link not in subtree or (links_wanted is not None and link not in links_wanted):
-                continue
-            m = _geometry_mesh(go)
-            T_joint_link = full.frames[go.parentFrame].placement.homogeneous
-            T_link_geom = _inv(T_joint_link) @ go.placement.homogeneous
-            v = m.vertices @ T_link_geom[:3, :3].T + T_link_geom[:3, 3]
-            per_link.setdefault(link, []).append(v)
+        per_link = link_geometry(full, geom, {n for n in subtree if links_wanted is None
+                                              or n in links_wanted})
+        self._hulls: list[tuple[str, np.ndarray, np.ndarray]] = []
         # and one convex piece per URDF collision element (tighter: the Franka
         # fingers are four boxes each), which the collision checks use
         self._pieces: list[tuple[str, np.ndarray, np.ndarray]] = []
         for link in subtree:  # frame order: parents before children
             if link in per_link:
-                hull = trimesh.Trimesh(np.vstack(per_link[link])).convex_hull
-                self._hulls.append((link, np.asarray(hull.vertices, dtype=np.float64),
-                                    np.asarray(hull.faces, dtype=np.int64)))
+                self._hulls.append((link, *convex_hull(np.vstack(per_link[link]))))
                 for v in per_link[link]:
-                    piece = trimesh.Trimesh(v).convex_hull
-                    self._pieces.append((link, np.asarray(piece.vertices, dtype=np.float64),
-                                         np.asarray(piece.faces, dtype=np.int64)))
+                    self._pieces.append((link, *convex_hull(v)))
         if not self._hulls:
             raise RobotModelError(
                 f"Expected collision geometry below {root_link!r} in {urdf_path.name}, found none"
@@ -493,7 +532,7 @@ class Hand:
     def _check_rigid(self, q0, T_root_wrist) -> None:
         q1 = self._full_q(self.lower + 0.37 * (self.upper - self.lower))
         self._pin.framesForwardKinematics(self._model, self._data, q1)
-        T = (_inv(self._data.oMf[self._root_fid].homogeneous)
+        T = (invert(self._data.oMf[self._root_fid].homogeneous)
              @ self._data.oMf[self._wrist_fid].homogeneous @ self.T_link_wrist)
         if not np.allclose(T, T_root_wrist, atol=1e-9):
             raise RobotModelError(
@@ -603,7 +642,7 @@ class Hand:
         dict of str to ndarray, shape (4, 4)
             ``T_wrist_link`` for every link below the root link.
         """
-        T_inv = _inv(self._fk(q))
+        T_inv = invert(self._fk(q))
         return {n: T_inv @ self._data.oMf[fid].homogeneous for n, fid in self._frame_ids.items()}
 
     def collision_link_poses(self, q) -> np.ndarray:
@@ -616,7 +655,7 @@ class Hand:
         key = q.tobytes()
         T = self._pose_cache.get(key)
         if T is None:
-            T_inv = _inv(self._fk(q))
+            T_inv = invert(self._fk(q))
             oMf = self._data.oMf
             T = T_inv @ np.stack([oMf[int(f)].homogeneous for f in self._hull_fids])
             T.setflags(write=False)
@@ -647,7 +686,7 @@ class Hand:
         normals_wrist : ndarray, shape (k, 3)
         """
         links = self._check_type(grasp_type).contact_links if links is None else links
-        T_inv = _inv(self._fk(q))
+        T_inv = invert(self._fk(q))
         pts, nrm = [], []
         for link in links:
             pad = self._pads[link]
@@ -673,7 +712,6 @@ class Hand:
 
     def collision_meshes(self, q) -> list[tuple[str, object]]:
         """Per link, its convex collision hull (``trimesh.Trimesh``) in the wrist frame at ``q``."""
-
         import trimesh
 
         T = self.collision_link_poses(q)
