@@ -47,7 +47,6 @@ import argparse
 import math
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -60,12 +59,12 @@ from graspmatch.learn.haptics import (  # noqa: E402
     PredictorConfig,
     evaluate,
     save_dataset,
-    simulate_reading,
     tactile_layout,
 )
 from graspmatch.sim.judge import GraspJudge  # noqa: E402
 from graspmatch.sim.objects import NOVEL_OBJECTS, TRAINING_OBJECTS, make_object  # noqa: E402
 from graspmatch.sim.scene import make_scene  # noqa: E402
+from graspmatch.sim.tactile import simulate_reading  # noqa: E402
 
 SOURCE_TABLE2 = {  # Table 2 of the source: 40 grasps, 26 successes
     "haptics+score": dict(accuracy=0.78, precision=0.79, recall=0.88, f1=0.84, tp=23, tn=8, fp=6, fn=3),

@@ -19,8 +19,22 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import ConvexHull
 
+from graspmatch.core.alignment import AlignConfig, align
+from graspmatch.core.surface import SurfaceDistribution
+from graspmatch.core.voxels import voxel_means
 from graspmatch.exceptions import InputError
+from graspmatch.learn.haptics import predict_success
+from graspmatch.library.templates import TemplateLibrary
+from graspmatch.obb import OrientedBox
+from graspmatch.pointio import read_points
+from graspmatch.poses import invert
+from graspmatch.robots.collision import Environment, check_arm, check_hand, fit_support_plane
+from graspmatch.robots.hands import load_hand
+
+__all__ = ["CANON_DECIMALS", "EngineConfig", "Grasp", "GraspEngine", "PreparedScene", "QueryResult",
+           "TemplateReport"]
 
 
 @dataclass(frozen=True)
@@ -84,8 +98,6 @@ class EngineConfig:
 
     def align_config(self):
         """The AlignConfig the engine's alignments run with (see ``align``)."""
-        from graspmatch.core.alignment import AlignConfig
-
         return self.align if self.align is not None else AlignConfig.for_parts()
 
 
@@ -193,8 +205,6 @@ class QueryResult:
             The prediction, and the next-best grasp to try when it says regrasp
             (None when it does not, or when no grasp is left).
         """
-        from graspmatch.learn.haptics import predict_success
-
         grasp = self.grasps[index]
         pred = predict_success(predictor, reading, score=grasp.score, threshold=threshold)
         nxt = self.grasps[index + 1] if pred.regrasp and index + 1 < len(self.grasps) else None
@@ -264,19 +274,6 @@ def _canonical_frame(points, plane, viewpoint):
     return T
 
 
-def _voxel_means(points, voxel):
-    """The mean of the points in each occupied voxel of edge ``voxel`` (metres)."""
-    from graspmatch.robots.collision import _linear
-
-    # one int64 per voxel (collision._linear) sorts like the (x, y, z) rows; the same means
-    # as unique(axis=0) + add.at in half the time (0.44 against 0.93 s on 300k points)
-    keys = _linear(np.floor(points / voxel).astype(np.int64))
-    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    sums = np.stack([np.bincount(inverse, weights=points[:, i], minlength=len(counts))
-                     for i in range(3)], axis=1)
-    return sums / counts[:, None]
-
-
 def _lift(T, dz):
     out = np.array(T, dtype=np.float64, copy=True)
     out[2, 3] += dz
@@ -298,9 +295,6 @@ class GraspEngine:
     """
 
     def __init__(self, library, hand, arm=None, config=EngineConfig()):
-        from graspmatch.robots.hands import load_hand
-        from graspmatch.library.templates import TemplateLibrary
-
         self.library = library if isinstance(library, TemplateLibrary) else TemplateLibrary.load(library)
         self.hand = load_hand(hand)
         self.arm = arm
@@ -314,11 +308,20 @@ class GraspEngine:
                              f"it has templates for {hands}")
 
     # ------------------------------------------------------------ preparation
-    def _template_distribution(self, template):
+    def template_distribution(self, template):
+        """The surface distribution of a template (wrist frame), built once and kept.
+
+        Parameters
+        ----------
+        template : graspmatch.library.templates.Template
+
+        Returns
+        -------
+        SurfaceDistribution
+            Of the engine's ``orientation_kind``, with the template's bandwidth.
+        """
         dist = self._templates.get(template.id)
         if dist is None:
-            from graspmatch.core.surface import SurfaceDistribution
-
             dist = SurfaceDistribution(np.asarray(template.points_wrist, np.float64),
                                        np.asarray(template.normals_wrist, np.float64),
                                        template.weights, kind=self.config.orientation_kind,
@@ -331,8 +334,6 @@ class GraspEngine:
         key = np.asarray(q, np.float64).tobytes()
         pts = self._hulls.get(key)
         if pts is None:
-            from scipy.spatial import ConvexHull
-
             v = np.concatenate([m.vertices for _, m in self.hand.collision_meshes(q)])
             pts = np.ascontiguousarray(v[ConvexHull(v).vertices])
             self._hulls[key] = pts
@@ -350,7 +351,7 @@ class GraspEngine:
     def prepare(self):
         """Build every template's distribution now (queries would do it on first use)."""
         for t in self.library.select(hand=self.hand.name):
-            self._template_distribution(t)
+            self.template_distribution(t)
         return self
 
     def prepare_scene(self, scene, viewpoint=None) -> PreparedScene:
@@ -366,10 +367,6 @@ class GraspEngine:
             saw (docs/alignment.md). Default: the file's VIEWPOINT (.pcd),
             else normals face the origin and free space is not scored.
         """
-        from graspmatch.robots.collision import Environment, fit_support_plane
-        from graspmatch.pointio import read_points
-        from graspmatch.core.surface import SurfaceDistribution
-
         if isinstance(scene, PreparedScene):
             return scene
         if isinstance(scene, SurfaceDistribution):
@@ -404,7 +401,7 @@ class GraspEngine:
         # transform then gives bit-identical inputs to the search, whose annealing
         # would otherwise amplify 1e-14 m of rounding into other local maxima.
         canon = np.round((finite - T_world_canon[:3, 3]) @ T_world_canon[:3, :3], CANON_DECIMALS)
-        merged = _voxel_means(canon, cfg.scene_voxel) if cfg.scene_voxel > 0 else canon
+        merged = voxel_means(canon, cfg.scene_voxel) if cfg.scene_voxel > 0 else canon
         vp_canon = np.round((vp - T_world_canon[:3, 3]) @ T_world_canon[:3, :3], CANON_DECIMALS)
         dist = SurfaceDistribution.from_arrays(merged, None, viewpoint=vp_canon,
                                                kind=cfg.orientation_kind)
@@ -426,11 +423,20 @@ class GraspEngine:
             self._scene_cache.pop(next(iter(self._scene_cache)))
         self._scene_cache[key] = prepared
 
-    def _part(self, prepared, part):
-        """(OrientedBox, part points), both in the canon frame, from a world box, indices or a mask."""
-        from graspmatch.obb import OrientedBox
-        from graspmatch.poses import invert
+    def locate_part(self, prepared, part):
+        """The part's box and points in the working (canon) frame of a prepared scene.
 
+        Parameters
+        ----------
+        prepared : PreparedScene
+        part : OrientedBox, int indices or bool mask
+            A box in the world frame, or indices or a mask of the scene's finite points.
+
+        Returns
+        -------
+        (OrientedBox, ndarray of shape (M, 3))
+            The part's tight box and its points, canon frame, metres.
+        """
         pts = prepared.points_world
         if isinstance(part, OrientedBox):
             inside = pts[part.contains(pts)]
@@ -480,15 +486,11 @@ class GraspEngine:
         QueryResult
             Possibly empty; its report says what each filter rejected.
         """
-        from graspmatch.core.alignment import align
-        from graspmatch.robots.collision import check_arm, check_hand
-        from graspmatch.poses import invert
-
         t_start = time.perf_counter()
         seconds = {"prepare": 0.0, "align": 0.0, "collision": 0.0, "ik": 0.0}
         t = time.perf_counter()
         prepared = self.prepare_scene(scene, viewpoint)
-        obb, part_points = self._part(prepared, part)
+        obb, part_points = self.locate_part(prepared, part)
         templates = self.library.select(cluster=cluster, hand=self.hand.name)
         if not templates:
             raise InputError(f"No templates for hand {self.hand.name!r} in cluster {cluster!r}; "
@@ -501,7 +503,7 @@ class GraspEngine:
         for template, tseed in zip(templates, seeds):
             rep = TemplateReport(template.id, template.cluster_name, template.grasp_type)
             t = time.perf_counter()
-            al = align(self._template_distribution(template), prepared.distribution, part=obb,
+            al = align(self.template_distribution(template), prepared.distribution, part=obb,
                        n_results=self.config.n_candidates, seed=int(tseed), config=acfg,
                        keep_above=self._keep_above(prepared, template.q_preshape))
             dt = time.perf_counter() - t

@@ -173,7 +173,7 @@ def test_the_search_keeps_the_hand_above_the_table(library, box_view):
     _, cloud = box_view
     engine = GraspEngine(library, "franka")
     prepared = engine.prepare_scene(cloud.points, cloud.viewpoint)
-    obb, _ = engine._part(prepared, cloud.part_mask("body"))
+    obb, _ = engine.locate_part(prepared, cloud.part_mask("body"))
     n, d = prepared.environment.support_plane
     slack = max(engine.config.backoff)
     sunk = {True: 0, False: 0}
@@ -182,7 +182,7 @@ def test_the_search_keeps_the_hand_above_the_table(library, box_view):
         hull = engine._hand_hull(t.q_preshape)
         for on in (True, False):
             keep = engine._keep_above(prepared, t.q_preshape) if on else None
-            al = align(engine._template_distribution(t), prepared.distribution, part=obb,
+            al = align(engine.template_distribution(t), prepared.distribution, part=obb,
                        n_results=12, seed=5, config=engine.config.align_config(),
                        keep_above=keep)
             depth = [((hull @ T[:3, :3].T + T[:3, 3]) @ n + d).min() for T in al.T_scene_template]
@@ -193,9 +193,9 @@ def test_the_search_keeps_the_hand_above_the_table(library, box_view):
 
 
 def test_query_cli_viewpoint_is_parsed_in_scene_units():
-    from graspmatch.cli.query import _viewpoint
+    from graspmatch.cli.query import parse_viewpoint
 
-    np.testing.assert_array_equal(_viewpoint("350,-250,400"), [350.0, -250.0, 400.0])
+    np.testing.assert_array_equal(parse_viewpoint("350,-250,400"), [350.0, -250.0, 400.0])
     for bad in ("1,2", "a,b,c", "1,2,nan"):
         with pytest.raises(InputError, match="--viewpoint expects x,y,z"):
-            _viewpoint(bad)
+            parse_viewpoint(bad)

@@ -24,11 +24,11 @@ from graspmatch.learn.haptics import (
     predict_success,
     reading_features,
     save_dataset,
-    simulate_reading,
     tactile_layout,
 )
 from graspmatch.robots.hands import load_hand
 from graspmatch.sim.judge import Verdict
+from graspmatch.sim.tactile import simulate_reading
 
 SMALL = Path(__file__).resolve().parent / "data" / "haptics_small"
 TCP = 0.1034  # Franka hand: TCP along the wrist's +z
@@ -172,7 +172,7 @@ def test_thin_rim_gives_a_strong_central_reading(franka, layout, rng):
 
 
 def test_readings_saturate_and_stay_non_negative(franka, layout, rng):
-    from graspmatch.learn.haptics import TactileSimConfig
+    from graspmatch.sim.tactile import TactileSimConfig
 
     q = np.array([0.02, 0.02])
     v = _synthetic_verdict(franka, layout, q, [(0.0, 0.0)])

@@ -17,9 +17,9 @@ from graspmatch.learn.sampler import (
     ObjectProperties,
     SamplerConfig,
     fit_gaussian_mixture,
-    heuristic_dataset,
     sample_wrist_poses,
 )
+from graspmatch.sim.grasp_data import heuristic_dataset, object_properties
 
 CENTRE = np.array([0.0, 0.0, 0.1])
 SMALL = dict(extents=(0.1, 0.1, 0.12), mass=0.3)
@@ -281,7 +281,7 @@ def test_object_properties_of_a_catalogue_object():
     p = ObjectProperties.of(obj)
     np.testing.assert_allclose(p.extents, np.sort(obj.extents)[::-1])
     assert p.mass == obj.mass and p.name == "mug-tall"
-    assert ObjectProperties.of("mug-tall").condition.tolist() == p.condition.tolist()
+    assert object_properties("mug-tall").condition.tolist() == p.condition.tolist()
 
 
 # --------------------------------------------------------------------------- heuristic data
@@ -296,7 +296,7 @@ def can_cache(tmp_path_factory):
 
 
 def test_heuristic_dataset_is_cached(can_cache, monkeypatch):
-    import graspmatch.library.demos
+    import graspmatch.sim.grasp_data
 
     folder, ds = can_cache
     assert len(ds) > 5 and set(ds.grasp_type) == {"pinch"}
@@ -305,7 +305,7 @@ def test_heuristic_dataset_is_cached(can_cache, monkeypatch):
     def boom(*a, **k):
         raise AssertionError("the cache was not used")
 
-    monkeypatch.setattr(graspmatch.library.demos, "heuristic_demonstrations", boom)
+    monkeypatch.setattr(graspmatch.sim.grasp_data, "heuristic_demonstrations", boom)
     again = heuristic_dataset(["watering-can"], "franka", seed=0, grasp_types=["pinch"],
                               cache_dir=folder)
     np.testing.assert_array_equal(again.T_obj_wrist, ds.T_obj_wrist)

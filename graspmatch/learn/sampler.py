@@ -42,17 +42,23 @@ radians, kilograms. Models are saved as ``.npz`` files without pickle
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.linalg import solve_triangular
 from scipy.special import logsumexp
 
 from graspmatch.exceptions import FileFormatError, InputError
-from graspmatch.learn.vmf import align_signs, sample_vmf
+from graspmatch.files import read_only
+from graspmatch.learn.vmf import (align_signs, corrected_resultant, kappa_from_resultant,
+                                  sample_vmf, vmf_log_pdf)
+from graspmatch.pointio import read_npz, write_npz
+from graspmatch.poses import as_transform, matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from graspmatch.robots.hands import load_hand
 
 __all__ = [
     "DATASET_VERSION",
@@ -65,7 +71,6 @@ __all__ = [
     "SampledGrasp",
     "SamplerConfig",
     "fit_gaussian_mixture",
-    "heuristic_dataset",
     "sample_wrist_poses",
 ]
 
@@ -118,21 +123,24 @@ class ObjectProperties:
             if b.shape != (2, 3) or not np.all(np.isfinite(b)) or np.any(b[1] <= b[0]):
                 raise InputError(f"Expected bounds (2, 3) as min and max corners in metres, "
                                  f"max > min, got {self.bounds!r}")
-            object.__setattr__(self, "bounds", _frozen(b))
+            object.__setattr__(self, "bounds", read_only(b))
 
     @classmethod
     def of(cls, obj) -> "ObjectProperties":
-        """From an ObjectProperties, a ``SimObject``, a catalogue name, or a mapping.
+        """From an ObjectProperties, a ``SimObject``, or a mapping.
 
         A mapping needs ``"extents"`` (3,) and ``"mass"``; ``"name"`` and
-        ``"bounds"`` (2, 3) are optional. A ``SimObject`` gives its mesh's bounds.
+        ``"bounds"`` (2, 3) are optional. A ``SimObject`` (any object with
+        ``extents`` and ``mass``) gives its mesh's bounds. Catalogue names
+        belong to the simulated world:
+        :func:`graspmatch.sim.grasp_data.object_properties` takes them.
         """
         if isinstance(obj, ObjectProperties):
             return obj
         if isinstance(obj, str):
-            from graspmatch.sim.objects import make_object
-
-            obj = make_object(obj)
+            raise InputError(f"Expected an object, got the catalogue name {obj!r}; pass "
+                             f"graspmatch.sim.grasp_data.object_properties({obj!r}) or "
+                             f"graspmatch.sim.objects.make_object({obj!r})")
         if isinstance(obj, dict):
             try:
                 return cls(obj["extents"], obj["mass"], str(obj.get("name", "")),
@@ -144,8 +152,8 @@ class ObjectProperties:
             mesh = getattr(obj, "mesh", None)
             bounds = None if mesh is None else np.asarray(mesh.bounds, dtype=np.float64)
             return cls(obj.extents, obj.mass, str(getattr(obj, "name", "")), bounds)
-        raise InputError(f"Expected an object (SimObject, catalogue name, ObjectProperties or "
-                         f"a mapping with extents and mass), got {type(obj).__name__}")
+        raise InputError(f"Expected an object (SimObject, ObjectProperties or a mapping with "
+                         f"extents and mass), got {type(obj).__name__}")
 
     @property
     def condition(self) -> np.ndarray:
@@ -154,12 +162,6 @@ class ObjectProperties:
 
 
 # --------------------------------------------------------------------------- dataset
-
-
-def _frozen(a, dtype=np.float64):
-    a = np.array(a, dtype=dtype, order="C")
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -204,31 +206,29 @@ class GraspDataset:
     bounds: np.ndarray | None = None
 
     def __post_init__(self):
-        from graspmatch.poses import as_transform
-
         j = len(self.joint_names)
         object.__setattr__(self, "joint_names", tuple(str(n) for n in self.joint_names))
-        object.__setattr__(self, "lower", _frozen(self.lower))
-        object.__setattr__(self, "upper", _frozen(self.upper))
+        object.__setattr__(self, "lower", read_only(self.lower))
+        object.__setattr__(self, "upper", read_only(self.upper))
         if self.lower.shape != (j,) or self.upper.shape != (j,):
             raise InputError(f"Expected joint limits of shape ({j},), got {self.lower.shape} "
                              f"and {self.upper.shape}")
         object.__setattr__(self, "centres_wrist",
-                           {str(k): _frozen(v) for k, v in dict(self.centres_wrist).items()})
+                           {str(k): read_only(v) for k, v in dict(self.centres_wrist).items()})
         gt = np.asarray(self.grasp_type, dtype=str)
         n = len(gt)
-        object.__setattr__(self, "grasp_type", _frozen(gt, str))
-        object.__setattr__(self, "object_name", _frozen(np.asarray(self.object_name, str), str))
+        object.__setattr__(self, "grasp_type", read_only(gt, str))
+        object.__setattr__(self, "object_name", read_only(np.asarray(self.object_name, str), str))
         ext = -np.sort(-np.asarray(self.extents, float).reshape(-1, 3), axis=1)  # largest first
-        object.__setattr__(self, "extents", _frozen(ext))
-        object.__setattr__(self, "mass", _frozen(np.asarray(self.mass, float).reshape(-1)))
-        object.__setattr__(self, "q", _frozen(np.asarray(self.q, float).reshape(-1, j)))
+        object.__setattr__(self, "extents", read_only(ext))
+        object.__setattr__(self, "mass", read_only(np.asarray(self.mass, float).reshape(-1)))
+        object.__setattr__(self, "q", read_only(np.asarray(self.q, float).reshape(-1, j)))
         T = np.asarray(self.T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
-        object.__setattr__(self, "T_obj_wrist", _frozen(as_transform(T, "T_obj_wrist", batch=True)
+        object.__setattr__(self, "T_obj_wrist", read_only(as_transform(T, "T_obj_wrist", batch=True)
                                                         if len(T) else T))
         b = (np.full((n, 2, 3), np.nan) if self.bounds is None
              else np.asarray(self.bounds, dtype=np.float64).reshape(-1, 2, 3))
-        object.__setattr__(self, "bounds", _frozen(b))
+        object.__setattr__(self, "bounds", read_only(b))
         for name in ("object_name", "extents", "mass", "q", "T_obj_wrist", "bounds"):
             if len(getattr(self, name)) != n:
                 raise InputError(f"Expected {n} rows in {name} (one per grasp), "
@@ -267,8 +267,6 @@ class GraspDataset:
 
     def quaternions(self) -> np.ndarray:
         """Wrist rotations (N, 4) as ``quat_wxyz`` with w >= 0."""
-        from graspmatch.poses import matrix_to_quat_wxyz
-
         if not len(self):
             return np.zeros((0, 4))
         return matrix_to_quat_wxyz(self.T_obj_wrist[:, :3, :3])
@@ -322,10 +320,10 @@ class GraspDataset:
             Default: the demonstrations' hand.
         objects : mapping of str to object, optional
             Properties by object name (anything :meth:`ObjectProperties.of`
-            takes). Default: the catalogue object named by each observation.
+            takes), for every object an observation names
+            (:func:`graspmatch.sim.grasp_data.object_properties` gives a
+            catalogue object's).
         """
-        from graspmatch.robots.hands import load_hand
-
         demos = list(demonstrations)
         if not demos and hand is None:
             raise InputError("Expected demonstrations or a hand, got neither")
@@ -362,8 +360,6 @@ class GraspDataset:
         meta = dict(format="graspmatch-grasp-dataset", version=DATASET_VERSION, hand=self.hand,
                     joint_names=list(self.joint_names),
                     centres_wrist={k: v.tolist() for k, v in self.centres_wrist.items()})
-        from graspmatch.pointio import write_npz
-
         return write_npz(path, dict(
             meta=np.array(json.dumps(meta)), lower=self.lower, upper=self.upper,
             grasp_type=self.grasp_type.astype(str), object_name=self.object_name.astype(str),
@@ -374,7 +370,7 @@ class GraspDataset:
     def load(cls, path) -> "GraspDataset":
         """Read a dataset written by :meth:`save`."""
         path = Path(path)
-        z = _load_npz(path)
+        z = read_npz(path)
         meta = _header(z, path, "graspmatch-grasp-dataset", DATASET_VERSION)
         try:
             return cls(meta["hand"], tuple(meta["joint_names"]), z["lower"], z["upper"],
@@ -385,12 +381,6 @@ class GraspDataset:
             raise FileFormatError(f"{path}: missing entry {e.args[0]!r}; rebuild it") from None
         except InputError as e:
             raise FileFormatError(f"{path}: {e}") from None
-
-
-def _load_npz(path: Path) -> dict:
-    from graspmatch.pointio import read_npz
-
-    return read_npz(path)
 
 
 def _header(z, path: Path, fmt: str, version: int) -> dict:
@@ -425,75 +415,6 @@ def _grasp_centre(hand, grasp_type) -> np.ndarray:
     return 0.5 * (pads[0] + pads[1])
 
 
-def _cache_key(obj, hand, seed, grasp_types, config) -> str:
-    from graspmatch.sim.objects import object_parameters
-
-    desc = hand.description_path.read_bytes() if hand.description_path else b""
-    text = json.dumps(dict(v=DATASET_VERSION, obj=obj, params=object_parameters(obj),
-                           hand=hand.name, desc=hashlib.sha256(desc).hexdigest(), seed=int(seed),
-                           types=list(grasp_types), config=repr(config)),
-                      sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:12]
-
-
-def heuristic_dataset(objects, hand, seed=0, grasp_types=None, cache_dir="out/sampler_data",
-                      config=None, progress=False) -> GraspDataset:
-    """Successful grasps of catalogue objects from the heuristic and the judge, cached.
-
-    Runs :func:`graspmatch.library.demos.heuristic_demonstrations` per object (10 to
-    40 s each on two cores) and keeps the accepted grasps. Each object's rows
-    are cached as ``<cache_dir>/<hand>-<object>-s<seed>-<key>.npz``, the key
-    a hash of the object's shape parameters, the hand description, the seed,
-    the grasp types and the heuristic's settings, so changing any of them
-    rebuilds.
-
-    Parameters
-    ----------
-    objects : sequence of str
-        Catalogue names.
-    hand : str or Hand
-    seed : int
-        The heuristic's seed (scene placement and spin phase).
-    grasp_types : sequence of str, optional
-        Default: all of the hand's.
-    cache_dir : str or Path or None
-        None: no cache.
-    config : HeuristicConfig, optional
-    progress : bool
-        Progress bars on stderr.
-
-    Returns
-    -------
-    GraspDataset
-    """
-    from graspmatch.library.demos import HeuristicConfig, heuristic_demonstrations
-    from graspmatch.robots.hands import load_hand
-
-    hand = load_hand(hand)
-    grasp_types = tuple(hand.grasp_types if grasp_types is None else grasp_types)
-    config = HeuristicConfig() if config is None else config
-    parts = []
-    for name in objects:
-        name = str(name)
-        path = None
-        if cache_dir is not None:
-            key = _cache_key(name, hand, seed, grasp_types, config)
-            path = Path(cache_dir) / f"{hand.name}-{name}-s{int(seed)}-{key}.npz"
-            if path.is_file():
-                try:
-                    parts.append(GraspDataset.load(path))
-                    continue
-                except FileFormatError:
-                    pass  # a stale or broken cache file: rebuild it
-        res = heuristic_demonstrations(name, hand, grasp_types=grasp_types, seed=seed,
-                                       config=config, progress=progress)
-        ds = GraspDataset.from_demonstrations(res.demonstrations, hand=hand, objects={name: name})
-        if path is not None:
-            ds.save(path)
-        parts.append(ds)
-    return GraspDataset.concatenate(parts)
-
-
 # --------------------------------------------------------------------------- Gaussian mixtures
 
 
@@ -520,9 +441,9 @@ class GaussianMixture:
                 or c.shape != (len(w), m.shape[1], m.shape[1])):
             raise InputError(f"Expected weights (K,), means (K, d), covariances (K, d, d), got "
                              f"{w.shape}, {m.shape}, {c.shape}")
-        object.__setattr__(self, "weights", _frozen(w / w.sum()))
-        object.__setattr__(self, "means", _frozen(m))
-        object.__setattr__(self, "covariances", _frozen(c))
+        object.__setattr__(self, "weights", read_only(w / w.sum()))
+        object.__setattr__(self, "means", read_only(m))
+        object.__setattr__(self, "covariances", read_only(c))
 
     def __len__(self):
         return len(self.weights)
@@ -626,8 +547,6 @@ def _log_normal(x, means, covariances) -> np.ndarray:
     diff = x[:, None, :] - means[None]  # (n, K, d)
     out = np.empty((len(x), len(means)))
     for k in range(len(means)):
-        from scipy.linalg import solve_triangular
-
         y = solve_triangular(L[k], diff[:, k].T, lower=True)
         out[:, k] = (-0.5 * np.sum(y * y, axis=0) - np.log(np.diag(L[k])).sum()
                      - 0.5 * d * math.log(2 * math.pi))
@@ -660,8 +579,6 @@ def fit_gaussian_mixture(x, max_components=12, reg_covar=1e-3, n_init=2, seed=0,
     bic : dict of int to float
         BIC per candidate number of components.
     """
-    import warnings
-
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.mixture import GaussianMixture as SkMixture
     from threadpoolctl import threadpool_limits
@@ -803,8 +720,6 @@ def _local_vmf(K, anchors, Q, cos_half, kappa_min, kappa_max, exclude=None):
     bias-corrected mean resultant length (:func:`graspmatch.learn.vmf.fit_vmf`).
     ``exclude`` (m,) drops one training row per row (leave-one-out).
     """
-    from graspmatch.learn.vmf import corrected_resultant, kappa_from_resultant
-
     dots = Q[anchors] @ Q.T  # (m, N)
     W = K * (np.abs(dots) >= cos_half)
     if exclude is not None:
@@ -855,12 +770,12 @@ class _RotationModel:
         value of ``config.bandwidth_grid`` with the others fixed) on the
         leave-one-out log-density of the training rotations.
         """
-        F, Q = _frozen(features), _frozen(quats)
+        F, Q = read_only(features), read_only(quats)
         blocks = np.asarray(blocks, dtype=np.int64)
         n_blocks = int(blocks.max()) + 1
         h = config.rotation_bandwidth
         if h is not None:
-            return cls(F, Q, _frozen(np.full(F.shape[1], float(h))))
+            return cls(F, Q, read_only(np.full(F.shape[1], float(h))))
         grid = tuple(float(b) for b in config.bandwidth_grid)
         per_block = np.full(n_blocks, grid[len(grid) // 2])
         cache = {}
@@ -879,7 +794,7 @@ class _RotationModel:
                     w[b] = g
                     trials.append((score(w), g))
                 per_block[b] = max(trials)[1]
-        return cls(F, Q, _frozen(per_block[blocks]))
+        return cls(F, Q, read_only(per_block[blocks]))
 
     def predict(self, x, rng, config):
         """Mean directions (n, 4) and concentrations (n,) at standardised features x (n, d)."""
@@ -904,8 +819,6 @@ def _loo_log_likelihood(F, Q, config, n_queries=120, n_anchors=8) -> float:
     sum; otherwise a narrow kernel, which keeps too few neighbours to see
     every mode, is never chosen.
     """
-    from graspmatch.learn.vmf import vmf_log_pdf
-
     n = len(F)
     rng = np.random.default_rng(config.seed)
     queries = rng.choice(n, size=min(n, n_queries), replace=False)
@@ -949,9 +862,9 @@ class GraspSampler:
         self.variant = variant
         self.hand = hand
         self.joint_names = tuple(joint_names)
-        self.lower = _frozen(lower)
-        self.upper = _frozen(upper)
-        self.centres_wrist = {k: _frozen(v) for k, v in centres_wrist.items()}
+        self.lower = read_only(lower)
+        self.upper = read_only(upper)
+        self.centres_wrist = {k: read_only(v) for k, v in centres_wrist.items()}
         self.config = config
         self._models = models  # grasp type -> dict
         self.n_train = dict(n_train)
@@ -1049,7 +962,7 @@ class GraspSampler:
 
         Parameters
         ----------
-        obj : SimObject, str, ObjectProperties or mapping
+        obj : SimObject, ObjectProperties or mapping
             The object (see :meth:`ObjectProperties.of`).
         grasp_type : str
             One of :attr:`grasp_types`.
@@ -1060,8 +973,6 @@ class GraspSampler:
         -------
         SampledGrasp
         """
-        from graspmatch.poses import quat_wxyz_to_matrix
-
         if grasp_type not in self._models:
             raise InputError(f"Expected a grasp type the sampler was trained on, one of "
                              f"{self.grasp_types}, got {grasp_type!r}")
@@ -1145,15 +1056,13 @@ class GraspSampler:
         arrays["meta"] = np.array(json.dumps(meta))
         arrays["lower"] = self.lower
         arrays["upper"] = self.upper
-        from graspmatch.pointio import write_npz
-
         return write_npz(path, arrays)
 
     @classmethod
     def load(cls, path) -> "GraspSampler":
         """Read a sampler written by :meth:`save`."""
         path = Path(path)
-        z = _load_npz(path)
+        z = read_npz(path)
         meta = _header(z, path, MODEL_FORMAT, MODEL_VERSION)
         try:
             models = {}
@@ -1165,9 +1074,9 @@ class GraspSampler:
                         m[name] = GaussianMixture(z[key + "/weights"], z[key + "/means"],
                                                   z[key + "/covariances"])
                     elif kind == "nw-vmf":
-                        m[name] = _RotationModel(_frozen(z[key + "/features"]),
-                                                 _frozen(z[key + "/quats"]),
-                                                 _frozen(z[key + "/bandwidths"]))
+                        m[name] = _RotationModel(read_only(z[key + "/features"]),
+                                                 read_only(z[key + "/quats"]),
+                                                 read_only(z[key + "/bandwidths"]))
                     elif kind == "array":
                         m[name] = np.asarray(z[key], dtype=np.float64)
                     else:
@@ -1199,7 +1108,7 @@ def sample_wrist_poses(sampler: GraspSampler, T_world_obj, obj, grasp_type, n, s
     sampler : GraspSampler
     T_world_obj : array-like, shape (4, 4)
         The object's pose in the world (or scene) frame.
-    obj : SimObject, str, ObjectProperties or mapping
+    obj : SimObject, ObjectProperties or mapping
         The object's properties (extents, mass).
     grasp_type : str
     n : int
@@ -1211,8 +1120,6 @@ def sample_wrist_poses(sampler: GraspSampler, T_world_obj, obj, grasp_type, n, s
     q : ndarray, shape (n, j)
         Finger joints, within the hand's limits.
     """
-    from graspmatch.poses import as_transform
-
     T_world_obj = as_transform(T_world_obj, "T_world_obj")
     g = sampler.sample(obj, grasp_type, n, seed)
     return np.einsum("ij,njk->nik", T_world_obj, g.T_obj_wrist), g.q

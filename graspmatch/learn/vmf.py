@@ -39,6 +39,7 @@ from graspmatch.exceptions import InputError
 __all__ = [
     "VmfFit",
     "align_signs",
+    "corrected_resultant",
     "fit_vmf",
     "kappa_from_resultant",
     "mean_resultant_length",
@@ -310,9 +311,21 @@ def fit_vmf(x, weights=None, antipodal=False, newton_steps=5, bias_correction=Fa
 
 
 def corrected_resultant(rbar, n_eff):
-    """The mean resultant length with its small-sample bias removed, elementwise:
-    sqrt(max(0, (n rbar^2 - 1) / (n - 1))) for n effective samples (rbar itself
-    where n <= 1: one sample alone says nothing of the spread)."""
+    """The mean resultant length with its small-sample bias removed, elementwise.
+
+    Parameters
+    ----------
+    rbar : array-like
+        Mean resultant lengths in [0, 1].
+    n_eff : array-like
+        Effective numbers of samples behind each length (broadcast with ``rbar``).
+
+    Returns
+    -------
+    ndarray
+        ``sqrt(max(0, (n rbar^2 - 1) / (n - 1)))`` for n effective samples,
+        ``rbar`` itself where n <= 1 (one sample alone says nothing of the spread).
+    """
     rbar = np.asarray(rbar, dtype=np.float64)
     n = np.asarray(n_eff, dtype=np.float64)
     c = np.sqrt(np.maximum(0.0, (n * rbar * rbar - 1.0) / np.maximum(n - 1.0, 1e-12)))

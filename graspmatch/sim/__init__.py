@@ -2,9 +2,16 @@
 
 Data flow: :func:`make_object` -> :func:`make_scene` -> :meth:`DepthCamera.capture`
 (a :class:`DepthView` with ground-truth labels); :func:`graspmatch.viz.sensor.save_view_png`
-draws what the sensor saw.
-Names are loaded lazily, so importing the package pulls in neither Open3D nor matplotlib.
+draws what the sensor saw. On top of that world: labelled clouds on disk
+(``labelled``), the judge's verdicts (``judge``), simulated tactile readings of a
+judged grasp (``tactile``), demonstrations by the geometric heuristic
+(``heuristic``), the sampler's training grasps (``grasp_data``) and synthetic
+alignment cases (``synthetic``).
+Names are loaded lazily, so importing the package pulls in neither trimesh, Open3D,
+manifold3d nor matplotlib.
 """
+
+from graspmatch.lazy import lazy_exports
 
 _LAZY = {
     "NOVEL_OBJECTS": "graspmatch.sim.objects",
@@ -22,21 +29,28 @@ _LAZY = {
     "DepthView": "graspmatch.sim.sensor",
     "default_view": "graspmatch.sim.sensor",
     "look_at": "graspmatch.sim.sensor",
+    "GraspJudge": "graspmatch.sim.judge",
+    "JudgeConfig": "graspmatch.sim.judge",
+    "Verdict": "graspmatch.sim.judge",
+    "judge_grasp": "graspmatch.sim.judge",
+    "LabelledCloud": "graspmatch.sim.labelled",
+    "arm_base_for": "graspmatch.sim.labelled",
+    "from_view": "graspmatch.sim.labelled",
+    "is_labelled_cloud": "graspmatch.sim.labelled",
+    "simulated_view": "graspmatch.sim.labelled",
+    "TactileSimConfig": "graspmatch.sim.tactile",
+    "simulate_reading": "graspmatch.sim.tactile",
+    "HeuristicConfig": "graspmatch.sim.heuristic",
+    "HeuristicResult": "graspmatch.sim.heuristic",
+    "catalogue_observation": "graspmatch.sim.heuristic",
+    "heuristic_demonstrations": "graspmatch.sim.heuristic",
+    "object_view_pose": "graspmatch.sim.heuristic",
+    "sensor_observation": "graspmatch.sim.heuristic",
+    "heuristic_dataset": "graspmatch.sim.grasp_data",
+    "object_properties": "graspmatch.sim.grasp_data",
 }
 
 __all__ = sorted(_LAZY)
 
 
-def __getattr__(name):
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'graspmatch.sim' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY, globals())

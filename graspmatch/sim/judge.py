@@ -42,6 +42,9 @@ import numpy as np
 
 from graspmatch.exceptions import InputError
 from graspmatch.poses import as_transform
+from graspmatch.robots.hands import load_hand
+
+__all__ = ["GRAVITY", "GraspJudge", "JudgeConfig", "Verdict", "judge_grasp"]
 
 GRAVITY = 9.81
 
@@ -133,8 +136,6 @@ class GraspJudge:
 
     def __init__(self, scene, hand, object_index=None, config=JudgeConfig()):
         import fcl
-
-        from graspmatch.robots.hands import load_hand
 
         self.scene = scene
         self.hand = load_hand(hand)

@@ -21,10 +21,33 @@ from pathlib import Path
 import numpy as np
 
 from graspmatch.exceptions import FileFormatError, InputError
+from graspmatch.pointio import read_npz, write_npz
+from graspmatch.sim.scene import make_scene
+from graspmatch.sim.sensor import DepthCamera, default_view
+
+__all__ = ["LabelledCloud", "arm_base_for", "from_view", "is_labelled_cloud", "simulated_view"]
 
 
 @dataclass(frozen=True)
 class LabelledCloud:
+    """A point cloud with a part label per point (the file format above).
+
+    Attributes
+    ----------
+    points : ndarray, shape (N, 3)
+        World frame, metres.
+    labels : ndarray of int, shape (N,)
+        Index into ``label_names``, -1 for no part.
+    label_names : tuple of str
+        ``"object/part"`` names.
+    viewpoint : ndarray, shape (3,)
+        Sensor position in the world, metres.
+    T_world_base : ndarray, shape (4, 4), or None
+        The robot arm's base pose.
+    target : str
+        The object the scene is about.
+    """
+
     points: np.ndarray
     labels: np.ndarray
     label_names: tuple
@@ -43,21 +66,19 @@ class LabelledCloud:
         return mask
 
     def save(self, path) -> Path:
+        """Write the cloud as a compressed ``.npz`` and return its path."""
         path = Path(path)
         arrays = dict(points=self.points.astype(np.float32), labels=self.labels.astype(np.int16),
                       label_names=np.array(self.label_names, dtype=str),
                       viewpoint=np.asarray(self.viewpoint, np.float64), target=np.array(self.target))
         if self.T_world_base is not None:
             arrays["T_world_base"] = np.asarray(self.T_world_base, np.float64)
-        from graspmatch.pointio import write_npz
-
         return write_npz(path, arrays, compressed=True)
 
     @classmethod
     def load(cls, path) -> "LabelledCloud":
+        """Read a cloud written by :meth:`save`; FileFormatError names what does not fit."""
         path = Path(path)
-        from graspmatch.pointio import read_npz
-
         try:
             data = read_npz(path)
         except FileFormatError as exc:
@@ -95,6 +116,7 @@ def from_view(view, scene, T_world_base=None) -> LabelledCloud:
 
 
 def is_labelled_cloud(path) -> bool:
+    """Whether ``path`` names a labelled cloud (an ``.npz`` file)."""
     return Path(path).suffix.lower() == ".npz"
 
 
@@ -113,9 +135,6 @@ def arm_base_for(scene, distance=0.5):
 
 def simulated_view(object_name, seed=0, distractors=0):
     """(scene, view, LabelledCloud) of one object on a table seen by the default camera."""
-    from graspmatch.sim.scene import make_scene
-    from graspmatch.sim.sensor import DepthCamera, default_view
-
     scene = make_scene(object_name, seed=seed, distractors=distractors)
     T_world_camera = default_view(scene, seed=seed)
     view = DepthCamera(seed=seed).capture(scene, T_world_camera, seed=seed)

@@ -21,12 +21,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
-import trimesh
 
 from graspmatch.exceptions import InputError
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = [
     "NOVEL_OBJECTS",
@@ -535,6 +537,8 @@ def make_object(name: str, **shape_params) -> SimObject:
         If the name is unknown, a parameter is unknown or not a positive
         finite number, or the parameters do not make a valid shape.
     """
+    import trimesh
+
     kind_name, overrides = _lookup(name)
     kind = _KINDS[kind_name]
     params = {**kind.defaults, **overrides}
@@ -639,6 +643,8 @@ def part_mesh(obj: SimObject, part_name: str) -> trimesh.Trimesh:
     trimesh.Trimesh
         The part's faces, metres, object frame; not watertight in general.
     """
+    import trimesh
+
     index = obj.part_index(part_name)
     faces = obj.mesh.faces[obj.face_parts == index]
     mesh = trimesh.Trimesh(vertices=obj.mesh.vertices, faces=faces, process=False)

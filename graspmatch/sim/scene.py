@@ -16,13 +16,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
-import trimesh
 
 from graspmatch.exceptions import InputError
 from graspmatch.sim.objects import SimObject, list_objects, make_object, part_mesh
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = ["TABLE_ID", "Scene", "make_scene"]
 
@@ -103,7 +105,19 @@ class Scene:
         return mesh
 
     @cached_property
-    def _world(self):
+    def world_arrays(self) -> tuple:
+        """Everything in the scene (objects, then the table) as read-only arrays, world frame.
+
+        Returns
+        -------
+        vertices : ndarray, shape (V, 3)
+            Metres.
+        faces : ndarray of int64, shape (F, 3)
+        object_ids : ndarray of int64, shape (F,)
+            Index into :attr:`objects`, or ``TABLE_ID`` for the table.
+        part_ids : ndarray of int64, shape (F,)
+            Index into that object's ``part_names``; -1 for the table.
+        """
         vertices, faces, object_ids, part_ids = [], [], [], []
         offset = 0
         for i, (obj, T) in enumerate(zip(self.objects, self.T_world_obj)):
@@ -127,7 +141,9 @@ class Scene:
 
         Its faces line up with :meth:`face_labels`.
         """
-        vertices, faces, _, _ = self._world
+        import trimesh
+
+        vertices, faces, _, _ = self.world_arrays
         return trimesh.Trimesh(vertices=vertices.copy(), faces=faces.copy(), process=False)
 
     def face_labels(self) -> tuple:
@@ -140,7 +156,7 @@ class Scene:
         part_ids : ndarray of int64, shape (F,)
             Index into that object's ``part_names``; -1 for the table.
         """
-        _, _, object_ids, part_ids = self._world
+        _, _, object_ids, part_ids = self.world_arrays
         return object_ids, part_ids
 
     def object_index(self, name: str) -> int:
@@ -155,6 +171,8 @@ class Scene:
 
 
 def _table_mesh(size: tuple, height: float, thickness: float) -> trimesh.Trimesh:
+    import trimesh
+
     box = trimesh.creation.box(extents=(size[0], size[1], thickness))
     vertices = np.array(box.vertices, dtype=np.float64)
     # set the top face exactly at the table height (no rounding from a translation)

@@ -333,7 +333,7 @@ class DepthCamera:
                 "build it with look_at()"
             )
         rng = self._rng if seed is None else np.random.default_rng(seed)
-        vertices, faces, face_objects, face_parts = scene._world
+        vertices, faces, face_objects, face_parts = scene.world_arrays
         raycaster = o3d.t.geometry.RaycastingScene()
         raycaster.add_triangles(
             o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),

@@ -13,6 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from graspmatch.core.surface import SurfaceDistribution
+from graspmatch.poses import random_transforms
+
+__all__ = ["EYE", "add_error", "asymmetric_mesh", "cases", "one_sided_case", "random_object_pose",
+           "raycast_view"]
+
 #: where the synthetic camera sits, metres; it looks at the origin
 EYE = (0.35, -0.25, 0.4)
 
@@ -50,16 +56,12 @@ def raycast_view(meshes, eye, n_px=90, noise=0.0005, rng=None, center=(0.0, 0.0,
 
 def random_object_pose(rng) -> np.ndarray:
     """Any rotation, within a few centimetres of the point the camera looks at."""
-    from graspmatch.poses import random_transforms
-
     return random_transforms(1, rng, 0.02)[0]
 
 
 def one_sided_case(rng, T_scene_object, eye=EYE, n_template=600):
     """(template, scene): the whole mesh sampled in its own frame, and its noisy view
     from ``eye`` with the object at ``T_scene_object`` (the scene keeps the viewpoint)."""
-    from graspmatch.core.surface import SurfaceDistribution
-
     mesh = asymmetric_mesh()
     moved = mesh.copy()
     moved.apply_transform(T_scene_object)
