@@ -15,25 +15,22 @@ the ratio of their times is printed.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-from graspmatch.data import default_library
-
 from graspmatch.bench.report import machine_info, write_json
+from graspmatch.core.alignment import AlignConfig
+from graspmatch.data import default_library
+from graspmatch.engine import EngineConfig, GraspEngine
+from graspmatch.library.templates import TemplateLibrary
+from graspmatch.robots.arm import load_arm
+from graspmatch.sim.judge import GraspJudge
+from graspmatch.sim.labelled import simulated_view
 
 
 def main(argv=None):
-    from graspmatch.core.alignment import AlignConfig
-    from graspmatch.engine import EngineConfig, GraspEngine
-    from graspmatch.library.templates import TemplateLibrary
-    from graspmatch.robots.arm import load_arm
-    from graspmatch.sim.judge import GraspJudge
-    from graspmatch.sim.labelled import simulated_view
-
+    """Run the query benchmark: print its table and write its JSON."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--objects", nargs="+", default=["box", "mug-tall"])
     ap.add_argument("--part", default="body")

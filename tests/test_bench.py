@@ -7,9 +7,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graspmatch.data import default_library
-from graspmatch.bench import experiments as bench
+from graspmatch.bench.accuracy import demonstrated_poses, pose_error, run_align
+from graspmatch.bench.executors import ProcessExecutor, RayExecutor, SerialExecutor, make_executor
+from graspmatch.bench.inputs import derive_seed
+from graspmatch.bench.report import plot_result, write_json
+from graspmatch.bench.speed import replicate_templates, resize_cloud
+from graspmatch.bench.transfer import (SceneTrial, TemplateTrial, judge_reason_class, run_transfer,
+                                       summarise_transfer)
 from graspmatch.cli import main
+from graspmatch.data import default_library
 from graspmatch.exceptions import InputError, MissingDependencyError
 from graspmatch.library.templates import TemplateLibrary
 from graspmatch.poses import random_transforms
@@ -30,8 +36,8 @@ def tiny_library(full_library):
 
 @pytest.fixture(scope="module")
 def serial_run(tiny_library):
-    return bench.run_transfer(tiny_library, "franka", ["box"], "body", scenes=2, seed=7,
-                              executor=bench.SerialExecutor())
+    return run_transfer(tiny_library, "franka", ["box"], "body", scenes=2, seed=7,
+                        executor=SerialExecutor())
 
 
 def _rounded(value):
@@ -54,8 +60,8 @@ def _outcomes(result):
 
 
 def test_process_executor_gives_the_serial_results(tiny_library, serial_run):
-    par = bench.run_transfer(tiny_library, "franka", ["box"], "body", scenes=2, seed=7,
-                             executor=bench.ProcessExecutor(workers=2))
+    par = run_transfer(tiny_library, "franka", ["box"], "body", scenes=2, seed=7,
+                       executor=ProcessExecutor(workers=2))
     assert _outcomes(par) == _outcomes(serial_run)
     assert _rounded(par.summary) == _rounded(serial_run.summary)
     assert par.settings["executor"]["executor"] == "process"
@@ -66,8 +72,8 @@ def test_ray_local_mode_gives_the_serial_results(tiny_library, serial_run):
     import ray
 
     try:  # one scene: scene 0 must not depend on how many scenes the run has either
-        res = bench.run_transfer(tiny_library, "franka", ["box"], "body", scenes=1, seed=7,
-                                 executor=bench.RayExecutor(workers=1))
+        res = run_transfer(tiny_library, "franka", ["box"], "body", scenes=1, seed=7,
+                           executor=RayExecutor(workers=1))
     finally:
         ray.shutdown()
     assert _outcomes(res) == _outcomes(serial_run)[:1]
@@ -76,20 +82,20 @@ def test_ray_local_mode_gives_the_serial_results(tiny_library, serial_run):
 def test_ray_missing_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
     with pytest.raises(MissingDependencyError, match=r"graspmatch\[distributed\]"):
-        bench.make_executor("ray")
+        make_executor("ray")
     with pytest.raises(InputError, match="serial"):
-        bench.make_executor("threads")
+        make_executor("threads")
 
 
 def test_seeds_depend_on_seed_object_index_and_stream_only():
-    a = bench.derive_seed(3, "box", 1, "scene")
-    assert a == bench.derive_seed(3, "box", 1, "scene")
-    others = {bench.derive_seed(4, "box", 1, "scene"), bench.derive_seed(3, "plate", 1, "scene"),
-              bench.derive_seed(3, "box", 2, "scene"), bench.derive_seed(3, "box", 1, "query")}
+    a = derive_seed(3, "box", 1, "scene")
+    assert a == derive_seed(3, "box", 1, "scene")
+    others = {derive_seed(4, "box", 1, "scene"), derive_seed(3, "plate", 1, "scene"),
+              derive_seed(3, "box", 2, "scene"), derive_seed(3, "box", 1, "query")}
     assert a not in others and len(others) == 4
     assert 0 <= a < 2**31
     with pytest.raises(InputError, match=">= 0"):
-        bench.derive_seed(-1, "box", 0, "scene")
+        derive_seed(-1, "box", 0, "scene")
 
 
 # ------------------------------------------------------------------ transfer tallies
@@ -126,14 +132,14 @@ def test_transfer_trials_and_tallies_agree(serial_run, tiny_library):
 
 def test_totals_split_training_and_novel():
     def trial(name, set_, ok):
-        t = bench.TemplateTrial("t", "parallel", "mug-tall", 1, 0, 0, 0, {}, {}, True, "", 0.5, 0,
-                                ok, "ok" if ok else "no force closure with 2 contact(s) at mu=0.6",
-                                0.1, {0.6: ok}, float(ok))
-        return bench.SceneTrial(name, set_, 0, 1, 2, 100, 10, ("body",), (t,), "t", ok, float(ok),
-                                "", {})
+        t = TemplateTrial("t", "parallel", "mug-tall", 1, 0, 0, 0, {}, {}, True, "", 0.5, 0,
+                          ok, "ok" if ok else "no force closure with 2 contact(s) at mu=0.6",
+                          0.1, {0.6: ok}, float(ok))
+        return SceneTrial(name, set_, 0, 1, 2, 100, 10, ("body",), (t,), "t", ok, float(ok),
+                          "", {})
 
-    summ = bench.summarise_transfer([trial("pot", "training", True), trial("box", "novel", False),
-                                     trial("plate", "novel", True)], mu_sweep=(0.6,))
+    summ = summarise_transfer([trial("pot", "training", True), trial("box", "novel", False),
+                               trial("plate", "novel", True)], mu_sweep=(0.6,))
     assert summ["totals"]["training"]["successful"] == 1
     assert summ["totals"]["novel"]["executed"] == 2 and summ["totals"]["novel"]["successful"] == 1
     assert summ["totals"]["all"]["success_rate"] == pytest.approx(2 / 3)
@@ -141,7 +147,7 @@ def test_totals_split_training_and_novel():
 
 
 def test_judge_reasons_are_counted_by_kind():
-    c = bench.judge_reason_class
+    c = judge_reason_class
     assert c("no force closure with 6 contact(s) at mu=0.6") == "no force closure"
     assert c("cannot hold the object's weight (0.35 kg)") == "cannot hold the weight"
     assert c("closed on nothing: no link touches the object") == "closed on nothing"
@@ -150,13 +156,13 @@ def test_judge_reasons_are_counted_by_kind():
 
 
 def test_json_and_plot_are_written(serial_run, tmp_path):
-    path = bench.write_json(serial_run, tmp_path / "t.json")
+    path = write_json(tmp_path / "t.json", serial_run.to_dict())
     d = json.loads(path.read_text())
     assert d["settings"]["seed"] == 7 and d["settings"]["scenes"] == 2
     assert {"python", "numpy", "numba", "cpus", "platform"} <= set(d["machine"])
     first = serial_run.trials[0].templates[0]
     assert d["trials"][0]["templates"][0]["template_id"] == first.template_id
-    png = bench.plot_result(serial_run, tmp_path)
+    png = plot_result(serial_run, tmp_path)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -165,15 +171,15 @@ def test_json_and_plot_are_written(serial_run, tmp_path):
 
 def test_bad_input_names_what_is_available(tiny_library):
     with pytest.raises(InputError, match=r"Unknown object\(s\) \['teapot'\].*mug-tall"):
-        bench.run_transfer(tiny_library, objects=["box", "teapot"], executor=bench.SerialExecutor())
+        run_transfer(tiny_library, objects=["box", "teapot"], executor=SerialExecutor())
     with pytest.raises(InputError, match=r"no franka templates in cluster 'handle'.*'body': 1"):
-        bench.run_transfer(tiny_library, cluster="handle", executor=bench.SerialExecutor())
+        run_transfer(tiny_library, cluster="handle", executor=SerialExecutor())
     with pytest.raises(InputError, match=r"No cluster 'spout'.*\['body', 'handle'\]"):
-        bench.run_transfer(tiny_library, cluster="spout", executor=bench.SerialExecutor())
+        run_transfer(tiny_library, cluster="spout", executor=SerialExecutor())
     with pytest.raises(InputError, match=r"no templates for hand 'allegro'.*\['franka'\]"):
-        bench.run_transfer(tiny_library, hand="allegro", executor=bench.SerialExecutor())
+        run_transfer(tiny_library, hand="allegro", executor=SerialExecutor())
     with pytest.raises(InputError, match="scenes"):
-        bench.run_transfer(tiny_library, scenes=0, executor=bench.SerialExecutor())
+        run_transfer(tiny_library, scenes=0, executor=SerialExecutor())
 
 
 def test_cli_bad_input_is_one_line_and_exit_1(capsys):
@@ -190,36 +196,36 @@ def test_cli_bad_input_is_one_line_and_exit_1(capsys):
 
 def test_pose_error_is_zero_for_the_truth_and_modulo_symmetry(rng):
     T_obj, T_true = random_transforms(2, rng, 0.5)
-    assert bench.pose_error(T_true, T_true) == pytest.approx((0, 0, 0), abs=1e-7)
+    assert pose_error(T_true, T_true) == pytest.approx((0, 0, 0), abs=1e-7)
     # a known error: 0.2 rad about the wrist's x axis and 3 cm along world y
     R = np.eye(4)
     R[1:3, 1:3] = [[np.cos(0.2), -np.sin(0.2)], [np.sin(0.2), np.cos(0.2)]]
     T_est = T_true @ R
     T_est[1, 3] += 0.03
-    rot, trans, _ = bench.pose_error(T_est, T_true)
+    rot, trans, _ = pose_error(T_est, T_true)
     assert rot == pytest.approx(0.2, abs=1e-9) and trans == pytest.approx(0.03, abs=1e-9)
     # the same grasp turned about the object's z axis: wrong for an asymmetric object only
     Rz = np.eye(4)
     Rz[:2, :2] = [[np.cos(1.0), -np.sin(1.0)], [np.sin(1.0), np.cos(1.0)]]
     T_turned = T_obj @ Rz @ np.linalg.inv(T_obj) @ T_true
-    rot, trans, pt = bench.pose_error(T_turned, T_true, T_obj, "none", point_wrist=[0, 0, 0.1])
+    rot, trans, pt = pose_error(T_turned, T_true, T_obj, "none", point_wrist=[0, 0, 0.1])
     assert rot == pytest.approx(1.0, abs=1e-6) and trans > 0 and pt > 0
-    rot, trans, pt = bench.pose_error(T_turned, T_true, T_obj, "z", point_wrist=[0, 0, 0.1])
+    rot, trans, pt = pose_error(T_turned, T_true, T_obj, "z", point_wrist=[0, 0, 0.1])
     assert rot < 1e-4 and trans < 1e-4 and pt < 1e-4
     with pytest.raises(InputError, match="T_world_obj"):
-        bench.pose_error(T_turned, T_true, None, "z")
+        pose_error(T_turned, T_true, None, "z")
     # a quarter turn is a symmetry of a square (z4), not of a rectangle (z2)
     Rq = np.eye(4)
     Rq[:2, :2] = [[0.0, -1.0], [1.0, 0.0]]
     T_quarter = T_obj @ Rq @ np.linalg.inv(T_obj) @ T_true
-    assert bench.pose_error(T_quarter, T_true, T_obj, "z4")[:2] == pytest.approx((0, 0), abs=1e-7)
-    assert bench.pose_error(T_quarter, T_true, T_obj, "z2")[0] == pytest.approx(np.pi / 2)
+    assert pose_error(T_quarter, T_true, T_obj, "z4")[:2] == pytest.approx((0, 0), abs=1e-7)
+    assert pose_error(T_quarter, T_true, T_obj, "z2")[0] == pytest.approx(np.pi / 2)
     # a half turn about the approach axis: the same grasp only when flips are allowed
     Rf = np.diag([-1.0, -1.0, 1.0, 1.0])
-    assert bench.pose_error(T_true @ Rf, T_true)[0] == pytest.approx(np.pi)
-    assert bench.pose_error(T_true @ Rf, T_true, flip=True) == pytest.approx((0, 0, 0), abs=1e-7)
+    assert pose_error(T_true @ Rf, T_true)[0] == pytest.approx(np.pi)
+    assert pose_error(T_true @ Rf, T_true, flip=True) == pytest.approx((0, 0, 0), abs=1e-7)
     with pytest.raises(InputError, match="zN"):
-        bench.pose_error(T_true, T_true, T_obj, "y")
+        pose_error(T_true, T_true, T_obj, "y")
 
 
 def _distance_to_mesh(mesh, points):
@@ -237,7 +243,7 @@ def test_the_true_pose_puts_the_template_on_the_object(full_library):
 
     t = next(t for t in full_library.select(hand="franka", cluster="body")
              if (t.source.object, t.source.part) == ("container", "body"))
-    truth = bench._demonstrated_poses(full_library, TEMPLATES, [t])[t.id]
+    truth = demonstrated_poses(full_library, TEMPLATES, [t])[t.id]
     scene, _, _ = simulated_view("container", seed=5)
     mesh = scene.object_mesh_world(scene.target_index)
     pts = t.points_wrist.astype(np.float64)
@@ -252,8 +258,8 @@ def test_the_true_pose_puts_the_template_on_the_object(full_library):
 
 
 def test_align_benchmark_on_a_training_object():
-    res = bench.run_align(TEMPLATES, "franka", ["container"], "body", scenes=1, seed=2,
-                          executor=bench.SerialExecutor())
+    res = run_align(TEMPLATES, "franka", ["container"], "body", scenes=1, seed=2,
+                    executor=SerialExecutor())
     ids = {t.template_id for t in res.trials}
     # every franka body template demonstrated on the container, and only those
     expected = {t.id for t in TemplateLibrary.load(TEMPLATES).select(hand="franka", cluster="body")
@@ -271,7 +277,7 @@ def test_align_benchmark_on_a_training_object():
     assert a["trials"] == 2 and a["within"] == sum(t.within for t in res.trials)
     assert "**all**" in res.table
     with pytest.raises(InputError, match="demonstrated on"):
-        bench.run_align(TEMPLATES, "franka", ["box"], executor=bench.SerialExecutor())
+        run_align(TEMPLATES, "franka", ["box"], executor=SerialExecutor())
 
 
 # ------------------------------------------------------------------ speed
@@ -280,13 +286,13 @@ def test_align_benchmark_on_a_training_object():
 def test_resize_cloud_keeps_the_part_and_the_surface(rng):
     pts = rng.uniform(-0.1, 0.1, (1000, 3))
     mask = pts[:, 0] > 0
-    small, m = bench.resize_cloud(pts, mask, 300, rng)
+    small, m = resize_cloud(pts, mask, 300, rng)
     assert small.shape == (300, 3) and m.shape == (300,)
     assert np.array_equal(m, small[:, 0] > 0)  # the rows kept their labels
-    same, m = bench.resize_cloud(pts, mask, 1000, rng)  # reordered: new to the engine's cache
+    same, m = resize_cloud(pts, mask, 1000, rng)  # reordered: new to the engine's cache
     assert not np.array_equal(same, pts)
     assert np.array_equal(np.sort(same, axis=0), np.sort(pts, axis=0))
-    big, m = bench.resize_cloud(pts, mask, 2500, rng)
+    big, m = resize_cloud(pts, mask, 2500, rng)
     assert big.shape == (2500, 3)
     assert np.array_equal(big[:1000], pts)
     assert np.array_equal(m, np.tile(mask, 3)[:2500])
@@ -296,7 +302,7 @@ def test_resize_cloud_keeps_the_part_and_the_surface(rng):
 
 def test_replicated_templates_have_new_ids(tiny_library, full_library):
     base = full_library.select(cluster="body", hand="franka")[:2]
-    reps = bench.replicate_templates(base, 5)
+    reps = replicate_templates(base, 5)
     assert [t.id for t in reps[:2]] == [t.id for t in base]
     assert len({t.id for t in reps}) == 5 and reps[4].id == f"{base[0].id}.r2"
     assert np.array_equal(reps[2].points_wrist, base[0].points_wrist)
@@ -325,12 +331,12 @@ def test_cli_speed_writes_table_json_and_plot(tiny_library, tmp_path, capsys):
 def test_engine_options_of_the_bench_commands():
     import argparse
 
-    from graspmatch.cli.bench import add_arguments, _engine_config
+    from graspmatch.cli.bench import add_arguments, engine_config_from_args
 
     p = argparse.ArgumentParser()
     add_arguments(p)
-    default = _engine_config(p.parse_args(["transfer"]))
+    default = engine_config_from_args(p.parse_args(["transfer"]))
     assert default.plane_in_search and default.align_config().free_space > 0
-    off = _engine_config(p.parse_args(["align", "--no-free-space", "--no-plane-in-search"]))
+    off = engine_config_from_args(p.parse_args(["align", "--no-free-space", "--no-plane-in-search"]))
     assert not off.plane_in_search and off.align_config().free_space == 0.0
     assert off.align_config().n_proposals == default.align_config().n_proposals  # for_parts both

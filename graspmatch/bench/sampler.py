@@ -23,6 +23,16 @@ import json
 import sys
 import time
 
+import numpy as np
+
+from graspmatch.bench.report import json_ready, write_json
+from graspmatch.exceptions import InputError
+from graspmatch.learn.sampler import VARIANTS, GraspSampler, SamplerConfig
+from graspmatch.robots.hands import load_hand
+from graspmatch.sim.grasp_data import heuristic_dataset
+from graspmatch.sim.judge import GraspJudge, JudgeConfig
+from graspmatch.sim.scene import make_scene
+
 __all__ = [
     "DEFAULT_OBJECTS",
     "add_sampler_arguments",
@@ -50,7 +60,7 @@ def _judge_variant(sampler, objects, grasp_types, n, seed, judges, counts_by):
             if gt not in sampler.grasp_types:
                 counts_by[name][gt] = dict(success=0, n=0, rate=float("nan"), reasons={})
                 continue
-            g = sampler.sample(name, gt, n, seed=[seed, oi, gi])
+            g = sampler.sample(scene.target, gt, n, seed=[seed, oi, gi])
             ok, reasons = 0, {}
             for T_obj_wrist in g.T_obj_wrist:
                 v = judge.judge(scene.T_world_target @ T_obj_wrist, gt)
@@ -109,14 +119,6 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         counts and rates overall, by grasp type and by object and grasp type
         (with the judge's reasons), and the fitting and judging times.
     """
-    import numpy as np
-
-    from graspmatch.exceptions import InputError
-    from graspmatch.robots.hands import load_hand
-    from graspmatch.learn.sampler import VARIANTS, GraspSampler, SamplerConfig, heuristic_dataset
-    from graspmatch.sim.judge import GraspJudge, JudgeConfig
-    from graspmatch.sim.scene import make_scene
-
     objects = tuple(str(o) for o in objects)
     if not objects:
         raise InputError("Expected at least one object for the sampler benchmark, got none")
@@ -264,24 +266,14 @@ def add_sampler_arguments(parser):
 
 def run_sampler_cli(args) -> int:
     """Run the benchmark from parsed arguments; print a table (or JSON) and write the JSON."""
-    from pathlib import Path
-
-    from graspmatch.learn.sampler import SamplerConfig
-
     config = SamplerConfig(position_frame=getattr(args, "position_frame", "object"))
     result = run_sampler_benchmark(args.objects, args.hand, args.n, args.seed,
                                    grasp_types=args.grasp_types, progress=True,
                                    holdout=not args.no_holdout, cache_dir=args.cache_dir,
                                    config=config)
-    from graspmatch.bench.experiments import _json_ready
-
-    ready = _json_ready(result)  # empty cells' NaN rates become null: valid JSON
+    ready = json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
-        path = Path(args.json_out)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(ready, indent=1, allow_nan=False) + "\n")
-        tmp.replace(path)
+        write_json(args.json_out, ready)
     if args.json:
         print(json.dumps(ready, allow_nan=False))
     else:

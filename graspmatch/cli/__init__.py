@@ -68,6 +68,12 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("graspmatch: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a verb module that cannot be imported (a broken install)
+        if "--debug" in argv:
+            raise
+        print(f"graspmatch: error: {_one_line(exc)} ({type(exc).__name__}; --debug for the "
+              "traceback)", file=sys.stderr)
+        return 1
     args = parser.parse_args(argv)
     if not getattr(args, "handler", None):
         parser.print_help()
@@ -81,5 +87,12 @@ def main(argv=None) -> int:
         if args.debug:
             raise
         name = type(exc).__name__
-        print(f"graspmatch: error: {exc} ({name}; --debug for the traceback)", file=sys.stderr)
+        print(f"graspmatch: error: {_one_line(exc)} ({name}; --debug for the traceback)",
+              file=sys.stderr)
         return 1
+
+
+def _one_line(exc, limit: int = 2000) -> str:
+    """An exception's message on one line, cut to ``limit`` characters."""
+    text = " ".join(str(exc).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 import warnings
+
+from graspmatch.core.alignment import AlignConfig, align
+from graspmatch.core.surface import SurfaceDistribution
+from graspmatch.exceptions import InputError
+from graspmatch.obb import OrientedBox
+from graspmatch.pointio import unit_scale
 
 
 def add_arguments(parser):
@@ -37,14 +44,6 @@ def _pose_in_units(T, scale):
 
 def run(args) -> int:
     """Handler of ``graspmatch align``: 0 on a pose found, 1 when none (reason on stderr)."""
-    import time
-
-    from graspmatch.core.alignment import AlignConfig, align
-    from graspmatch.exceptions import InputError
-    from graspmatch.obb import OrientedBox
-    from graspmatch.pointio import unit_scale
-    from graspmatch.core.surface import SurfaceDistribution
-
     if args.n_results < 1:
         raise InputError(f"--n-results must be at least 1, got {args.n_results}")
     scale = unit_scale(args.units)

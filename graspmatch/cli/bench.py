@@ -13,10 +13,19 @@ import os
 import sys
 from pathlib import Path
 
+from graspmatch.bench.accuracy import run_align
+from graspmatch.bench.executors import make_executor
+from graspmatch.bench.report import plot_result, write_json
+from graspmatch.bench.sampler import add_sampler_arguments, run_sampler_cli
+from graspmatch.bench.speed import run_speed
+from graspmatch.bench.transfer import run_transfer
+from graspmatch.core.alignment import AlignConfig
+from graspmatch.data import default_library
+from graspmatch.engine import EngineConfig
+from graspmatch.exceptions import InputError
+
 
 def _common(p, executor=True):
-    from graspmatch.data import default_library
-
     p.add_argument("--library", metavar="DIR", default=str(default_library()),
                    help="template library folder (default: the bundled library)")
     p.add_argument("--hand", default="franka",
@@ -49,11 +58,19 @@ def _engine_options(p):
                         "filter still rejects it)")
 
 
-def _engine_config(args):
-    """The EngineConfig the engine-options ask for (the defaults when none is given)."""
-    from graspmatch.core.alignment import AlignConfig
-    from graspmatch.engine import EngineConfig
+def engine_config_from_args(args) -> EngineConfig:
+    """The EngineConfig that the options ``--no-free-space`` and ``--no-plane-in-search`` ask for.
 
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed ``bench transfer`` or ``bench align`` arguments.
+
+    Returns
+    -------
+    EngineConfig
+        The defaults when neither option is given.
+    """
     align = AlignConfig.for_parts(free_space=0.0) if args.no_free_space else None
     return EngineConfig(align=align, plane_in_search=not args.no_plane_in_search)
 
@@ -64,6 +81,7 @@ def _objects(p, default_text):
 
 
 def add_arguments(parser):
+    """Register the ``bench`` experiments on an argparse parser; returns the handler."""
     sub = parser.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True)
 
     t = sub.add_parser("transfer", help="grasp transfer to training and novel objects (Table 1)",
@@ -109,8 +127,6 @@ def add_arguments(parser):
     s.add_argument("--repeats", type=int, default=2, help="queries per size (default 2)")
     s.add_argument("--arm", choices=("panda", "none"), default="panda")
 
-    from graspmatch.bench.sampler import add_sampler_arguments
-
     add_sampler_arguments(sub.add_parser(
         "sampler", help="factorised grasp sampling against its baselines, judged",
         description="Train the factorised sampler (posture, position, vMF rotation) and its "
@@ -120,45 +136,39 @@ def add_arguments(parser):
 
 
 def run_bench(args) -> int:
+    """Handler of ``graspmatch bench``: run the experiment, write its JSON and plot, print it."""
     if args.experiment == "sampler":
-        from graspmatch.bench.sampler import run_sampler_cli
-
         return run_sampler_cli(args)
-    from graspmatch.bench import experiments as bench
-
     progress = not args.no_progress
     arm = None if getattr(args, "arm", "panda") == "none" else "panda"
     if args.experiment == "speed":
-        result = bench.run_speed(args.library, args.hand, args.cluster, args.object, args.seed,
-                                 args.sizes, args.library_sizes, args.repeats, arm, progress)
+        result = run_speed(args.library, args.hand, args.cluster, args.object, args.seed,
+                           args.sizes, args.library_sizes, args.repeats, arm, progress)
     else:
         if args.workers is not None and args.workers < 1:
-            from graspmatch.exceptions import InputError
-
             raise InputError(f"--workers expects an integer >= 1, got {args.workers}")
-        executor = bench.make_executor(args.executor, args.workers, args.address)
+        executor = make_executor(args.executor, args.workers, args.address)
         if args.experiment == "transfer":
-            result = bench.run_transfer(args.library, args.hand, args.objects, args.cluster,
-                                        args.scenes, args.seed, args.part, arm, executor,
-                                        progress, engine_config=_engine_config(args))
+            result = run_transfer(args.library, args.hand, args.objects, args.cluster,
+                                  args.scenes, args.seed, args.part, arm, executor, progress,
+                                  engine_config=engine_config_from_args(args))
         else:
             symmetries = {}
             for item in args.symmetry:
                 name, sep, sym = item.partition("=")
                 if not sep:
-                    from graspmatch.exceptions import InputError
-
                     raise InputError(f"--symmetry expects OBJECT=SYM (e.g. container=z4), "
                                      f"got {item!r}")
                 symmetries[name] = sym
-            result = bench.run_align(args.library, args.hand, args.objects, args.cluster,
-                                     args.scenes, args.seed, executor, progress,
-                                     engine_config=_engine_config(args), symmetries=symmetries)
+            result = run_align(args.library, args.hand, args.objects, args.cluster,
+                               args.scenes, args.seed, executor, progress,
+                               engine_config=engine_config_from_args(args),
+                               symmetries=symmetries)
     json_out = args.json_out or os.path.join("out", f"bench_{result.name}.json")
-    path = bench.write_json(result, json_out)
+    path = write_json(json_out, result.to_dict())
     print(f"figures: {path}", file=sys.stderr)
     if args.plots and args.plots.lower() != "none":
-        print(f"plot: {bench.plot_result(result, Path(args.plots))}", file=sys.stderr)
+        print(f"plot: {plot_result(result, Path(args.plots))}", file=sys.stderr)
     if args.json:
         json.dump(result.to_dict(), sys.stdout, indent=1)
         print()

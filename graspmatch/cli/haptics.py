@@ -4,7 +4,7 @@
     graspmatch haptics train DATA --out MODEL     fit on all grasps, write the model (JSON)
 
 DATA is a dataset folder (``manifest.json`` and ``.npy`` arrays; docs/haptics.md).
-Heavy imports (scikit-learn) happen inside the handlers.
+scikit-learn is imported by graspmatch.learn.haptics only when a predictor is fitted.
 """
 
 from __future__ import annotations
@@ -12,11 +12,11 @@ from __future__ import annotations
 import json
 import sys
 
+from graspmatch.exceptions import InputError
+from graspmatch.learn.haptics import (ACTIVE_THRESHOLD, FEATURE_SETS, PredictorConfig,
+                                      SuccessPredictor, evaluate, feature_matrix, load_dataset)
+
 _COLUMNS = ("accuracy", "precision", "recall", "f1", "tp", "tn", "fp", "fn")
-# Copies of graspmatch.learn.haptics.FEATURE_SETS and ACTIVE_THRESHOLD, so that building the
-# parser imports no numpy (tests/test_haptics.py checks they agree).
-FEATURE_SETS = ("haptics+score", "haptics", "score")
-ACTIVE_THRESHOLD = 100.0
 
 
 def add_arguments(parser):
@@ -58,15 +58,11 @@ def add_arguments(parser):
 
 
 def _check_threshold(value, name):
-    from graspmatch.exceptions import InputError
-
     if not 0.0 <= value <= 1.0:
         raise InputError(f"Expected {name} in [0, 1], got {value}")
 
 
 def _evaluate(args) -> int:
-    from graspmatch.learn.haptics import PredictorConfig, evaluate, load_dataset
-
     _check_threshold(args.threshold, "--threshold")
     ds = load_dataset(args.data)
     skipped = [fs for fs in args.feature_sets if fs != "haptics" and ds.score is None]
@@ -97,8 +93,6 @@ def _evaluate(args) -> int:
 
 
 def _train(args) -> int:
-    from graspmatch.learn.haptics import PredictorConfig, SuccessPredictor, feature_matrix, load_dataset
-
     ds = load_dataset(args.data)
     X = feature_matrix(ds.haptic_features(args.active_threshold), ds.score, args.feature_set)
     model = SuccessPredictor(args.feature_set, args.active_threshold, ds.pad_names,

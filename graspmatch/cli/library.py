@@ -7,7 +7,6 @@
     graspmatch library show DIR ID [--png OUT]
 
 Tables on stdout (JSON with ``--json``), progress bars and notes on stderr.
-Heavy imports stay inside the handlers.
 """
 
 from __future__ import annotations
@@ -15,6 +14,18 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
+
+from graspmatch.data import default_library
+from graspmatch.library.demos import load_demonstrations
+from graspmatch.library.templates import (DEFAULT_CLUSTERS, SparseTemplateWarning, TemplateLibrary,
+                                          build_library, library_size, make_template,
+                                          select_demonstrations)
+from graspmatch.robots.hands import load_hand
+from graspmatch.sim.heuristic import (HeuristicConfig, catalogue_observation,
+                                      heuristic_demonstrations)
+from graspmatch.sim.objects import TRAINING_OBJECTS, make_object
+from graspmatch.viz.templates import save_template_png
 
 
 def add_arguments(parser: argparse.ArgumentParser):
@@ -132,12 +143,7 @@ def _print_summary(lib, path, size, extra=None, as_json=False):
 
 
 def _build(args):
-    import warnings
-
-    from graspmatch.library.demos import load_demonstrations
-    from graspmatch.library.templates import SparseTemplateWarning, build_library, library_size
-
-    demos = load_demonstrations(args.demos)
+    demos = load_demonstrations(args.demos, catalogue=catalogue_observation)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", SparseTemplateWarning)
         lib = build_library(demos, roi_size=args.roi_size, adaptive=args.adaptive,
@@ -152,19 +158,9 @@ def _build(args):
 
 
 def _generate(args):
-    import warnings
-
-    from graspmatch.library.demos import HeuristicConfig, heuristic_demonstrations
-    from graspmatch.library.templates import (DEFAULT_CLUSTERS, SparseTemplateWarning, TemplateLibrary,
-                                    library_size, make_template, select_demonstrations)
-    from graspmatch.sim.objects import TRAINING_OBJECTS
-
     objects = list(args.objects or TRAINING_OBJECTS)
     config = HeuristicConfig(n_spin=args.n_spin)
     heuristic, demos = [], []
-    from graspmatch.robots.hands import load_hand
-    from graspmatch.sim.objects import make_object
-
     for hand in args.hand:
         offered = load_hand(hand).grasp_types
         types = [g for g in args.grasp_types if g in offered] if args.grasp_types else None
@@ -222,9 +218,6 @@ def _generate(args):
 
 
 def _list(args):
-    from graspmatch.data import default_library
-    from graspmatch.library.templates import TemplateLibrary
-
     if args.library is None:
         args.library = str(default_library())
     lib = TemplateLibrary.load(args.library)
@@ -247,14 +240,10 @@ def _list(args):
 
 
 def _show(args):
-    from graspmatch.library.templates import TemplateLibrary
-
     lib = TemplateLibrary.load(args.library)
     t = lib[args.id]
     info = t.summary()
     if args.png:
-        from graspmatch.library.templates import save_template_png
-
         save_template_png(t, args.png)
         info["png"] = str(args.png)
     if args.json:

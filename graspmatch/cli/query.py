@@ -2,21 +2,31 @@
 
 from __future__ import annotations
 
+import argparse
+import contextlib
+import io
 import json
 import sys
+import time
 from pathlib import Path
 
+import numpy as np
+
 from graspmatch.data import default_library, demo_scene
+from graspmatch.engine import GraspEngine
+from graspmatch.exceptions import InputError
+from graspmatch.library.templates import TemplateLibrary
+from graspmatch.obb import OrientedBox
+from graspmatch.pointio import read_points, unit_scale
+from graspmatch.robots.arm import load_arm
+from graspmatch.sim.labelled import LabelledCloud, is_labelled_cloud
+from graspmatch.viz.query import write_html, write_png
 
 DEMO_SCENE = demo_scene()
 
 
-def _base(text):
-    """``x,y,z[,yaw_deg]`` -> T_world_base (4, 4)."""
-    import numpy as np
-
-    from graspmatch.exceptions import InputError
-
+def parse_base(text):
+    """``x,y,z[,yaw_deg]`` (metres, degrees) -> T_world_base (4, 4), or InputError."""
     try:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
@@ -31,12 +41,8 @@ def _base(text):
     return T
 
 
-def _viewpoint(text):
+def parse_viewpoint(text):
     """``x,y,z`` -> (3,) in the scene's units, or InputError."""
-    import numpy as np
-
-    from graspmatch.exceptions import InputError
-
     try:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
@@ -47,6 +53,7 @@ def _viewpoint(text):
 
 
 def add_query_arguments(parser, demo=False):
+    """Register the options ``query`` and ``demo`` share (``demo``: without scene and part)."""
     if not demo:
         parser.add_argument("scene", metavar="SCENE",
                             help="scene cloud, world frame: .npz labelled cloud, or a point file "
@@ -80,11 +87,6 @@ def add_query_arguments(parser, demo=False):
 
 
 def _load_part(args, points, labelled):
-    import numpy as np
-
-    from graspmatch.exceptions import InputError
-    from graspmatch.obb import OrientedBox
-
     if args.part_obb:
         return OrientedBox.load(args.part_obb, units=args.units)
     if args.part_indices:
@@ -121,12 +123,6 @@ def _print_table(result, file=None):
 
 
 def _run(args, scene_path, units, viewpoint_text, part_getter):
-    import numpy as np
-
-    from graspmatch.engine import GraspEngine
-    from graspmatch.pointio import unit_scale
-    from graspmatch.sim.labelled import LabelledCloud, is_labelled_cloud
-
     labelled = None
     viewpoint = None
     if is_labelled_cloud(scene_path):
@@ -134,14 +130,12 @@ def _run(args, scene_path, units, viewpoint_text, part_getter):
         points = labelled.points
         viewpoint = labelled.viewpoint
     else:
-        from graspmatch.pointio import read_points
-
         pf = read_points(scene_path)
         points = pf.positions * unit_scale(units)
         viewpoint = None if pf.viewpoint is None else pf.viewpoint * unit_scale(units)
     finite = np.isfinite(points).all(axis=1)
     if viewpoint_text:
-        viewpoint = _viewpoint(viewpoint_text) * unit_scale(units)
+        viewpoint = parse_viewpoint(viewpoint_text) * unit_scale(units)
     part = part_getter(points, labelled)
     if isinstance(part, np.ndarray) and part.dtype == bool:
         part = part[finite]
@@ -151,9 +145,7 @@ def _run(args, scene_path, units, viewpoint_text, part_getter):
     points = points[finite]
     arm = None
     if args.arm != "none":
-        from graspmatch.robots.arm import load_arm
-
-        T_base = _base(args.base) if args.base else (
+        T_base = parse_base(args.base) if args.base else (
             labelled.T_world_base if labelled is not None and labelled.T_world_base is not None
             else np.eye(4))
         arm = load_arm(args.arm, hand=args.hand, T_world_base=T_base)
@@ -167,12 +159,8 @@ def _run(args, scene_path, units, viewpoint_text, part_getter):
     if isinstance(part, np.ndarray):
         part_points = points[part]
     if args.html:
-        from graspmatch.viz.query import write_html
-
         print(f"3D view: {write_html(result, engine, points, args.html, part_points)}", file=sys.stderr)
     if args.png:
-        from graspmatch.viz.query import write_png
-
         print(f"snapshot: {write_png(result, engine, points, args.png, part_points)}", file=sys.stderr)
     if args.json:
         json.dump(result.to_dict(), sys.stdout, indent=1, default=float)
@@ -188,16 +176,19 @@ def _library_dir(args) -> str:
 
 
 def add_arguments(parser):
+    """Register the options of ``query``; returns the handler."""
     add_query_arguments(parser)
     return run_query
 
 
 def run_query(args) -> int:
+    """Handler of ``graspmatch query``: print the ranked grasps (JSON with ``--json``)."""
     return _run(args, args.scene, args.units, args.viewpoint,
                 lambda points, labelled: _load_part(args, points, labelled))
 
 
 def add_demo_arguments(parser):
+    """Register the options of ``demo``; returns the handler."""
     add_query_arguments(parser, demo=True)
     parser.add_argument("--out", metavar="DIR", default="out",
                         help="where the demo writes demo.html and demo.png (default out/)")
@@ -207,9 +198,6 @@ def add_demo_arguments(parser):
 
 def run_demo(args) -> int:
     """Query the bundled scene (a simulated depth view of a novel object) with the default library."""
-    from graspmatch.exceptions import InputError
-    from graspmatch.sim.labelled import LabelledCloud
-
     if not DEMO_SCENE.is_file():
         raise InputError(f"The bundled demo scene {DEMO_SCENE} is missing; reinstall graspmatch")
     out = Path(args.out)
@@ -217,8 +205,6 @@ def run_demo(args) -> int:
     args.png = args.png or str(out / "demo.png")
     cloud = LabelledCloud.load(DEMO_SCENE)
     if args.cluster is None:  # the templates of the part's own cluster, as the source does
-        from graspmatch.library.templates import TemplateLibrary
-
         found = TemplateLibrary.load(_library_dir(args)).cluster_of_part(args.part)
         args.cluster = found.name if found is not None else None
     print(f"demo scene: {DEMO_SCENE.name}, a simulated 640x480 depth view of a {cloud.target!r} "
@@ -229,6 +215,7 @@ def run_demo(args) -> int:
 
 
 def add_prepare_arguments(parser):
+    """``prepare`` has no options; returns the handler."""
     return run_prepare
 
 
@@ -238,11 +225,6 @@ def run_prepare(args) -> int:
     numba caches what it compiles (``NUMBA_CACHE_DIR``), so later processes load the kernels
     instead of compiling them; on a warm cache this takes a few seconds.
     """
-    import argparse
-    import contextlib
-    import io
-    import time
-
     t0 = time.perf_counter()
     demo = argparse.Namespace(library=None, hand="franka", cluster=None, arm="panda", base=None,
                               k=1, seed=0, json=False, html=None, png=None, part="body")

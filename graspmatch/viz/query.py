@@ -13,6 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from graspmatch.obb import BOX_EDGES
+
+__all__ = ["build_scene", "write_html", "write_png"]
+
 RANK_COLOURS = np.array([
     [220, 40, 40], [40, 90, 220], [150, 60, 200], [240, 150, 20], [20, 170, 170],
     [120, 120, 40], [200, 60, 140], [90, 90, 90],
@@ -20,15 +24,6 @@ RANK_COLOURS = np.array([
 SCENE_GREY = np.array([150, 150, 150], dtype=np.uint8)
 PART_GREEN = np.array([40, 180, 60], dtype=np.uint8)
 BOX_ORANGE = np.array([255, 140, 0], dtype=np.uint8)
-
-_BOX_EDGES = [(0, 1), (0, 2), (0, 4), (1, 3), (1, 5), (2, 3), (2, 6), (3, 7), (4, 5), (4, 6),
-              (5, 7), (6, 7)]
-
-
-def _box_corners(obb):
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], float)
-    return obb.centre + (signs * (0.5 * np.asarray(obb.extents))) @ np.asarray(obb.rotation).T
-
 
 def _subsample(points, n, seed=0):
     if len(points) <= n:
@@ -65,8 +60,8 @@ def build_scene(result, engine, points_world, part_points=None, max_points=60000
         scene.add_geometry(trimesh.PointCloud(pp, colors=np.tile(np.append(PART_GREEN, 255), (len(pp), 1))),
                            geom_name="part")
     if result.part_obb is not None:
-        c = _box_corners(result.part_obb)
-        for k, (a, b) in enumerate(_BOX_EDGES):
+        c = result.part_obb.corners()
+        for k, (a, b) in enumerate(BOX_EDGES):
             seg = trimesh.creation.cylinder(radius=0.0015, segment=np.array([c[a], c[b]]), sections=6)
             seg.visual.face_colors = np.append(BOX_ORANGE, 255)
             scene.add_geometry(seg, geom_name=f"part_obb_{k}")
@@ -119,8 +114,8 @@ def write_png(result, engine, points_world, path, part_points=None, max_points=1
             pp = _subsample(np.asarray(part_points, float), max_points // 3, 1)
             ax.scatter(*pp.T, s=1.2, c=[PART_GREEN / 255], depthshade=False, label="part")
         if result.part_obb is not None:
-            c = _box_corners(result.part_obb)
-            for a, b in _BOX_EDGES:
+            c = result.part_obb.corners()
+            for a, b in BOX_EDGES:
                 ax.plot(*np.array([c[a], c[b]]).T, color=BOX_ORANGE / 255, lw=1.2)
         for rank, (tpts, meshes) in reversed(list(enumerate(geometry))):
             colour = RANK_COLOURS[rank % len(RANK_COLOURS)] / 255
