@@ -5,6 +5,7 @@ Data flow: points -> :class:`SurfaceDistribution` -> :func:`align` -> filters
 """
 
 from graspmatch import _runtime
+from graspmatch.lazy import lazy_exports
 
 _runtime.configure()
 
@@ -33,17 +34,4 @@ _LAZY = {
 __all__ = ["__version__", *sorted(_LAZY)]
 
 
-def __getattr__(name):
-    # Lazy exports keep `import graspmatch` (and so `graspmatch --help`) light.
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'graspmatch' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY, globals())
