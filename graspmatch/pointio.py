@@ -4,6 +4,12 @@ Columns of text and .npy files: 3 (x y z), 6 (x y z nx ny nz) or 7
 (x y z qw qx qy qz, Nuklei's SE(3) points). .ply and .pcd are read with
 Open3D (positions, and normals where the file has them); mesh .ply/.stl/.obj
 files are read by :meth:`SurfaceDistribution.from_mesh`.
+
+Every header is checked against its file before anything is allocated for
+it: a .ply or .pcd whose header claims more (or fewer) points than its data
+holds, a truncated file, an ascii value that is no number, a malformed
+VIEWPOINT, an .npy or .npz array whose header claims more than its bytes, and
+complex, object or structured arrays are FileFormatErrors naming the file.
 """
 
 from __future__ import annotations
@@ -13,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graspmatch.exceptions import FileFormatError
+from graspmatch.exceptions import FileFormatError, brief
 
 POINT_FORMATS = (".xyz", ".txt", ".ply", ".pcd", ".npy")
 
@@ -53,18 +59,356 @@ def _from_columns(arr: np.ndarray, path: Path) -> PointFile:
     return PointFile(np.ascontiguousarray(pos), normals, quats, None)
 
 
-def _pcd_viewpoint(path: Path):
+#: the largest |value| a file's VIEWPOINT may hold, in the file's units: beyond it
+#: the sensor is no sensor of the cloud and downstream geometry overflows
+VIEWPOINT_LIMIT = 1e9
+
+_HEADER_BYTES = 1 << 20  # a PCD or PLY header longer than this is not one
+_BATCH_BYTES = 1 << 22  # ascii data is checked this many bytes at a time
+
+_PCD_SIZES = {"I": (1, 2, 4, 8), "U": (1, 2, 4, 8), "F": (4, 8)}
+_PLY_SIZES = {"char": 1, "int8": 1, "uchar": 1, "uint8": 1, "short": 2, "int16": 2,
+              "ushort": 2, "uint16": 2, "int": 4, "int32": 4, "uint": 4, "uint32": 4,
+              "float": 4, "float32": 4, "double": 8, "float64": 8}
+_PLY_STRUCT = {"char": "b", "int8": "b", "uchar": "B", "uint8": "B", "short": "h", "int16": "h",
+               "ushort": "H", "uint16": "H", "int": "i", "int32": "i", "uint": "I", "uint32": "I"}
+_LZF_RATIO = 88  # LZF expands 3 bytes to at most 264: no block unpacks to more than 88x its size
+
+
+def _cut(text: str, limit: int = 120) -> str:
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _header_int(path: Path, key: str, text: str) -> int:
     try:
-        with open(path, "rb") as f:
-            for _ in range(20):
-                line = f.readline().decode("ascii", "replace")
-                if line.upper().startswith("VIEWPOINT"):
-                    return np.array([float(v) for v in line.split()[1:4]])
-                if line.upper().startswith("DATA"):
-                    break
-    except OSError:
-        return None
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value < 2 ** 63:  # a larger count is no file's: refuse it before any arithmetic
+        raise FileFormatError(f"{path}: {key} expects an integer from 0 to 2**63 - 1, got "
+                              f"{brief(text)}")
+    return value
+
+
+def _read_header(f, path: Path, kind: str, last) -> tuple[list[tuple[int, str]], int]:
+    """The header lines (number, text) up to the one ``last(words)`` accepts, and the offset
+    of the data after it."""
+    lines = []
+    number = 0
+    while f.tell() < _HEADER_BYTES:
+        raw = f.readline(_HEADER_BYTES)
+        if not raw:
+            break
+        number += 1
+        text = raw.decode("latin-1").strip()
+        lines.append((number, text))
+        if last(text.split()):
+            return lines, f.tell()
+    raise FileFormatError(f"{path}: not a {kind} file: its header has no end "
+                          f"(no {'DATA' if kind == 'PCD' else 'end_header'} line)")
+
+
+def _first_bad_row(lines, width):
+    """(index, why) of the first row of ``lines`` (bytes) that is not ``width`` numbers."""
+    for i, raw in enumerate(lines):
+        words = raw.split()
+        for word in words:
+            try:
+                float(word)
+            except ValueError:
+                return i, f"{brief(word.decode('latin-1'))} is not a number"
+        if width is not None and len(words) != width:
+            return i, f"holds {len(words)} values, the header's fields give {width}"
     return None
+
+
+def _scan_ascii(f, path: Path, first_line: int, blocks: list[tuple[str, int, int | None]]) -> None:
+    """Check the ascii data after a header against the rows it claims, streaming.
+
+    ``blocks`` lists (label, rows, values per row or None when rows vary) in file
+    order. Raises FileFormatError naming the file when a block has fewer rows than
+    claimed or the file more, else when a row holds the wrong number of values or a
+    value that is no number. Memory stays bounded by one batch, whatever the header
+    claims.
+    """
+    claimed = sum(rows for _, rows, _ in blocks)
+    found = 0  # non-blank rows seen
+    block, left = 0, 0
+    while block < len(blocks) and blocks[block][1] == 0:
+        block += 1
+    if block < len(blocks):
+        left = blocks[block][1]
+    line_no = first_line - 1
+    bad = None  # (line number, why) of the first malformed row
+    while True:
+        batch = f.readlines(_BATCH_BYTES)
+        if not batch:
+            break
+        rows = [raw for raw in batch if not raw.isspace()]
+        numbers = [no for no, raw in enumerate(batch, line_no + 1) if not raw.isspace()] \
+            if bad is None else None
+        line_no += len(batch)
+        pos = 0
+        while pos < len(rows) and block < len(blocks):
+            take = min(left, len(rows) - pos)
+            width = blocks[block][2]
+            if bad is None and width is not None:
+                segment = rows[pos:pos + take]
+                try:
+                    table = np.loadtxt(segment, dtype=np.float64, comments=None, ndmin=2)
+                    ok = table.shape[1] == width
+                except ValueError:
+                    ok = False
+                if not ok:
+                    i, why = _first_bad_row(segment, width) or (0, f"does not hold {width} numbers")
+                    bad = (numbers[pos + i], why)
+            pos += take
+            left -= take
+            while left == 0 and block < len(blocks):
+                block += 1
+                left = blocks[block][1] if block < len(blocks) else 0
+        found += len(rows)
+    start = 0
+    for label, rows, _ in blocks:
+        there = min(max(found - start, 0), rows)
+        if there < rows:
+            raise FileFormatError(f"{path}: the header claims {rows} {label} but the file holds "
+                                  f"{there}; the file is truncated or its header is wrong")
+        start += rows
+    if found > claimed:
+        what = blocks[0][0] if len(blocks) == 1 else "data lines"
+        raise FileFormatError(f"{path}: the header claims {claimed} {what} but the file holds "
+                              f"{found}; its header is wrong")
+    if bad is not None:
+        raise FileFormatError(f"{path}: line {bad[0]}: {bad[1]}")
+
+
+def _pcd_header(path: Path):
+    """(points, viewpoint) of a .pcd file, once its header agrees with its data."""
+    import struct
+
+    with open(path, "rb") as f:
+        lines, offset = _read_header(f, path, "PCD",
+                                     lambda w: bool(w) and w[0].upper() == "DATA")
+        header = {}
+        for _, text in lines:
+            words = text.split()
+            if not words or words[0].startswith("#"):
+                continue
+            key = words[0].upper()
+            header["FIELDS" if key == "COLUMNS" else key] = words[1:]
+        fields = header.get("FIELDS", [])
+        if not fields:
+            raise FileFormatError(f"{path}: not a PCD file: its header has no FIELDS line")
+        for key in ("SIZE", "TYPE"):
+            if key not in header:
+                raise FileFormatError(f"{path}: the PCD header has no {key} line")
+        counts = header.get("COUNT", ["1"] * len(fields))
+        for key, values in (("SIZE", header["SIZE"]), ("TYPE", header["TYPE"]), ("COUNT", counts)):
+            if len(values) != len(fields):
+                raise FileFormatError(f"{path}: {key} expects {len(fields)} values (one per field "
+                                      f"of FIELDS), got {len(values)}")
+        sizes = [_header_int(path, "SIZE", v) for v in header["SIZE"]]
+        counts = [_header_int(path, "COUNT", v) for v in counts]
+        for name, size, typ in zip(fields, sizes, header["TYPE"]):
+            if size not in _PCD_SIZES.get(typ.upper(), ()):
+                raise FileFormatError(f"{path}: field {brief(name)} has TYPE {brief(typ)} and "
+                                      f"SIZE {size}; expected TYPE I or U with SIZE 1, 2, 4 or 8, "
+                                      "or F with SIZE 4 or 8")
+        if not {"x", "y", "z"} <= set(fields):
+            raise FileFormatError(f"{path}: FIELDS has no x, y and z "
+                                  f"(got {brief(' '.join(fields))})")
+        width = header.get("WIDTH")
+        height = header.get("HEIGHT", ["1"])
+        w = _header_int(path, "WIDTH", width[0] if width else "") if width is not None else None
+        h = _header_int(path, "HEIGHT", height[0] if height else "")
+        points = header.get("POINTS")
+        if points is None and w is None:
+            raise FileFormatError(f"{path}: the PCD header has neither POINTS nor WIDTH")
+        if points is None:
+            n = w * h
+        else:
+            n = _header_int(path, "POINTS", points[0] if points else "")
+        if w is not None and w * h != n:
+            raise FileFormatError(f"{path}: WIDTH x HEIGHT ({w} x {h}) disagrees with POINTS {n}")
+        viewpoint = None
+        if "VIEWPOINT" in header:
+            words = header["VIEWPOINT"]
+            try:
+                values = np.array([float(v) for v in words])
+            except ValueError:
+                values = np.array([])
+            if values.shape != (7,) or not (np.abs(values) <= VIEWPOINT_LIMIT).all():
+                raise FileFormatError(f"{path}: VIEWPOINT expects 7 finite numbers (tx ty tz qw "
+                                      f"qx qy qz) within +-{VIEWPOINT_LIMIT:g}, "
+                                      f"got {brief(' '.join(words))}")
+            viewpoint = values[:3]
+        data = header["DATA"]
+        mode = data[0].lower() if data else ""
+        if mode not in ("ascii", "binary", "binary_compressed"):
+            raise FileFormatError(f"{path}: DATA expects ascii, binary or binary_compressed, got "
+                                  f"{brief(' '.join(data))}")
+        row = sum(s * c for s, c in zip(sizes, counts))
+        if mode == "ascii":
+            _scan_ascii(f, path, len(lines) + 1, [("points", n, sum(counts))])
+            return n, viewpoint
+        available = path.stat().st_size - offset
+        if mode == "binary":
+            there = available // row if row else n
+            if there != n:
+                raise FileFormatError(f"{path}: the header claims {n} points ({n * row} bytes) but "
+                                      f"the file holds {there} ({available} bytes); the file is "
+                                      "truncated or its header is wrong")
+            return n, viewpoint
+        if available < 8:
+            raise FileFormatError(f"{path}: the header claims {n} binary_compressed points but the "
+                                  "file ends before its block sizes; the file is truncated")
+        packed, unpacked = struct.unpack("<II", f.read(8))
+        if packed > available - 8:
+            raise FileFormatError(f"{path}: the header claims {n} points in a compressed block of "
+                                  f"{packed} bytes but the file holds {available - 8} of those "
+                                  "bytes; the file is truncated")
+        if unpacked != n * row or unpacked > _LZF_RATIO * packed + 64:
+            there = min(unpacked, _LZF_RATIO * packed + 64) // row if row else n
+            raise FileFormatError(f"{path}: the header claims {n} points ({n * row} bytes) but the "
+                                  f"compressed block holds {there} ({unpacked} bytes unpacked from "
+                                  f"{packed}); the file is corrupt or its header is wrong")
+        return n, viewpoint
+
+
+def _ply_header(path: Path) -> int:
+    """The vertex count of a .ply file, once its header agrees with its data."""
+    import struct
+
+    with open(path, "rb") as f:
+        if f.read(4).rstrip(b"\r\n") != b"ply":
+            raise FileFormatError(f"{path}: not a PLY file (it does not start with 'ply')")
+        f.seek(0)
+        lines, offset = _read_header(f, path, "PLY", lambda w: w == ["end_header"])
+        fmt = None
+        elements = []  # [name, count, [(kind, name, size or (count size, item size, code))]]
+        for no, text in lines[1:-1]:
+            words = text.split()
+            if not words or words[0] in ("comment", "obj_info"):
+                continue
+            if words[0] == "format":
+                fmt = words[1] if len(words) > 1 else ""
+                if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+                    raise FileFormatError(f"{path}: format expects ascii, binary_little_endian or "
+                                          f"binary_big_endian, got {brief(fmt)}")
+            elif words[0] == "element":
+                if len(words) != 3:
+                    raise FileFormatError(f"{path}: line {no}: element expects a name and a count, "
+                                          f"got {brief(text)}")
+                count = _header_int(path, f"element {brief(words[1])}", words[2])
+                elements.append([words[1], count, []])
+            elif words[0] == "property":
+                if not elements:
+                    raise FileFormatError(f"{path}: line {no}: a property before any element")
+                if len(words) == 5 and words[1] == "list" and words[2] in _PLY_STRUCT \
+                        and words[3] in _PLY_SIZES:
+                    elements[-1][2].append(("list", words[4], (words[2], _PLY_SIZES[words[3]])))
+                elif len(words) == 3 and words[1] in _PLY_SIZES:
+                    elements[-1][2].append(("scalar", words[2], _PLY_SIZES[words[1]]))
+                else:
+                    raise FileFormatError(f"{path}: line {no}: property expects a type "
+                                          f"({', '.join(_PLY_SIZES)}) or 'list COUNT_TYPE TYPE' "
+                                          f"and a name, got {brief(text)}")
+            else:
+                raise FileFormatError(f"{path}: line {no}: unknown PLY header line {brief(text)}")
+        if fmt is None:
+            raise FileFormatError(f"{path}: the PLY header has no format line")
+        names = [e[0] for e in elements]
+        if "vertex" not in names:
+            raise FileFormatError(f"{path}: the PLY header has no 'element vertex'")
+        vertex = names.index("vertex")
+        n = elements[vertex][1]
+        if not {"x", "y", "z"} <= {p[1] for p in elements[vertex][2]}:
+            raise FileFormatError(f"{path}: the vertex element has no x, y and z properties")
+        if fmt == "ascii":
+            blocks = [("points" if name == "vertex" else f"{brief(name)} rows", count,
+                       None if any(p[0] == "list" for p in props) else len(props))
+                      for name, count, props in elements]
+            _scan_ascii(f, path, len(lines) + 1, blocks)
+            return n
+        end = "<" if fmt == "binary_little_endian" else ">"
+        size = path.stat().st_size
+        at = offset
+        for name, count, props in elements[:vertex]:  # skip what comes before the vertices
+            fixed = sum(p[2] for p in props if p[0] == "scalar")
+            lists = [p[2] for p in props if p[0] == "list"]
+            least = fixed + sum(_PLY_SIZES[c] for c, _ in lists)
+            if at + count * least > size:
+                raise FileFormatError(f"{path}: the header claims {count} {brief(name)} rows but "
+                                      "the file ends before them; the file is truncated")
+            if not lists:
+                at += count * fixed
+                continue
+            f.seek(at)
+            for _ in range(count):
+                for kind, _, spec in props:
+                    if kind == "scalar":
+                        f.seek(spec, 1)
+                        continue
+                    raw = f.read(_PLY_SIZES[spec[0]])
+                    if len(raw) < _PLY_SIZES[spec[0]]:
+                        raise FileFormatError(f"{path}: the file ends inside its {brief(name)} "
+                                              "rows; the file is truncated")
+                    f.seek(max(struct.unpack(end + _PLY_STRUCT[spec[0]], raw)[0], 0) * spec[1], 1)
+            at = f.tell()
+        props = elements[vertex][2]
+        row = sum(p[2] for p in props if p[0] == "scalar")
+        if any(p[0] == "list" for p in props) or row == 0:
+            return n  # rows of varying size: Open3D's count is checked after the read
+        available = max(size - at, 0)
+        there = min(available // row, n)
+        last = vertex == len(elements) - 1
+        if last and not any(p[0] == "list" for e in elements for p in e[2]):
+            there = available // row
+        if there != n:
+            raise FileFormatError(f"{path}: the header claims {n} points ({n * row} bytes) but the "
+                                  f"file holds {there} ({available} bytes); the file is truncated "
+                                  "or its header is wrong")
+        return n
+
+
+def _npy_header(f, where: str, size: int):
+    """The dtype of an .npy header, once the data holds the shape it claims (None: a newer header).
+
+    Read before numpy allocates what the header claims; ``size`` is the file's bytes.
+    """
+    import math
+
+    try:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+        elif version == (2, 0):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+        else:
+            return None  # numpy's own load checks it
+    except (ValueError, OSError, EOFError) as exc:
+        raise FileFormatError(f"{where}: not a readable .npy file ({_cut(exc)})") from None
+    if not dtype.hasobject:
+        there = size - f.tell()
+        need = math.prod(shape) * dtype.itemsize
+        if there < need:
+            raise FileFormatError(f"{where}: the header claims shape {brief(shape)} ({need} "
+                                  f"bytes) but the file holds {max(there, 0)} bytes; the file is "
+                                  "truncated")
+    return dtype
+
+
+def _check_point_dtype(dtype, path: Path) -> None:
+    if dtype.hasobject:
+        raise FileFormatError(f"{path}: holds Python objects (dtype {brief(str(dtype))}), which "
+                              "are not read; save numbers instead")
+    if dtype.kind == "c":
+        raise FileFormatError(f"{path}: expected real numbers, got complex dtype {dtype}; "
+                              "save the real part (np.real) or the magnitude (np.abs)")
+    if dtype.kind not in "iuf":
+        raise FileFormatError(f"{path}: expected a numeric array, got dtype {brief(str(dtype))}")
 
 
 def read_npz(path) -> dict:
@@ -75,10 +419,21 @@ def read_npz(path) -> dict:
     if not path.is_file():
         raise FileFormatError(f"{path}: no such file")
     try:
+        with zipfile.ZipFile(path) as archive:  # each array's header against its member's size
+            for info in archive.infolist():
+                if info.filename.endswith(".npy"):
+                    with archive.open(info) as member:
+                        name = brief(info.filename[:-4])
+                        dtype = _npy_header(member, f"{path}: array {name}", info.file_size)
+                    if dtype is not None and dtype.hasobject:
+                        raise FileFormatError(f"{path}: not a readable .npz without pickle (array "
+                                              f"{name} holds Python objects)")
         with np.load(path, allow_pickle=False) as z:
             return {k: z[k] for k in z.files}
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise FileFormatError(f"{path}: not a readable .npz without pickle ({exc})") from None
+        if isinstance(exc, FileFormatError):
+            raise
+        raise FileFormatError(f"{path}: not a readable .npz without pickle ({_cut(exc)})") from None
 
 
 def write_npz(path, arrays: dict, compressed: bool = False) -> Path:
@@ -114,17 +469,27 @@ def read_points(path) -> PointFile:
         try:
             arr = np.loadtxt(path, dtype=np.float64, comments="#", ndmin=2)
         except (ValueError, OSError) as exc:
-            raise FileFormatError(f"{path}: not a whitespace-separated table of numbers ({exc})") from None
+            raise FileFormatError(f"{path}: not a whitespace-separated table of numbers "
+                                  f"({_cut(exc)})") from None
         return _from_columns(arr, path)
     if ext == ".npy":
+        with open(path, "rb") as f:
+            dtype = _npy_header(f, str(path), path.stat().st_size)
+        if dtype is not None:
+            _check_point_dtype(dtype, path)
         try:
             arr = np.load(path, allow_pickle=False)
-        except (ValueError, OSError) as exc:
-            raise FileFormatError(f"{path}: unreadable .npy file ({exc})") from None
-        if not np.issubdtype(arr.dtype, np.number):
-            raise FileFormatError(f"{path}: expected a numeric array, got dtype {arr.dtype}")
+        except (ValueError, OSError, EOFError) as exc:
+            raise FileFormatError(f"{path}: unreadable .npy file ({_cut(exc)})") from None
+        _check_point_dtype(arr.dtype, path)
         return _from_columns(np.asarray(arr, dtype=np.float64), path)
     if ext in (".ply", ".pcd"):
+        # the header is checked against the data first: Open3D allocates what a header
+        # claims, and returns uninitialised or zero rows for what a file lacks
+        if ext == ".pcd":
+            claimed, vp = _pcd_header(path)
+        else:
+            claimed, vp = _ply_header(path), None
         import open3d as o3d
 
         pcd = o3d.io.read_point_cloud(str(path), remove_nan_points=False,
@@ -132,7 +497,13 @@ def read_points(path) -> PointFile:
         pos = np.asarray(pcd.points, dtype=np.float64)
         if pos.shape[0] == 0:
             raise FileFormatError(f"{path}: Open3D read no points (unreadable or empty file)")
+        if pos.shape[0] != claimed:
+            raise FileFormatError(f"{path}: Open3D read {pos.shape[0]} points, the header claims "
+                                  f"{claimed}; the file is unreadable")
         normals = np.asarray(pcd.normals, dtype=np.float64) if pcd.has_normals() else None
-        vp = _pcd_viewpoint(path) if ext == ".pcd" else None
+        if normals is not None and normals.shape != pos.shape:
+            raise FileFormatError(f"{path}: Open3D read {len(normals)} normals for {len(pos)} "
+                                  "points; the file is unreadable")
         return PointFile(pos.copy(), None if normals is None else normals.copy(), None, vp)
-    raise FileFormatError(f"{path}: unknown point format {ext!r}; use one of {', '.join(POINT_FORMATS)}")
+    raise FileFormatError(f"{path}: unknown point format {brief(ext)}; use one of "
+                          f"{', '.join(POINT_FORMATS)}")

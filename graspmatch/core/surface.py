@@ -15,12 +15,13 @@ import numpy as np
 from graspmatch.core import density
 from graspmatch.core.kernels import (KINDS, MODES, POSITION_KERNELS, check_kind,
                                      coerce_orientations, concentration, support_radius)
-from graspmatch.exceptions import FileFormatError, InputError
-from graspmatch.pointio import POINT_FORMATS, read_points, unit_scale
+from graspmatch.exceptions import FileFormatError, InputError, brief
+from graspmatch.pointio import POINT_FORMATS, VIEWPOINT_LIMIT, read_points, unit_scale
 from graspmatch.poses import as_transform, matrix_to_quat_wxyz, quat_multiply
 
 __all__ = ["KINDS", "MESH_FORMATS", "MODES", "POSITION_KERNELS", "CleaningReport",
-           "SurfaceDistribution", "concentration", "estimate_normals", "suggest_bandwidth"]
+           "SurfaceDistribution", "check_viewpoint", "concentration", "estimate_normals",
+           "suggest_bandwidth"]
 
 MESH_FORMATS = (".stl", ".obj", ".off", ".glb", ".gltf")
 
@@ -153,10 +154,7 @@ class SurfaceDistribution:
         self.sigma = sigma
         self.position_kernel = position_kernel
         if viewpoint is not None:
-            vp = np.asarray(viewpoint, dtype=np.float64)
-            if vp.shape != (3,) or not np.isfinite(vp).all():
-                raise InputError(f"Expected viewpoint as 3 finite numbers, got {viewpoint!r}")
-            viewpoint = vp * scale
+            viewpoint = check_viewpoint(viewpoint) * scale
             viewpoint.setflags(write=False)
         self.viewpoint = viewpoint
         self._index = None
@@ -309,6 +307,8 @@ class SurfaceDistribution:
         ``kind="s2"``. A given ``viewpoint`` is also kept as the sensor
         position of a depth view (see the class).
         """
+        if viewpoint is not None:
+            viewpoint = check_viewpoint(viewpoint)
         if orientations is None:
             if kind == "so3":
                 raise InputError('Quaternions cannot be estimated from points; pass orientations '
@@ -360,9 +360,10 @@ class SurfaceDistribution:
         if kind == "so3":
             raise InputError(f"{path} holds no quaternions; use kind='s2p' or 's2'")
         vp = None if viewpoint is False else viewpoint if viewpoint is not None else pf.viewpoint
-        if pf.normals is not None and np.isfinite(pf.normals).all() and \
-                np.any(np.linalg.norm(pf.normals, axis=1) > 0):
-            return cls(pf.positions, pf.normals, kind=kind, units=units, viewpoint=vp, **kwargs)
+        if pf.normals is not None:
+            usable = np.isfinite(pf.normals).all(1) & (np.linalg.norm(pf.normals, axis=1) > 0)
+            if usable.any():  # the file's normals; rows with NaN/inf or zero ones dropped, counted
+                return cls(pf.positions, pf.normals, kind=kind, units=units, viewpoint=vp, **kwargs)
         return cls.from_arrays(pf.positions, None, kind=kind, viewpoint=vp, units=units, **kwargs)
 
     @classmethod
@@ -384,6 +385,24 @@ class SurfaceDistribution:
             pts = np.vstack([pts, extra])
             face = np.concatenate([face, f2])
         return cls(pts, mesh.face_normals[face], kind=kind, **kwargs)
+
+
+def check_viewpoint(viewpoint, name="viewpoint") -> np.ndarray:
+    """A sensor position as a (3,) float64 array, or InputError naming ``name``.
+
+    Each coordinate must be finite and within ``pointio.VIEWPOINT_LIMIT`` (1e9) of
+    the origin: farther, the sensor sees nothing of the cloud and the view geometry
+    overflows.
+    """
+    try:
+        vp = np.asarray(viewpoint, dtype=np.float64)
+    except (TypeError, ValueError):
+        vp = None
+    if vp is None or vp.shape != (3,) or not (np.abs(vp) <= VIEWPOINT_LIMIT).all():
+        shape = "" if vp is None or vp.shape == (3,) else f" of shape {vp.shape}"
+        raise InputError(f"{name} expects 3 finite numbers (x y z) within +-{VIEWPOINT_LIMIT:g}, "
+                         f"got {brief(viewpoint)}{shape}")
+    return vp
 
 
 def estimate_normals(positions, viewpoint=(0.0, 0.0, 0.0), neighbours=20):

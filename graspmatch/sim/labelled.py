@@ -20,8 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from graspmatch.exceptions import FileFormatError, InputError
+from graspmatch.core.surface import check_viewpoint
+from graspmatch.exceptions import FileFormatError, InputError, brief
 from graspmatch.pointio import read_npz, write_npz
+from graspmatch.poses import as_transform
 from graspmatch.sim.scene import make_scene
 from graspmatch.sim.sensor import DepthCamera, default_view
 
@@ -86,6 +88,17 @@ class LabelledCloud:
         for key in ("points", "labels", "label_names", "viewpoint"):
             if key not in data:
                 raise FileFormatError(f"{path}: missing array {key!r}")
+        for key in ("points", "viewpoint", "T_world_base"):
+            if key in data and data[key].dtype.kind not in "iuf":
+                raise FileFormatError(f"{path}: {key} expects real numbers, got dtype "
+                                      f"{brief(str(data[key].dtype))}")
+        if data["labels"].dtype.kind not in "iu":
+            raise FileFormatError(f"{path}: labels expects integers, got dtype "
+                                  f"{brief(str(data['labels'].dtype))}")
+        if data["label_names"].dtype.kind != "U" or data["label_names"].ndim != 1:
+            raise FileFormatError(f"{path}: label_names expects a 1-D array of strings, got dtype "
+                                  f"{brief(str(data['label_names'].dtype))} and shape "
+                                  f"{data['label_names'].shape}")
         pts = np.asarray(data["points"], np.float64)
         labels = np.asarray(data["labels"], np.int64)
         if pts.ndim != 2 or pts.shape[1] != 3 or labels.shape != (len(pts),):
@@ -94,10 +107,32 @@ class LabelledCloud:
         names = tuple(str(s) for s in data["label_names"])
         if len(labels) and (labels.max() >= len(names) or labels.min() < -1):
             raise FileFormatError(f"{path}: labels must lie in [-1, {len(names)})")
+        viewpoint = np.asarray(data["viewpoint"], np.float64)
+        if viewpoint.shape != (3,):
+            raise FileFormatError(f"{path}: viewpoint expects 3 numbers, "
+                                  f"got shape {viewpoint.shape}")
+        try:
+            viewpoint = check_viewpoint(viewpoint)
+        except InputError as exc:
+            raise FileFormatError(f"{path}: {exc}") from None
         T = data.get("T_world_base")
-        return cls(pts, labels, names, np.asarray(data["viewpoint"], np.float64).reshape(3),
-                   None if T is None else np.asarray(T, np.float64).reshape(4, 4),
-                   str(data.get("target", np.array(""))))
+        if T is not None:
+            T = np.asarray(T, np.float64)
+            if T.shape != (4, 4):
+                raise FileFormatError(f"{path}: T_world_base expects a (4, 4) rigid transform, "
+                                      f"got shape {T.shape}")
+            try:
+                T = as_transform(T, "T_world_base")
+            except InputError as exc:
+                raise FileFormatError(f"{path}: {exc}") from None
+            if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]):
+                raise FileFormatError(f"{path}: T_world_base expects a (4, 4) rigid transform with "
+                                      f"last row 0 0 0 1, got {brief(T[3].tolist())}")
+        target = data.get("target", np.array(""))
+        if target.dtype.kind != "U" or target.shape != ():
+            raise FileFormatError(f"{path}: target expects one string, got dtype "
+                                  f"{brief(str(target.dtype))} and shape {target.shape}")
+        return cls(pts, labels, names, viewpoint, T, str(target))
 
 
 def from_view(view, scene, T_world_base=None) -> LabelledCloud:
