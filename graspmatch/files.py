@@ -6,36 +6,62 @@ its URDF); :func:`resolve_inside` keeps those names inside the folder of the
 file that names them, and :func:`load_npy` reads arrays with
 ``allow_pickle=False``. Writers fsync what they write (:func:`write_durable`)
 and replace a folder only once its successor is complete
-(:func:`replace_folder`). :func:`read_only` gives the immutable arrays the
-frozen dataclasses hold.
+(:func:`replace_folder`, :func:`write_file_atomic`). Before a writer replaces
+anything it asks :func:`check_output_folder` or :func:`check_output_file`: a
+path may be created, or replace what graspmatch wrote there, and anything else
+only with ``force``. :func:`read_manifest` reads the JSON files that name
+companions (regular files only, no symbolic links, bounded nesting), and
+:func:`regular_file` refuses symlinked companions. :func:`read_only` gives the
+immutable arrays the frozen dataclasses hold.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
+import json
 import os
 import re
 import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 
-from graspmatch.exceptions import FileFormatError
+from graspmatch.exceptions import FileFormatError, InputError, brief
 
 __all__ = [
+    "MAX_JSON_DEPTH",
+    "STALE_TEMPORARY_S",
     "check_id",
+    "check_output_file",
+    "check_output_folder",
     "fsync_dir",
+    "json_depth",
     "load_npy",
     "narrow",
     "npy_bytes",
+    "read_manifest",
     "read_only",
+    "regular_file",
+    "remove_stale_temporaries",
     "replace_folder",
     "resolve_inside",
     "save_npy_shared",
     "write_durable",
+    "write_file_atomic",
 ]
+
+#: Deepest nesting of lists and objects accepted in a manifest or description
+#: file. graspmatch's own files nest five levels; 64 leaves room for free-form
+#: ``meta`` blocks and stays far below Python's recursion limit.
+MAX_JSON_DEPTH = 64
+
+#: A temporary folder of :func:`replace_folder` untouched for this long (seconds),
+#: whose writing process is gone, is a leftover of a killed build.
+STALE_TEMPORARY_S = 600.0
 
 _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 
@@ -202,6 +228,98 @@ def resolve_inside(root: Path, name, where: str, error=FileFormatError) -> Path:
     return path
 
 
+def regular_file(path: Path, where: str, error=FileFormatError) -> Path:
+    """Check that ``path`` is a regular file, not a symbolic link; returns it.
+
+    Parameters
+    ----------
+    path : Path
+    where : str
+        Where the file was named (file and JSON path), for the message.
+    error : type
+        The exception class to raise.
+
+    Raises
+    ------
+    error
+        When ``path`` is a symbolic link, missing, or not a regular file.
+    """
+    path = Path(path)
+    if path.is_symlink():
+        raise error(f"{where}: {path} is a symbolic link; graspmatch reads only regular files "
+                    "here, so copy the file in place of the link")
+    if not path.exists():
+        raise error(f"{where}: {path} is missing")
+    if not path.is_file():
+        raise error(f"{where}: {path} is not a regular file")
+    return path
+
+
+def json_depth(value) -> int:
+    """How deeply lists and objects nest in a parsed JSON value (a scalar is 0); no recursion."""
+    depth, stack = 0, [(value, 1)]
+    while stack:
+        v, d = stack.pop()
+        if isinstance(v, dict):
+            v = list(v.values())
+        elif not isinstance(v, list):
+            continue
+        depth = max(depth, d)
+        stack.extend((x, d + 1) for x in v if isinstance(x, (dict, list)))
+    return depth
+
+
+def read_manifest(path, error=FileFormatError, what="manifest", allow_symlink=False):
+    """Parse a JSON file that graspmatch reads as a manifest or description.
+
+    Parameters
+    ----------
+    path : str or Path
+    error : type
+        The exception class to raise.
+    what : str
+        What the file is, for the messages ("manifest", "hand description").
+    allow_symlink : bool
+        Accept a symbolic link (for a file the user names directly, not one
+        found inside a folder).
+
+    Returns
+    -------
+    object
+        The parsed JSON value (the caller checks its type).
+
+    Raises
+    ------
+    error
+        Naming the file: a symbolic link (unless allowed), a missing or unreadable file, text
+        that is not UTF-8 JSON, or nesting deeper than :data:`MAX_JSON_DEPTH`.
+    """
+    path = Path(path)
+    if path.is_symlink() and not allow_symlink:
+        raise error(f"{path}: the {what} is a symbolic link; graspmatch reads a {what} only "
+                    "as a regular file, so copy the file in place of the link")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise error(f"{path}: no such {what} file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: cannot read the {what} ({brief(str(exc), 120)})") from None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: "
+                    f"{exc.msg}); expected a {what} as graspmatch writes it") from None
+    except RecursionError:
+        value = None
+        deep = True
+    else:
+        deep = json_depth(value) > MAX_JSON_DEPTH
+    if deep:
+        raise error(f"{path}: the {what} nests lists and objects more than {MAX_JSON_DEPTH} "
+                    "levels deep; expected the flat layout graspmatch writes")
+    return value
+
+
 # --------------------------------------------------------------------------- durable writes
 
 
@@ -227,6 +345,180 @@ def write_durable(path: Path, data: bytes) -> None:
         os.fsync(f.fileno())
 
 
+def write_file_atomic(path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file beside it: never half-written.
+
+    The temporary file is fsynced and renamed over ``path``; an error or a
+    kill leaves ``path`` as it was.
+
+    Returns
+    -------
+    Path
+    """
+    path = Path(path)
+    parent = path.absolute().parent
+    parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", dir=parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    fsync_dir(parent)
+    return path
+
+
+def _ours(is_ours, path: Path) -> bool:
+    try:
+        return bool(is_ours(path))
+    except Exception:  # a check that cannot read the thing means it is not ours
+        return False
+
+
+def check_output_folder(path, is_ours, force=False, *, what="a folder graspmatch wrote",
+                        fix="pass --force", error=InputError) -> Path:
+    """Decide whether a writer may put a folder at ``path`` (replacing what is there).
+
+    A new path, an empty folder, and a folder ``is_ours`` recognises may be
+    replaced; any other folder only with ``force``. A path that is a symbolic
+    link or not a folder is always refused.
+
+    Parameters
+    ----------
+    path : str or Path
+    is_ours : callable
+        ``is_ours(path) -> bool`` for an existing, non-empty folder; an
+        exception counts as False.
+    force : bool
+        Replace a folder that is not ours too.
+    what : str
+        What ``is_ours`` recognises, for the message ("a graspmatch template library").
+    fix : str
+        How to force it, for the message ("pass --force", "pass force=True").
+    error : type
+        The exception class to raise.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    path = Path(path)
+    if path.is_symlink():
+        raise error(f"Refusing to replace {path}: it is a symbolic link; give the path of the "
+                    "folder itself, or pick another one")
+    if not path.exists():
+        return path
+    if not path.is_dir():
+        raise error(f"Refusing to replace {path}: it exists and is not a folder; pick another "
+                    "path")
+    if force or not any(path.iterdir()) or _ours(is_ours, path):
+        return path
+    raise error(f"Refusing to replace {path}: the folder is not empty and is not {what}; pick "
+                f"another folder, or {fix} to replace its contents")
+
+
+def check_output_file(path, is_ours, force=False, *, what="a file graspmatch wrote",
+                      fix="pass --force", error=InputError) -> Path:
+    """Decide whether a writer may write the file ``path`` (replacing what is there).
+
+    A new path and a file ``is_ours`` recognises may be replaced; any other
+    file only with ``force``. A symbolic link or a folder is always refused.
+
+    Parameters
+    ----------
+    path : str or Path
+    is_ours : callable
+        ``is_ours(path) -> bool`` for an existing regular file; an exception
+        counts as False.
+    force : bool
+    what, fix, error
+        As for :func:`check_output_folder`.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    path = Path(path)
+    if path.is_symlink():
+        raise error(f"Refusing to overwrite {path}: it is a symbolic link; give the path of the "
+                    "file itself, or pick another one")
+    if not path.exists():
+        return path
+    if not path.is_file():
+        raise error(f"Refusing to overwrite {path}: it exists and is not a regular file; pick "
+                    "another path")
+    if force or _ours(is_ours, path):
+        return path
+    raise error(f"Refusing to overwrite {path}: it is not {what}; pick another file, or {fix} "
+                "to replace it")
+
+
+def _temporary_pattern(name: str):
+    # what replace_folder makes: .<name>.tmp-<pid>-<8 chars> and .<name>.old-<pid>-<8 chars>;
+    # names without the pid are those of earlier graspmatch versions
+    return re.compile(rf"^\.{re.escape(name)}\.(?:tmp|old)-(?:(\d+)-)?[a-z0-9_]{{8}}$")
+
+
+def _process_running(pid: int) -> bool:
+    if pid == os.getpid() or os.name != "posix":
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # EPERM: it exists; anything else: assume it does
+        return True
+    return True
+
+
+def remove_stale_temporaries(target, max_age=STALE_TEMPORARY_S) -> list:
+    """Remove leftovers of killed :func:`replace_folder` runs beside ``target``.
+
+    A leftover is a folder (not a link) beside ``target`` named as
+    :func:`replace_folder` names its temporaries (``.<name>.tmp-<pid>-<8
+    chars>`` or ``.<name>.old-...``), unchanged for ``max_age`` seconds, whose
+    writing process (the pid in its name, when there is one) is not running.
+    Nothing else is touched.
+
+    Returns
+    -------
+    list of Path
+        The folders removed.
+    """
+    target = Path(target)
+    parent = target.absolute().parent
+    pattern = _temporary_pattern(target.name)
+    removed = []
+    try:
+        entries = list(parent.iterdir())
+    except OSError:
+        return removed
+    now = time.time()
+    for p in entries:
+        m = pattern.match(p.name)
+        if m is None or p.is_symlink() or not p.is_dir():
+            continue
+        try:
+            if now - p.stat().st_mtime < max_age:
+                continue
+        except OSError:
+            continue
+        if m.group(1) is not None and _process_running(int(m.group(1))):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        if not p.exists():
+            removed.append(p)
+    return removed
+
+
 def replace_folder(target: Path, write) -> Path:
     """Fill a new folder with ``write`` and put it in place of ``target`` once complete.
 
@@ -234,13 +526,14 @@ def replace_folder(target: Path, write) -> Path:
     that folder then takes ``target``'s place. An existing ``target`` is moved
     aside first and removed only once the new one is in place, so an error or
     a kill at any point leaves the old folder whole, and no temporary folder
-    is left behind.
+    is left behind. Temporaries that killed runs left beside ``target`` are
+    removed first (:func:`remove_stale_temporaries`).
 
     Parameters
     ----------
     target : Path
         A folder (it need not exist yet). What it holds is replaced: check
-        that it may be before calling.
+        that it may be (:func:`check_output_folder`) before calling.
     write : callable
         Called with the temporary folder's Path.
 
@@ -252,7 +545,9 @@ def replace_folder(target: Path, write) -> Path:
     target = Path(target)
     parent = target.absolute().parent
     parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
+    remove_stale_temporaries(target)
+    pid = os.getpid()
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-{pid}-", dir=parent))
     try:
         os.chmod(tmp, 0o755)
         write(tmp)
@@ -262,7 +557,7 @@ def replace_folder(target: Path, write) -> Path:
     old = None
     try:
         if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=parent))
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-{pid}-", dir=parent))
             os.rmdir(old)
             os.rename(target, old)
         os.rename(tmp, target)

@@ -5,6 +5,12 @@ Every experiment returns a :class:`BenchResult`; :func:`write_json` writes it
 :func:`machine_info`; :func:`plot_result` draws a result with
 :mod:`graspmatch.viz.bench`. The benchmark scripts in ``benchmarks/`` time their
 kernels with :func:`best_of`.
+
+What these writers replace: a JSON file only when graspmatch wrote it (its
+top-level ``"written_by": "graspmatch"``, :func:`is_report_json`), a plot
+only when graspmatch drew it (a PNG text chunk, :func:`is_report_png`); a new
+file may go into any folder. Anything else is refused unless ``force``.
+:func:`check_outputs` runs these checks before an experiment starts.
 """
 
 from __future__ import annotations
@@ -13,9 +19,12 @@ import json
 import math
 import os
 import platform
+import struct
 import subprocess
 import sys
+import tempfile
 import time
+import zlib
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -23,19 +32,33 @@ from pathlib import Path
 import numpy as np
 
 import graspmatch
-from graspmatch.exceptions import InputError
+from graspmatch.exceptions import FileFormatError, InputError
+from graspmatch.files import check_output_file, read_manifest, write_file_atomic
 from graspmatch.viz.bench import plot_alignment_errors, plot_speed, plot_transfer
 
 __all__ = [
+    "WRITTEN_BY",
     "BenchResult",
     "best_of",
+    "check_outputs",
+    "is_report_json",
+    "is_report_png",
     "json_ready",
     "machine_info",
     "percent",
+    "plot_path",
     "plot_result",
     "progress_bar",
     "write_json",
 ]
+
+#: The top-level key and value :func:`write_json` adds: how a file is known as graspmatch's.
+WRITTEN_BY = ("written_by", "graspmatch")
+_JSON_MAX_BYTES = 1 << 28  # larger files are not reports graspmatch wrote
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_MARK_TEXT = b"graspmatch\x00bench plot"
+_PNG_MARK = (struct.pack(">I", len(_PNG_MARK_TEXT)) + b"tEXt" + _PNG_MARK_TEXT
+             + struct.pack(">I", zlib.crc32(b"tEXt" + _PNG_MARK_TEXT) & 0xFFFFFFFF))
 
 
 def json_ready(value):
@@ -69,8 +92,24 @@ def json_ready(value):
     return value
 
 
-def write_json(path, payload) -> Path:
+def is_report_json(path) -> bool:
+    """Whether ``path`` is a JSON file :func:`write_json` wrote (its ``"written_by"`` marker)."""
+    path = Path(path)
+    if path.is_symlink() or not path.is_file() or path.stat().st_size > _JSON_MAX_BYTES:
+        return False
+    try:
+        d = read_manifest(path, FileFormatError, "report")
+    except FileFormatError:
+        return False
+    return isinstance(d, dict) and d.get(WRITTEN_BY[0]) == WRITTEN_BY[1]
+
+
+def write_json(path, payload, force=False) -> Path:
     """Write ``payload`` as JSON to ``path``, atomically (a temporary file, then a rename).
+
+    The file gets the top-level key ``"written_by": "graspmatch"`` first, so
+    that a later run may replace it; an existing file without it is replaced
+    only with ``force``.
 
     Parameters
     ----------
@@ -78,17 +117,84 @@ def write_json(path, payload) -> Path:
         The file; its folder is created.
     payload : dict
         JSON-able after :func:`json_ready` (so NaN and inf are written as null).
+    force : bool
+        Replace an existing file that graspmatch did not write.
 
     Returns
     -------
     Path
+
+    Raises
+    ------
+    InputError
+        When ``path`` is a folder, a symbolic link, or (without ``force``) a
+        file graspmatch did not write.
     """
+    path = check_output_file(path, is_report_json, force, what="a JSON report graspmatch wrote",
+                             fix="pass --force (force=True)")
+    payload = json_ready(payload)
+    if isinstance(payload, dict):
+        payload = {WRITTEN_BY[0]: WRITTEN_BY[1],
+                   **{k: v for k, v in payload.items() if k != WRITTEN_BY[0]}}
+    text = json.dumps(payload, indent=1, allow_nan=False) + "\n"
+    return write_file_atomic(path, text.encode("utf-8"))
+
+
+def is_report_png(path) -> bool:
+    """Whether ``path`` is a plot :func:`plot_result` drew (a PNG with graspmatch's text chunk)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(json_ready(payload), indent=1, allow_nan=False) + "\n")
-    tmp.replace(path)
-    return path
+    if path.is_symlink() or not path.is_file():
+        return False
+    with open(path, "rb") as f:
+        head = f.read(33 + len(_PNG_MARK))
+    return head[:8] == _PNG_SIGNATURE and head[33:] == _PNG_MARK
+
+
+def _mark_png(data: bytes) -> bytes:
+    """The PNG ``data`` with graspmatch's text chunk right after its header chunk."""
+    if data[:8] != _PNG_SIGNATURE or data[12:16] != b"IHDR":
+        raise InputError("Expected a PNG from the plot, got other bytes")
+    end = 8 + 12 + struct.unpack(">I", data[8:12])[0]
+    return data[:end] + _PNG_MARK + data[end:]
+
+
+def plot_path(folder, name) -> Path:
+    """Where :func:`plot_result` puts the plot of benchmark ``name``: ``folder/bench_<name>.png``.
+    """
+    return Path(folder) / f"bench_{name}.png"
+
+
+def check_outputs(json_out=None, plots=None, name="", force=False, flag="--force") -> None:
+    """Refuse, before an experiment runs, outputs that :func:`write_json` or
+    :func:`plot_result` would refuse afterwards.
+
+    Parameters
+    ----------
+    json_out : str or Path, optional
+        The JSON file.
+    plots : str or Path, optional
+        The plot folder (``bench_<name>.png`` inside it).
+    name : str
+        The benchmark's name.
+    force : bool
+    flag : str
+        The option that forces, for the message.
+
+    Raises
+    ------
+    InputError
+        Naming the file, and saying to pick another or pass ``flag``.
+    """
+    if json_out is not None:
+        check_output_file(json_out, is_report_json, force,
+                          what="a JSON report graspmatch wrote", fix=f"pass {flag}")
+    if plots is not None:
+        folder = Path(plots)
+        if folder.exists() and not folder.is_dir():
+            raise InputError(f"Expected --plots to be a folder, got the file {folder}; pick a "
+                             "folder, or 'none' for no plot")
+        check_output_file(plot_path(folder, name), is_report_png, force,
+                          what="a plot graspmatch drew", fix=f"pass {flag}")
 
 
 def _version(dist):
@@ -203,8 +309,13 @@ class BenchResult:
                            "summary": self.summary, "trials": trials})
 
 
-def plot_result(result: BenchResult, folder) -> Path:
+def plot_result(result: BenchResult, folder, force=False) -> Path:
     """A PNG of a result in ``folder``: ``bench_<name>.png``. Needs matplotlib.
+
+    The plot is drawn to a temporary file in ``folder`` and renamed into
+    place. A new file may go into any folder; an existing ``bench_<name>.png``
+    is replaced only when graspmatch drew it (:func:`is_report_png`), or with
+    ``force``.
 
     Parameters
     ----------
@@ -212,25 +323,48 @@ def plot_result(result: BenchResult, folder) -> Path:
         Of ``run_transfer``, ``run_align`` or ``run_speed``.
     folder : str or Path
         Created if missing.
+    force : bool
+        Replace an existing file of that name that graspmatch did not draw.
 
     Returns
     -------
     Path
+
+    Raises
+    ------
+    InputError
+        When the plot file is a folder or a symbolic link, or (without
+        ``force``) a file graspmatch did not draw; for an unknown benchmark.
     """
-    path = Path(folder) / f"bench_{result.name}.png"
+    if result.name not in ("transfer", "align", "speed"):
+        raise InputError(f"No plot for benchmark {result.name!r}")
+    check_outputs(None, folder, result.name, force, flag="--force (force=True)")
+    path = plot_path(folder, result.name)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-", suffix=".png", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        _draw(result, tmp)
+        write_file_atomic(path, _mark_png(tmp.read_bytes()))
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _draw(result: BenchResult, path: Path) -> None:
     s = result.summary
     if result.name == "transfer":
         title = (f"Grasp transfer, {result.settings['hand']}, cluster "
                  f"{result.settings['cluster']}, {result.settings['scenes']} scene(s) each")
-        return plot_transfer(s["objects"], title, path)
-    if result.name == "align":
+        plot_transfer(s["objects"], title, path)
+    elif result.name == "align":
         ok = [t for t in result.trials if t.candidates > 0]
         limits = s["thresholds"]
-        return plot_alignment_errors([t.rotation_error for t in ok],
-                                     [t.translation_error for t in ok],
-                                     [t.contact_error for t in ok], path,
-                                     translation_limit=limits["translation_m"],
-                                     rotation_limit=math.radians(limits["rotation_deg"]))
-    if result.name == "speed":
-        return plot_speed(s["scene_size"], s["library_size"], s["object"], path)
-    raise InputError(f"No plot for benchmark {result.name!r}")
+        plot_alignment_errors([t.rotation_error for t in ok],
+                              [t.translation_error for t in ok],
+                              [t.contact_error for t in ok], path,
+                              translation_limit=limits["translation_m"],
+                              rotation_limit=math.radians(limits["rotation_deg"]))
+    else:
+        plot_speed(s["scene_size"], s["library_size"], s["object"], path)

@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from graspmatch.bench.report import json_ready, write_json
+from graspmatch.bench.report import check_outputs, json_ready, write_json
 from graspmatch.exceptions import InputError
 from graspmatch.learn.sampler import VARIANTS, GraspSampler, SamplerConfig
 from graspmatch.robots.hands import load_hand
@@ -240,15 +240,18 @@ def format_table(result) -> str:
     return "\n".join(lines)
 
 
-def add_sampler_arguments(parser):
-    """Add the ``bench sampler`` options to ``parser`` (an argparse parser)."""
+def add_sampler_arguments(parser, count=int, seed=int):
+    """Add the ``bench sampler`` options to ``parser`` (an argparse parser).
+
+    ``count`` and ``seed`` are the argparse types of ``--n`` and ``--seed``.
+    """
     parser.add_argument("--objects", nargs="+", default=list(DEFAULT_OBJECTS),
                         help="catalogue objects to train on and judge "
                              f"(default: {' '.join(DEFAULT_OBJECTS)})")
     parser.add_argument("--hand", default="franka", help="hand name (default franka)")
-    parser.add_argument("--n", type=int, default=30,
+    parser.add_argument("--n", type=count, default=30,
                         help="grasps drawn per variant, object and grasp type (default 30)")
-    parser.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed (default 0)")
     parser.add_argument("--grasp-types", nargs="+", default=None,
                         help="grasp types (default: all of the hand's)")
     parser.add_argument("--no-holdout", action="store_true",
@@ -259,13 +262,19 @@ def add_sampler_arguments(parser):
                         help="model grasp centres in the object frame (default) or relative "
                              "to the object's box")
     parser.add_argument("--json-out", default="out/bench_sampler.json",
-                        help="JSON result file (default out/bench_sampler.json)")
+                        help="JSON result file (default out/bench_sampler.json); an existing "
+                             "file is replaced only if graspmatch wrote it, unless --force")
+    parser.add_argument("--force", action="store_true",
+                        help="replace --json-out even when graspmatch did not write it")
     parser.add_argument("--json", action="store_true", help="machine-readable JSON on stdout")
     return parser
 
 
 def run_sampler_cli(args) -> int:
     """Run the benchmark from parsed arguments; print a table (or JSON) and write the JSON."""
+    force = getattr(args, "force", False)
+    if args.json_out:
+        check_outputs(args.json_out, None, "sampler", force)
     config = SamplerConfig(position_frame=getattr(args, "position_frame", "object"))
     result = run_sampler_benchmark(args.objects, args.hand, args.n, args.seed,
                                    grasp_types=args.grasp_types, progress=True,
@@ -273,7 +282,7 @@ def run_sampler_cli(args) -> int:
                                    config=config)
     ready = json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
-        write_json(args.json_out, ready)
+        write_json(args.json_out, ready, force=force)
     if args.json:
         print(json.dumps(ready, allow_nan=False))
     else:

@@ -15,10 +15,11 @@ from pathlib import Path
 
 from graspmatch.bench.accuracy import run_align
 from graspmatch.bench.executors import make_executor
-from graspmatch.bench.report import plot_result, write_json
+from graspmatch.bench.report import check_outputs, plot_result, write_json
 from graspmatch.bench.sampler import add_sampler_arguments, run_sampler_cli
 from graspmatch.bench.speed import run_speed
 from graspmatch.bench.transfer import run_transfer
+from graspmatch.cli.args import positive_int, seed_int
 from graspmatch.core.alignment import AlignConfig
 from graspmatch.data import default_library
 from graspmatch.engine import EngineConfig
@@ -31,20 +32,26 @@ def _common(p, executor=True):
     p.add_argument("--hand", default="franka",
                    help="hand whose templates are used: franka (parallel jaw), allegro, or a "
                         "description file (default franka)")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=seed_int, default=0,
                    help="run seed; each scene is seeded from (seed, object, scene index)")
     p.add_argument("--json-out", metavar="FILE", default=None,
                    help="where to write every figure and the settings (default "
-                        "out/bench_<name>.json)")
+                        "out/bench_<name>.json); an existing file is replaced only if "
+                        "graspmatch wrote it, unless --force")
     p.add_argument("--plots", metavar="DIR", default="out",
-                   help="folder for the PNG plot (default out/); 'none' for no plot")
+                   help="folder for the PNG plot bench_<name>.png (default out/); 'none' for "
+                        "no plot. Any folder may take a new plot; an existing file of that "
+                        "name is replaced only if graspmatch drew it, unless --force")
+    p.add_argument("--force", action="store_true",
+                   help="replace --json-out and the plot even when graspmatch did not write "
+                        "them")
     p.add_argument("--json", action="store_true", help="print the figures as JSON on stdout")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     if executor:
         p.add_argument("--executor", choices=("process", "serial", "ray"), default="process",
                        help="how scenes are run: worker processes on this machine (default), "
                             "in this process, or on a Ray cluster (graspmatch[distributed])")
-        p.add_argument("--workers", type=int, default=None,
+        p.add_argument("--workers", type=positive_int, default=None,
                        help="worker processes or Ray actors (default: one per CPU)")
         p.add_argument("--address", default=None,
                        help="Ray cluster address (default: start a local one)")
@@ -95,7 +102,8 @@ def add_arguments(parser):
     t.add_argument("--part", nargs="+", default=None, metavar="LABEL",
                    help="part labels that make the part of interest (default the cluster's "
                         "parts, e.g. body and rim)")
-    t.add_argument("--scenes", type=int, default=2, help="random scenes per object (default 2)")
+    t.add_argument("--scenes", type=positive_int, default=2,
+                   help="random scenes per object (default 2)")
     t.add_argument("--arm", choices=("panda", "none"), default="panda",
                    help="arm whose reach is checked (default panda)")
     _engine_options(t)
@@ -107,7 +115,8 @@ def add_arguments(parser):
     _common(a)
     _objects(a, "the training objects")
     a.add_argument("--cluster", default=None, help="only this cluster's templates (default all)")
-    a.add_argument("--scenes", type=int, default=3, help="random scenes per object (default 3)")
+    a.add_argument("--scenes", type=positive_int, default=3,
+                   help="random scenes per object (default 3)")
     a.add_argument("--symmetry", action="append", default=[], metavar="OBJECT=SYM",
                    help="judge OBJECT up to SYM instead of the catalogue's symmetry: none, z "
                         "(any turn about its z axis) or zN (N-fold, e.g. container=z4)")
@@ -119,19 +128,19 @@ def add_arguments(parser):
     _common(s, executor=False)
     s.add_argument("--object", default="box", help="catalogue object of the view (default box)")
     s.add_argument("--cluster", default="body", help="part cluster (default body)")
-    s.add_argument("--sizes", nargs="+", type=int,
+    s.add_argument("--sizes", nargs="+", type=positive_int,
                    default=[10_000, 30_000, 100_000, 300_000, 1_000_000],
                    help="scene sizes in points (default 10000 30000 100000 300000 1000000)")
-    s.add_argument("--library-sizes", nargs="+", type=int, default=[1, 3, 10, 30, 100],
+    s.add_argument("--library-sizes", nargs="+", type=positive_int, default=[1, 3, 10, 30, 100],
                    help="library sizes in templates (default 1 3 10 30 100)")
-    s.add_argument("--repeats", type=int, default=2, help="queries per size (default 2)")
+    s.add_argument("--repeats", type=positive_int, default=2, help="queries per size (default 2)")
     s.add_argument("--arm", choices=("panda", "none"), default="panda")
 
     add_sampler_arguments(sub.add_parser(
         "sampler", help="factorised grasp sampling against its baselines, judged",
         description="Train the factorised sampler (posture, position, vMF rotation) and its "
                     "baselines on the heuristic's judged grasps, draw grasps from each and "
-                    "judge them."))
+                    "judge them."), count=positive_int, seed=seed_int)
     return run_bench
 
 
@@ -139,6 +148,9 @@ def run_bench(args) -> int:
     """Handler of ``graspmatch bench``: run the experiment, write its JSON and plot, print it."""
     if args.experiment == "sampler":
         return run_sampler_cli(args)
+    json_out = args.json_out or os.path.join("out", f"bench_{args.experiment}.json")
+    plots = args.plots if args.plots and args.plots.lower() != "none" else None
+    check_outputs(json_out, plots, args.experiment, args.force)
     progress = not args.no_progress
     arm = None if getattr(args, "arm", "panda") == "none" else "panda"
     if args.experiment == "speed":
@@ -164,11 +176,11 @@ def run_bench(args) -> int:
                                args.scenes, args.seed, executor, progress,
                                engine_config=engine_config_from_args(args),
                                symmetries=symmetries)
-    json_out = args.json_out or os.path.join("out", f"bench_{result.name}.json")
-    path = write_json(json_out, result.to_dict())
+    path = write_json(json_out, result.to_dict(), force=args.force)
     print(f"figures: {path}", file=sys.stderr)
     if args.plots and args.plots.lower() != "none":
-        print(f"plot: {plot_result(result, Path(args.plots))}", file=sys.stderr)
+        print(f"plot: {plot_result(result, Path(args.plots), force=args.force)}",
+              file=sys.stderr)
     if args.json:
         json.dump(result.to_dict(), sys.stdout, indent=1)
         print()

@@ -3,6 +3,9 @@
     graspmatch haptics evaluate DATA [--json]     leave-one-out table (the source's Table 2)
     graspmatch haptics train DATA --out MODEL     fit on all grasps, write the model (JSON)
 
+``--out`` may name a new file or a model graspmatch wrote; any other file is
+refused unless ``--force`` is given (checked before fitting).
+
 DATA is a dataset folder (``manifest.json`` and ``.npy`` arrays; docs/haptics.md).
 scikit-learn is imported by graspmatch.learn.haptics only when a predictor is fitted.
 """
@@ -12,9 +15,12 @@ from __future__ import annotations
 import json
 import sys
 
+from graspmatch.cli.args import non_negative_int
 from graspmatch.exceptions import InputError
+from graspmatch.files import check_output_file
 from graspmatch.learn.haptics import (ACTIVE_THRESHOLD, FEATURE_SETS, PredictorConfig,
-                                      SuccessPredictor, evaluate, feature_matrix, load_dataset)
+                                      SuccessPredictor, evaluate, feature_matrix, is_model_file,
+                                      load_dataset)
 
 _COLUMNS = ("accuracy", "precision", "recall", "f1", "tp", "tn", "fp", "fn")
 
@@ -34,15 +40,20 @@ def add_arguments(parser):
                     help=f"taxel activity threshold, sensor units (default {ACTIVE_THRESHOLD:g})")
     ev.add_argument("--threshold", type=float, default=0.5,
                     help="success probability at which a grasp is predicted to succeed (default 0.5)")
-    ev.add_argument("--restarts", type=int, default=0, help="random restarts of the kernel optimisation")
+    ev.add_argument("--restarts", type=non_negative_int, default=0,
+                    help="random restarts of the kernel optimisation, >= 0 (default 0)")
     ev.set_defaults(haptics_run=_evaluate)
 
     tr = sub.add_parser("train", help="fit a success predictor on all grasps and write it as JSON")
     tr.add_argument("data", help="dataset folder")
-    tr.add_argument("--out", required=True, help="model file to write (.json)")
+    tr.add_argument("--out", required=True,
+                    help="model file to write (.json): a new file, or a model graspmatch wrote")
+    tr.add_argument("--force", action="store_true",
+                    help="overwrite --out even when it is not a graspmatch model")
     tr.add_argument("--feature-set", choices=FEATURE_SETS, default="haptics")
     tr.add_argument("--active-threshold", type=float, default=ACTIVE_THRESHOLD)
-    tr.add_argument("--restarts", type=int, default=0)
+    tr.add_argument("--restarts", type=non_negative_int, default=0,
+                    help="random restarts of the kernel optimisation, >= 0 (default 0)")
     tr.add_argument("--json", action="store_true", help="machine-readable JSON on stdout")
     tr.set_defaults(haptics_run=_train)
 
@@ -92,12 +103,18 @@ def _evaluate(args) -> int:
     return 0
 
 
+def _check_out(args):
+    check_output_file(args.out, is_model_file, args.force,
+                      what="a graspmatch success-predictor model", fix="pass --force")
+
+
 def _train(args) -> int:
+    _check_out(args)
     ds = load_dataset(args.data)
     X = feature_matrix(ds.haptic_features(args.active_threshold), ds.score, args.feature_set)
     model = SuccessPredictor(args.feature_set, args.active_threshold, ds.pad_names,
                              PredictorConfig(n_restarts_optimizer=args.restarts)).fit(X, ds.outcome)
-    path = model.save(args.out)
+    path = model.save(args.out, force=args.force)
     if args.json:
         print(json.dumps({"model": str(path), "feature_set": args.feature_set, "grasps": len(ds),
                           "kernel": model.to_dict()["kernel"]}, indent=2))

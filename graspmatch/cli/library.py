@@ -1,12 +1,15 @@
 """``graspmatch library``: build, generate, list and show template libraries.
 
-    graspmatch library build DEMOS... -o DIR
+    graspmatch library build DEMOS... -o DIR [--force]
     graspmatch library generate [--objects ...] [--hand franka ...] [--per-cluster 5]
-                                [--seed 0] -o DIR
+                                [--seed 0] -o DIR [--force]
     graspmatch library list [DIR]
     graspmatch library show DIR ID [--png OUT]
 
 Tables on stdout (JSON with ``--json``), progress bars and notes on stderr.
+``-o DIR`` may name a new or empty folder or a template library, which is
+replaced once the new one is complete; any other folder is refused unless
+``--force`` is given. The check runs before any work.
 """
 
 from __future__ import annotations
@@ -16,16 +19,24 @@ import json
 import sys
 import warnings
 
+from graspmatch.cli.args import non_negative_int, positive_int, seed_int
 from graspmatch.data import default_library
+from graspmatch.files import check_output_folder
 from graspmatch.library.demos import load_demonstrations
 from graspmatch.library.templates import (DEFAULT_CLUSTERS, SparseTemplateWarning, TemplateLibrary,
-                                          build_library, library_size, make_template,
-                                          select_demonstrations)
+                                          build_library, is_library_folder, library_size,
+                                          make_template, select_demonstrations)
 from graspmatch.robots.hands import load_hand
 from graspmatch.sim.heuristic import (HeuristicConfig, catalogue_observation,
                                       heuristic_demonstrations)
 from graspmatch.sim.objects import TRAINING_OBJECTS, make_object
 from graspmatch.viz.templates import save_template_png
+
+
+_FORCE_HELP = ("replace the contents of DIR even when it is not a template library (without "
+               "it, DIR must be new, empty, or a library graspmatch wrote)")
+_OUTPUT_HELP = ("library folder to write: a new or empty folder, or a template library, which "
+                "is replaced once the new one is complete")
 
 
 def add_arguments(parser: argparse.ArgumentParser):
@@ -36,7 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser):
                        description="One template per demonstration (JSON files, or folders "
                        "of them).")
     p.add_argument("demos", nargs="+", metavar="DEMOS", help="demonstration .json files or folders")
-    p.add_argument("-o", "--output", required=True, metavar="DIR", help="library folder to write")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help=_OUTPUT_HELP)
+    p.add_argument("--force", action="store_true", help=_FORCE_HELP)
     _template_options(p)
     p.add_argument("--copy-demos", action="store_true",
                    help="also copy the demonstrations into DIR/demos")
@@ -54,15 +66,17 @@ def add_arguments(parser: argparse.ArgumentParser):
                    help="grasp types to try (default: all of each hand's)")
     p.add_argument("--parts", nargs="+", metavar="PART",
                    help="object parts to try (default: all; parts an object lacks are skipped)")
-    p.add_argument("--per-cluster", type=int, default=5, metavar="N",
-                   help="templates kept per hand and part cluster (default: 5)")
-    p.add_argument("--seed", type=int, default=0, help="seed of scenes, spins and sensor noise")
-    p.add_argument("--n-spin", type=int, default=8, metavar="N",
-                   help="spins sampled about the opposition axis (default: 8)")
+    p.add_argument("--per-cluster", type=positive_int, default=5, metavar="N",
+                   help="templates kept per hand and part cluster, at least 1 (default: 5)")
+    p.add_argument("--seed", type=seed_int, default=0,
+                   help="seed of scenes, spins and sensor noise, 0 to 2**32 - 1 (default: 0)")
+    p.add_argument("--n-spin", type=positive_int, default=8, metavar="N",
+                   help="spins sampled about the opposition axis, at least 1 (default: 8)")
     p.add_argument("--observation", choices=("view", "mesh"), default="view",
                    help="what a demonstration records of the object: a simulated depth view "
                    "(default) or the catalogue mesh")
-    p.add_argument("-o", "--output", required=True, metavar="DIR", help="library folder to write")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help=_OUTPUT_HELP)
+    p.add_argument("--force", action="store_true", help=_FORCE_HELP)
     _template_options(p)
     p.set_defaults(library_handler=_generate)
 
@@ -98,9 +112,9 @@ def _template_options(p):
                    help="side of the cube ROI around the contacts, metres (default: 0.08)")
     p.add_argument("--adaptive", action="store_true",
                    help="size the ROI from the grasped part's box instead")
-    p.add_argument("--points", type=int, default=4000, metavar="N",
-                   help="points sampled on a mesh observation (default: 4000)")
-    p.add_argument("--min-points", type=int, default=100, metavar="N",
+    p.add_argument("--points", type=positive_int, default=4000, metavar="N",
+                   help="points sampled on a mesh observation, at least 1 (default: 4000)")
+    p.add_argument("--min-points", type=non_negative_int, default=100, metavar="N",
                    help="templates with fewer points are flagged (build) or dropped (generate)")
     p.add_argument("--json", action="store_true", help="JSON summary on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -142,7 +156,14 @@ def _print_summary(lib, path, size, extra=None, as_json=False):
 # --------------------------------------------------------------------------- handlers
 
 
+def _check_output(args):
+    """Refuse ``-o`` before any work unless it may be replaced (see the module's docstring)."""
+    check_output_folder(args.output, is_library_folder, args.force,
+                        what="a graspmatch template library", fix="pass --force")
+
+
 def _build(args):
+    _check_output(args)
     demos = load_demonstrations(args.demos, catalogue=catalogue_observation)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", SparseTemplateWarning)
@@ -151,13 +172,14 @@ def _build(args):
                             progress=not args.quiet)
     for w in caught:
         _note(f"warning: {w.message}")
-    lib.save(args.output, demos if args.copy_demos else ())
+    lib.save(args.output, demos if args.copy_demos else (), force=args.force)
     _print_summary(lib, args.output, library_size(args.output),
                    {"sparse_templates": len(caught)}, args.json)
     return 0
 
 
 def _generate(args):
+    _check_output(args)
     objects = list(args.objects or TRAINING_OBJECTS)
     config = HeuristicConfig(n_spin=args.n_spin)
     heuristic, demos = [], []
@@ -205,7 +227,7 @@ def _generate(args):
             "adaptive": args.adaptive, "n_points": args.points, "min_points": args.min_points,
             "heuristic": heuristic, "sparse_dropped": sparse}
     lib = TemplateLibrary([templates[d.id] for d in chosen], DEFAULT_CLUSTERS, meta)
-    lib.save(args.output, chosen)
+    lib.save(args.output, chosen, force=args.force)
     for hand in args.hand:
         for c in lib.clusters:
             n = len(lib.select(cluster=c.id, hand=hand))

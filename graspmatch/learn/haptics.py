@@ -48,7 +48,10 @@ from pathlib import Path
 
 import numpy as np
 
-from graspmatch.exceptions import FileFormatError, InputError, MissingDependencyError, RobotModelError
+from graspmatch.exceptions import (FileFormatError, InputError, MissingDependencyError,
+                                   RobotModelError, brief)
+from graspmatch.files import (check_output_file, check_output_folder, read_manifest, regular_file,
+                              replace_folder, resolve_inside, write_file_atomic)
 from graspmatch.robots.hands import load_hand
 
 __all__ = [
@@ -56,6 +59,8 @@ __all__ = [
     "DATASET_FORMAT",
     "DATASET_VERSION",
     "FEATURE_SETS",
+    "PREDICTOR_FORMAT",
+    "PREDICTOR_VERSION",
     "ClassificationMetrics",
     "CrossValidation",
     "HapticsDataset",
@@ -70,6 +75,8 @@ __all__ = [
     "feature_matrix",
     "feature_names",
     "haptic_features",
+    "is_dataset_folder",
+    "is_model_file",
     "leave_one_out",
     "load_dataset",
     "pad_features",
@@ -90,6 +97,12 @@ haptics only, alignment score only."""
 
 DATASET_FORMAT = "graspmatch-haptics"
 DATASET_VERSION = 1
+PREDICTOR_FORMAT = "graspmatch-success-predictor"
+PREDICTOR_VERSION = 1
+
+_DATASET_FILES = {"tactile": "tactile.npy", "q_measured": "q_measured.npy",
+                  "q_demo": "q_demo.npy", "outcome": "outcome.npy", "score": "score.npy"}
+_MODEL_MAX_BYTES = 1 << 28  # a model file larger than this is not one graspmatch wrote
 
 _SKLEARN_HINT = ("scikit-learn is a dependency of graspmatch: pip install 'scikit-learn>=1.3' "
                  "or reinstall graspmatch")
@@ -218,10 +231,11 @@ def tactile_layout(hand, spec: dict | None = None) -> TactileLayout:
     if spec is None:
         path = getattr(hand, "description_path", None)
         if path is not None:
-            try:
-                spec = json.loads(Path(path).read_text()).get("tactile")
-            except (OSError, json.JSONDecodeError) as e:
-                raise RobotModelError(f"Expected a readable hand description at {path}, got: {e}") from e
+            d = read_manifest(path, RobotModelError, "hand description", allow_symlink=True)
+            if not isinstance(d, dict):
+                raise RobotModelError(f"{path}: expected a JSON object as the hand description, "
+                                      f"got a {type(d).__name__}; see docs/hands.md")
+            spec = d.get("tactile")
     if not spec:
         raise RobotModelError(
             f"Expected a \"tactile\" block in the description of hand {hand.name!r}, found none; "
@@ -612,8 +626,8 @@ class SuccessPredictor:
         """JSON-ready description: scaler, kernel hyperparameters, training data."""
         self._check_fitted()
         return {
-            "format": "graspmatch-success-predictor",
-            "version": 1,
+            "format": PREDICTOR_FORMAT,
+            "version": PREDICTOR_VERSION,
             "feature_set": self.feature_set,
             "active_threshold": self.active_threshold,
             "pad_names": None if self.pad_names is None else list(self.pad_names),
@@ -633,11 +647,14 @@ class SuccessPredictor:
         and fitted on the saved training data, which reproduces the predictions.
         """
         _require_sklearn()
-        if d.get("format") != "graspmatch-success-predictor":
+        if not isinstance(d, dict):
+            raise FileFormatError(f"Expected a {PREDICTOR_FORMAT} model as a JSON object, got a "
+                                  f"{type(d).__name__}")
+        if d.get("format") != PREDICTOR_FORMAT:
             raise FileFormatError(
-                f"Expected a graspmatch-success-predictor model, got format {d.get('format')!r}"
+                f"Expected a {PREDICTOR_FORMAT} model, got format {brief(d.get('format'))}"
             )
-        if d.get("version") != 1:
+        if d.get("version") != PREDICTOR_VERSION:
             raise FileFormatError(f"Expected model version 1, got {d.get('version')!r}; update graspmatch")
         try:
             cfg = PredictorConfig(**d["config"])
@@ -667,21 +684,44 @@ class SuccessPredictor:
                 p._gpc = p._build(c, ls, optimize=False).fit(p._scaled(X), y)
         return p
 
-    def save(self, path) -> Path:
-        """Write the predictor as JSON (no pickle) and return the path."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_dict()))
-        return path
+    def save(self, path, force=False) -> Path:
+        """Write the predictor as JSON (no pickle), atomically, and return the path.
+
+        ``path`` may be a new file or a model graspmatch wrote
+        (:func:`is_model_file`); any other file is replaced only with ``force``.
+
+        Raises
+        ------
+        InputError
+            When ``path`` is a folder, a symbolic link, or (without ``force``)
+            a file that is not a graspmatch success-predictor model.
+        """
+        path = check_output_file(path, is_model_file, force,
+                                 what="a graspmatch success-predictor model",
+                                 fix="pass force=True")
+        return write_file_atomic(path, json.dumps(self.to_dict()).encode("utf-8"))
 
     @classmethod
     def load(cls, path) -> SuccessPredictor:
         """Read a predictor written by :meth:`save`."""
-        try:
-            d = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise FileFormatError(f"Expected a JSON success-predictor model at {path}, got: {e}") from e
+        d = read_manifest(path, FileFormatError, "success-predictor model", allow_symlink=True)
         return cls.from_dict(d)
+
+
+def is_model_file(path) -> bool:
+    """Whether ``path`` is a success-predictor model file graspmatch wrote (format and version).
+
+    Only such a file is replaced by :meth:`SuccessPredictor.save` without ``force``.
+    """
+    path = Path(path)
+    if path.is_symlink() or not path.is_file() or path.stat().st_size > _MODEL_MAX_BYTES:
+        return False
+    try:
+        d = read_manifest(path, FileFormatError, "success-predictor model")
+    except FileFormatError:
+        return False
+    return (isinstance(d, dict) and d.get("format") == PREDICTOR_FORMAT
+            and isinstance(d.get("version"), int) and not isinstance(d.get("version"), bool))
 
 
 @dataclass(frozen=True)
@@ -930,56 +970,99 @@ class HapticsDataset:
 
 
 
-def save_dataset(path, dataset: HapticsDataset) -> Path:
+def is_dataset_folder(path) -> bool:
+    """Whether ``path`` is a haptics dataset folder graspmatch wrote.
+
+    True when its ``manifest.json`` is a regular file naming the dataset
+    format and an integer version, and the folder holds only that manifest
+    and the arrays :func:`save_dataset` writes. Only such a folder is
+    replaced by :func:`save_dataset` without ``force``.
+    """
+    folder = Path(path)
+    allowed = {"manifest.json", *_DATASET_FILES.values()}
+    if not folder.is_dir() or any(p.name not in allowed or p.is_symlink() or not p.is_file()
+                                  for p in folder.iterdir()):
+        return False
+    try:
+        m = read_manifest(folder / "manifest.json", FileFormatError, "haptics dataset manifest")
+    except FileFormatError:
+        return False
+    return (isinstance(m, dict) and m.get("format") == DATASET_FORMAT
+            and isinstance(m.get("version"), int) and not isinstance(m.get("version"), bool))
+
+
+def save_dataset(path, dataset: HapticsDataset, force=False) -> Path:
     """Write a dataset folder: ``manifest.json`` and one ``.npy`` file per array.
+
+    The folder is written beside ``path`` and swapped in once complete.
+    ``path`` may be a new or empty folder or a dataset graspmatch wrote
+    (:func:`is_dataset_folder`); any other folder is replaced only with
+    ``force``.
 
     Returns
     -------
     Path
         The folder.
+
+    Raises
+    ------
+    InputError
+        When ``path`` is a file, a symbolic link, or (without ``force``) a
+        non-empty folder that is not a haptics dataset.
     """
-    folder = Path(path)
-    folder.mkdir(parents=True, exist_ok=True)
-    files = {"tactile": "tactile.npy", "q_measured": "q_measured.npy", "q_demo": "q_demo.npy",
-             "outcome": "outcome.npy"}
-    np.save(folder / "tactile.npy", np.asarray(dataset.tactile, dtype=np.float32), allow_pickle=False)
-    np.save(folder / "q_measured.npy", np.asarray(dataset.q_measured, dtype=np.float64), allow_pickle=False)
-    np.save(folder / "q_demo.npy", np.asarray(dataset.q_demo, dtype=np.float64), allow_pickle=False)
-    np.save(folder / "outcome.npy", np.asarray(dataset.outcome, dtype=np.int8), allow_pickle=False)
-    if dataset.score is not None:
-        files["score"] = "score.npy"
-        np.save(folder / "score.npy", np.asarray(dataset.score, dtype=np.float64), allow_pickle=False)
-    manifest = {
-        "format": DATASET_FORMAT,
-        "version": DATASET_VERSION,
-        "count": len(dataset),
-        "hand": dataset.hand,
-        "pads": [{"name": n, "rows": int(r), "cols": int(c)}
-                 for n, (r, c) in zip(dataset.pad_names, dataset.pad_shapes)],
-        "joint_names": list(dataset.joint_names),
-        "value_max": float(dataset.value_max),
-        "score_kind": dataset.score_kind,
-        "outcome": {"success": 1, "failure": -1},
-        "files": files,
-        "metadata": dataset.metadata,
-    }
-    (folder / "manifest.json").write_text(json.dumps(manifest, indent=2, default=float) + "\n")
-    return folder
+    folder = check_output_folder(path, is_dataset_folder, force,
+                                 what="a graspmatch haptics dataset", fix="pass force=True")
+
+    def write(tmp: Path):
+        files = {k: _DATASET_FILES[k] for k in ("tactile", "q_measured", "q_demo", "outcome")}
+        np.save(tmp / files["tactile"], np.asarray(dataset.tactile, dtype=np.float32),
+                allow_pickle=False)
+        np.save(tmp / files["q_measured"], np.asarray(dataset.q_measured, dtype=np.float64),
+                allow_pickle=False)
+        np.save(tmp / files["q_demo"], np.asarray(dataset.q_demo, dtype=np.float64),
+                allow_pickle=False)
+        np.save(tmp / files["outcome"], np.asarray(dataset.outcome, dtype=np.int8),
+                allow_pickle=False)
+        if dataset.score is not None:
+            files["score"] = _DATASET_FILES["score"]
+            np.save(tmp / files["score"], np.asarray(dataset.score, dtype=np.float64),
+                    allow_pickle=False)
+        manifest = {
+            "format": DATASET_FORMAT,
+            "version": DATASET_VERSION,
+            "count": len(dataset),
+            "hand": dataset.hand,
+            "pads": [{"name": n, "rows": int(r), "cols": int(c)}
+                     for n, (r, c) in zip(dataset.pad_names, dataset.pad_shapes)],
+            "joint_names": list(dataset.joint_names),
+            "value_max": float(dataset.value_max),
+            "score_kind": dataset.score_kind,
+            "outcome": {"success": 1, "failure": -1},
+            "files": files,
+            "metadata": dataset.metadata,
+        }
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2, default=float) + "\n")
+
+    return replace_folder(folder, write)
 
 
-def _load_array(folder: Path, name: str, shape: tuple, what: str) -> np.ndarray:
-    f = folder / name
-    if not f.is_file():
+def _load_array(folder: Path, mf: Path, key: str, name, shape: tuple, what: str) -> np.ndarray:
+    where = f"{mf}: files.{key}"
+    f = resolve_inside(folder, name, where)
+    if not f.exists() and not f.is_symlink():
         raise FileFormatError(f"Expected {what} in {f}, found no file; see docs/haptics.md")
+    regular_file(f, where)
     try:
         a = np.load(f, allow_pickle=False)
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError, EOFError) as e:
         raise FileFormatError(f"Expected a plain numeric .npy array in {f}, got: {e}") from None
+    if not isinstance(a, np.ndarray):
+        raise FileFormatError(f"Expected a plain numeric .npy array in {f}, got an .npz archive")
     if a.dtype.kind not in "fiub":
         raise FileFormatError(f"Expected numbers in {f}, got dtype {a.dtype}")
     want = tuple("?" if s is None else s for s in shape)
     if a.ndim != len(shape) or any(s is not None and s != t for s, t in zip(shape, a.shape)):
-        raise FileFormatError(f"Expected {name} with shape {want} ({what}), got {a.shape}")
+        raise FileFormatError(f"Expected {f.name} with shape {want} ({what}), got {a.shape}")
     if not np.all(np.isfinite(a)):
         raise FileFormatError(f"Expected finite values in {f}, got NaN or inf")
     return a
@@ -988,6 +1071,9 @@ def _load_array(folder: Path, name: str, shape: tuple, what: str) -> np.ndarray:
 def load_dataset(path) -> HapticsDataset:
     """Read a dataset folder written by :func:`save_dataset` (or by a lab, same format).
 
+    The file names in the manifest's ``"files"`` are relative to the folder
+    and must stay inside it (no absolute path, no ``..``, no symbolic link).
+
     Raises
     ------
     FileFormatError
@@ -995,55 +1081,79 @@ def load_dataset(path) -> HapticsDataset:
     """
     folder = Path(path)
     mf = folder / "manifest.json"
-    try:
-        m = json.loads(mf.read_text())
-    except OSError as e:
-        raise FileFormatError(
-            f"Expected a haptics dataset folder with manifest.json at {folder}, got: {e}"
-        ) from None
-    except json.JSONDecodeError as e:
-        raise FileFormatError(f"Expected JSON in {mf}, got: {e}") from None
+    if not folder.is_dir():
+        raise FileFormatError(f"Expected a haptics dataset folder with manifest.json at {folder}, "
+                              "found no such folder")
+    if not mf.exists() and not mf.is_symlink():
+        raise FileFormatError(f"Expected a haptics dataset folder with manifest.json at {folder}, "
+                              "found no manifest.json")
+    m = read_manifest(mf, FileFormatError, "haptics dataset manifest")
+    if not isinstance(m, dict):
+        raise FileFormatError(f"{mf}: expected a JSON object, got a {type(m).__name__}")
     if m.get("format") != DATASET_FORMAT:
-        raise FileFormatError(f"Expected \"format\": {DATASET_FORMAT!r} in {mf}, got {m.get('format')!r}")
+        raise FileFormatError(f"Expected \"format\": {DATASET_FORMAT!r} in {mf}, "
+                              f"got {brief(m.get('format'))}")
     if m.get("version") != DATASET_VERSION:
         raise FileFormatError(
-            f"Expected dataset version {DATASET_VERSION} in {mf}, got {m.get('version')!r}; update graspmatch"
+            f"Expected dataset version {DATASET_VERSION} in {mf}, got {brief(m.get('version'))}; "
+            "update graspmatch"
         )
     try:
         pads = m["pads"]
         names = tuple(str(p["name"]) for p in pads)
         shapes = tuple((int(p["rows"]), int(p["cols"])) for p in pads)
         joint_names = tuple(str(j) for j in m["joint_names"])
-    except (KeyError, TypeError, ValueError) as e:
+    except (KeyError, TypeError, ValueError, OverflowError) as e:
         raise FileFormatError(
             f"Expected \"pads\" as [{{\"name\", \"rows\", \"cols\"}}, ...] and \"joint_names\" "
-            f"in {mf}, got: {e!r}"
+            f"in {mf}, got: {brief(e, 120)}"
         ) from None
     if not names or any(r < 1 or c < 1 for r, c in shapes):
-        raise FileFormatError(f"Expected at least one pad with rows, cols >= 1 in {mf}, got {shapes}")
-    files = {k: str(v) for k, v in m.get("files", {}).items()}
+        raise FileFormatError(f"Expected at least one pad with rows, cols >= 1 in {mf}, "
+                              f"got {brief(shapes)}")
+    files = m.get("files", {})
+    if not isinstance(files, dict) or not all(isinstance(v, str) for v in files.values()):
+        raise FileFormatError(f"{mf}: files: expected an object of file names relative to "
+                              f"{folder}, got {brief(files)}")
+    unknown = sorted(set(files) - set(_DATASET_FILES))
+    if unknown:
+        raise FileFormatError(f"{mf}: files: expected keys among {sorted(_DATASET_FILES)}, "
+                              f"got {brief(unknown)}")
     P, n = len(names), len(joint_names)
     R, C = max(s[0] for s in shapes), max(s[1] for s in shapes)
-    outcome = _load_array(folder, files.get("outcome", "outcome.npy"), (None,), "outcomes (G,)")
+
+    def array(key, shape, what):
+        return _load_array(folder, mf, key, files.get(key, _DATASET_FILES[key]), shape, what)
+
+    outcome = array("outcome", (None,), "outcomes (G,)")
     G = len(outcome)
-    if "count" in m and int(m["count"]) != G:
+    count = m.get("count", G)
+    if isinstance(count, bool) or not isinstance(count, int) or count != G:
         raise FileFormatError(
-            f"Expected {m['count']} grasps (manifest count), got {G} outcomes in outcome.npy"
+            f"Expected {brief(count)} grasps (manifest count), got {G} outcomes in outcome.npy"
         )
     if not np.all(np.isin(outcome, (1, -1))):
-        raise FileFormatError(f"Expected outcomes 1 or -1 in outcome.npy, got {np.unique(outcome).tolist()}")
-    tactile = _load_array(folder, files.get("tactile", "tactile.npy"), (G, P, R, C),
-                          "pressure images (G, pads, rows, cols)")
-    qm = _load_array(folder, files.get("q_measured", "q_measured.npy"), (G, n), "measured joints (G, joints)")
-    qd = _load_array(folder, files.get("q_demo", "q_demo.npy"), (G, n), "demonstrated joints (G, joints)")
+        raise FileFormatError(f"Expected outcomes 1 or -1 in outcome.npy, "
+                              f"got {brief(np.unique(outcome).tolist())}")
+    tactile = array("tactile", (G, P, R, C), "pressure images (G, pads, rows, cols)")
+    qm = array("q_measured", (G, n), "measured joints (G, joints)")
+    qd = array("q_demo", (G, n), "demonstrated joints (G, joints)")
     score = None
-    sname = files.get("score", "score.npy" if (folder / "score.npy").is_file() else None)
-    if sname is not None:
-        score = _load_array(folder, sname, (G,), "alignment scores (G,)").astype(np.float64)
+    if "score" in files or (folder / _DATASET_FILES["score"]).exists():
+        score = array("score", (G,), "alignment scores (G,)").astype(np.float64)
+    metadata = m.get("metadata", {})
+    if not isinstance(metadata, dict):
+        raise FileFormatError(f"{mf}: metadata: expected an object, got {brief(metadata)}")
+    try:
+        value_max = float(m.get("value_max", 5000.0))
+    except (TypeError, ValueError):
+        value_max = math.nan
+    if not (math.isfinite(value_max) and value_max > 0):
+        raise FileFormatError(f"{mf}: value_max: expected a positive number, "
+                              f"got {brief(m.get('value_max'))}")
     return HapticsDataset(tactile.astype(np.float64), qm.astype(np.float64), qd.astype(np.float64), score,
                           outcome.astype(np.int64), names, shapes, joint_names, str(m.get("hand", "")),
-                          str(m.get("score_kind", "")), float(m.get("value_max", 5000.0)),
-                          dict(m.get("metadata", {})))
+                          str(m.get("score_kind", "")), value_max, dict(metadata))
 
 
 def evaluate(dataset: HapticsDataset, feature_sets=FEATURE_SETS,

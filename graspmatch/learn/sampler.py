@@ -52,8 +52,8 @@ import numpy as np
 from scipy.linalg import solve_triangular
 from scipy.special import logsumexp
 
-from graspmatch.exceptions import FileFormatError, InputError
-from graspmatch.files import read_only
+from graspmatch.exceptions import FileFormatError, InputError, brief
+from graspmatch.files import MAX_JSON_DEPTH, check_output_file, json_depth, read_only
 from graspmatch.learn.vmf import (align_signs, corrected_resultant, kappa_from_resultant,
                                   sample_vmf, vmf_log_pdf)
 from graspmatch.pointio import read_npz, write_npz
@@ -61,6 +61,7 @@ from graspmatch.poses import as_transform, matrix_to_quat_wxyz, quat_wxyz_to_mat
 from graspmatch.robots.hands import load_hand
 
 __all__ = [
+    "DATASET_FORMAT",
     "DATASET_VERSION",
     "MODEL_FORMAT",
     "VARIANTS",
@@ -71,11 +72,13 @@ __all__ = [
     "SampledGrasp",
     "SamplerConfig",
     "fit_gaussian_mixture",
+    "npz_format",
     "sample_wrist_poses",
 ]
 
 VARIANTS = ("factorised", "joint", "two_model", "factorised_no_vmf")
 DATASET_VERSION = 2
+DATASET_FORMAT = "graspmatch-grasp-dataset"
 MODEL_FORMAT = "graspmatch-grasp-sampler"
 MODEL_VERSION = 1
 N_CONDITION = 4  # sorted extents (3) and mass
@@ -354,10 +357,15 @@ class GraspDataset:
                              for r in rows]).reshape(-1, 2, 3))
 
     # ------------------------------------------------------------------ files
-    def save(self, path) -> Path:
-        """Write the dataset as an ``.npz`` (numbers and strings only, no pickle)."""
-        path = Path(path)
-        meta = dict(format="graspmatch-grasp-dataset", version=DATASET_VERSION, hand=self.hand,
+    def save(self, path, force=False) -> Path:
+        """Write the dataset as an ``.npz`` (numbers and strings only, no pickle), atomically.
+
+        ``path`` may be a new file or a grasp dataset graspmatch wrote; any
+        other file is replaced only with ``force`` (InputError otherwise).
+        """
+        path = check_output_file(path, lambda p: npz_format(p) == DATASET_FORMAT, force,
+                                 what="a graspmatch grasp dataset (.npz)", fix="pass force=True")
+        meta = dict(format=DATASET_FORMAT, version=DATASET_VERSION, hand=self.hand,
                     joint_names=list(self.joint_names),
                     centres_wrist={k: v.tolist() for k, v in self.centres_wrist.items()})
         return write_npz(path, dict(
@@ -371,29 +379,66 @@ class GraspDataset:
         """Read a dataset written by :meth:`save`."""
         path = Path(path)
         z = read_npz(path)
-        meta = _header(z, path, "graspmatch-grasp-dataset", DATASET_VERSION)
+        meta = _header(z, path, DATASET_FORMAT, DATASET_VERSION)
         try:
             return cls(meta["hand"], tuple(meta["joint_names"]), z["lower"], z["upper"],
                        {k: np.asarray(v) for k, v in meta["centres_wrist"].items()},
                        z["grasp_type"], z["object_name"], z["extents"], z["mass"], z["q"],
                        z["T_obj_wrist"], z["bounds"])
         except KeyError as e:
-            raise FileFormatError(f"{path}: missing entry {e.args[0]!r}; rebuild it") from None
+            raise FileFormatError(f"{path}: missing entry {brief(e.args[0])}; rebuild it") from None
         except InputError as e:
             raise FileFormatError(f"{path}: {e}") from None
+        except (TypeError, ValueError, AttributeError) as e:
+            raise FileFormatError(f"{path}: {brief(str(e), 200)}; rebuild it") from None
+
+
+def _parse_header(z) -> object:
+    """The parsed JSON header 'meta' of an .npz's arrays; ValueError when it is not readable."""
+    if "meta" not in z:
+        raise ValueError("no entry 'meta'")
+    try:
+        meta = json.loads(str(z["meta"]))
+    except RecursionError:
+        meta, deep = None, True
+    else:
+        deep = json_depth(meta) > MAX_JSON_DEPTH
+    if deep:
+        raise ValueError(f"it nests more than {MAX_JSON_DEPTH} levels deep")
+    return meta
 
 
 def _header(z, path: Path, fmt: str, version: int) -> dict:
     """The JSON header 'meta' of a saved dataset or model, checked for format and version."""
     try:
-        meta = json.loads(str(z["meta"]))
-    except (KeyError, ValueError) as e:
-        raise FileFormatError(f"{path}: no readable JSON header 'meta' ({e}); rebuild it") from None
+        meta = _parse_header(z)
+    except ValueError as e:
+        raise FileFormatError(f"{path}: no readable JSON header 'meta' ({brief(str(e), 100)}); "
+                              "rebuild it") from None
     if not isinstance(meta, dict) or meta.get("format") != fmt or meta.get("version") != version:
         got = meta if not isinstance(meta, dict) else (meta.get("format"), meta.get("version"))
-        raise FileFormatError(f"{path}: expected {fmt} version {version}, got {got!r}; "
+        raise FileFormatError(f"{path}: expected {fmt} version {version}, got {brief(got)}; "
                               "rebuild it")
     return meta
+
+
+def npz_format(path) -> str | None:
+    """The ``format`` named by the JSON header of a graspmatch ``.npz``, else None.
+
+    Reads only the header entry; never raises.
+    """
+    import zipfile
+
+    path = Path(path)
+    if path.is_symlink() or not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = _parse_header({"meta": z["meta"]} if "meta" in z.files else {})
+    except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile, AttributeError):
+        return None
+    return meta.get("format") if isinstance(meta, dict) and isinstance(meta.get("format"), str) \
+        else None
 
 
 def _to_box(points, bounds) -> np.ndarray:
@@ -1026,9 +1071,14 @@ class GraspSampler:
         return SampledGrasp(T, q, quat, pos, kappa, grasp_type, self.variant)
 
     # ------------------------------------------------------------------ files
-    def save(self, path) -> Path:
-        """Write the sampler as one ``.npz``: arrays and a JSON header, no pickle."""
-        path = Path(path)
+    def save(self, path, force=False) -> Path:
+        """Write the sampler as one ``.npz``: arrays and a JSON header, no pickle; atomically.
+
+        ``path`` may be a new file or a sampler graspmatch wrote; any other
+        file is replaced only with ``force`` (InputError otherwise).
+        """
+        path = check_output_file(path, lambda p: npz_format(p) == MODEL_FORMAT, force,
+                                 what="a graspmatch grasp sampler (.npz)", fix="pass force=True")
         arrays = {}
         types = {}
         for gt, m in self._models.items():
@@ -1090,10 +1140,12 @@ class GraspSampler:
             return cls(meta["variant"], meta["hand"], meta["joint_names"], z["lower"], z["upper"],
                        {k: np.asarray(v) for k, v in meta["centres_wrist"].items()}, config,
                        models, meta["n_train"])
+        except FileFormatError:
+            raise
         except KeyError as e:
-            raise FileFormatError(f"{path}: missing entry {e.args[0]!r}") from None
-        except (TypeError, InputError) as e:
-            raise FileFormatError(f"{path}: {e}") from None
+            raise FileFormatError(f"{path}: missing entry {brief(e.args[0])}") from None
+        except (TypeError, ValueError, AttributeError, InputError) as e:
+            raise FileFormatError(f"{path}: {brief(str(e), 200)}; rebuild it") from None
 
 
 def sample_wrist_poses(sampler: GraspSampler, T_world_obj, obj, grasp_type, n, seed=None):

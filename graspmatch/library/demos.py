@@ -26,8 +26,9 @@ import numpy as np
 
 from graspmatch.core.surface import SurfaceDistribution, estimate_normals
 from graspmatch.exceptions import FileFormatError, InputError
-from graspmatch.files import check_id, load_npy, read_only, resolve_inside, save_npy_shared
-from graspmatch.pointio import read_json, unit_scale
+from graspmatch.files import (check_id, check_output_file, load_npy, read_manifest, read_only,
+                              regular_file, resolve_inside, save_npy_shared, write_file_atomic)
+from graspmatch.pointio import unit_scale
 from graspmatch.poses import as_transform
 
 __all__ = [
@@ -36,6 +37,7 @@ __all__ = [
     "OBSERVATION_KINDS",
     "Demonstration",
     "Observation",
+    "is_demonstration_file",
     "load_demonstrations",
     "register_catalogue",
 ]
@@ -93,7 +95,10 @@ def _array(value, root: Path | None, where: str, dtype=np.float64, allow_none=Tr
     if isinstance(value, str):
         if root is None:
             raise FileFormatError(f"{where}: a file name needs the JSON's folder")
-        arr = load_npy(resolve_inside(root, value, where), where)
+        path = resolve_inside(root, value, where)
+        if path.exists() or path.is_symlink():
+            regular_file(path, where)
+        arr = load_npy(path, where)
     else:
         try:
             arr = np.asarray(value)
@@ -372,9 +377,7 @@ class Observation:
         if kind == "mesh" and isinstance(d.get("file"), str):
             import trimesh
 
-            path = resolve_inside(root, d["file"], f"{where}.file")
-            if not path.is_file():
-                raise FileFormatError(f"{where}.file: {path} is missing")
+            path = regular_file(resolve_inside(root, d["file"], f"{where}.file"), f"{where}.file")
             try:
                 mesh = trimesh.load(path, force="mesh")
             except Exception as exc:  # trimesh raises many kinds
@@ -502,13 +505,18 @@ class Demonstration:
         }
         return d
 
-    def save(self, path, inline_limit=_INLINE_LIMIT) -> Path:
-        """Write ``path`` (JSON), and ``<id>.<array>.npy`` beside it for big arrays."""
-        path = Path(path)
+    def save(self, path, inline_limit=_INLINE_LIMIT, force=False) -> Path:
+        """Write ``path`` (JSON), and ``<id>.<array>.npy`` beside it for big arrays.
+
+        ``path`` may be a new file or a demonstration graspmatch wrote
+        (:func:`is_demonstration_file`); any other file is replaced only with
+        ``force`` (InputError otherwise). The JSON is written atomically.
+        """
+        path = check_output_file(path, is_demonstration_file, force,
+                                 what="a graspmatch demonstration", fix="pass force=True")
         path.parent.mkdir(parents=True, exist_ok=True)
         d = self.to_json(path.parent, inline_limit)
-        path.write_text(json.dumps(d, indent=1) + "\n")
-        return path
+        return write_file_atomic(path, (json.dumps(d, indent=1) + "\n").encode("utf-8"))
 
     @classmethod
     def from_json(cls, d, root: Path | None = None, where="demonstration",
@@ -568,7 +576,18 @@ class Demonstration:
         ``catalogue``: see :meth:`Observation.from_json`.
         """
         path = Path(path)
-        return cls.from_json(read_json(path), path.parent, path.name, catalogue)
+        d = read_manifest(path, FileFormatError, "demonstration", allow_symlink=True)
+        return cls.from_json(d, path.parent, path.name, catalogue)
+
+
+def is_demonstration_file(path) -> bool:
+    """Whether ``path`` is a demonstration JSON file graspmatch wrote (its format and version)."""
+    try:
+        d = read_manifest(path, FileFormatError, "demonstration")
+    except FileFormatError:
+        return False
+    return isinstance(d, dict) and d.get("format") == DEMO_FORMAT \
+        and isinstance(d.get("version"), int) and not isinstance(d.get("version"), bool)
 
 
 def load_demonstrations(paths, catalogue=None) -> list:

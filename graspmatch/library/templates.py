@@ -34,8 +34,9 @@ from types import MappingProxyType
 import numpy as np
 
 from graspmatch.core.surface import SurfaceDistribution
-from graspmatch.exceptions import InputError, TemplateLibraryError
-from graspmatch.files import (check_id, fsync_dir, load_npy, npy_bytes, read_only, replace_folder,
+from graspmatch.exceptions import InputError, TemplateLibraryError, brief
+from graspmatch.files import (check_id, check_output_folder, fsync_dir, load_npy, npy_bytes,
+                              read_manifest, read_only, regular_file, replace_folder,
                               resolve_inside, write_durable)
 from graspmatch.library.demos import Demonstration
 from graspmatch.obb import OrientedBox
@@ -52,6 +53,7 @@ __all__ = [
     "TemplateLibrary",
     "TemplateSource",
     "build_library",
+    "is_library_folder",
     "library_size",
     "make_template",
     "select_demonstrations",
@@ -62,6 +64,36 @@ LIBRARY_VERSION = 1
 MANIFEST = "manifest.json"
 ARRAY_DIR = "arrays"
 DEMO_DIR = "demos"
+
+
+#: The entries of a library folder: what :meth:`TemplateLibrary.save` writes.
+LIBRARY_ENTRIES = (MANIFEST, ARRAY_DIR, DEMO_DIR)
+#: Weights of a template sum to 1 within this (they are normalised when made).
+WEIGHT_SUM_TOLERANCE = 1e-6
+
+
+def is_library_folder(path) -> bool:
+    """Whether ``path`` is a folder graspmatch wrote as a template library.
+
+    True when its ``manifest.json`` is a regular file naming the library
+    format (``"format": "graspmatch-templates"`` and an integer version) and
+    the folder holds nothing else than that manifest and the ``arrays`` and
+    ``demos`` folders. Only such a folder is replaced by
+    :meth:`TemplateLibrary.save` without ``force``.
+    """
+    root = Path(path)
+    if not root.is_dir():
+        return False
+    for p in root.iterdir():
+        if p.name not in LIBRARY_ENTRIES or p.is_symlink() \
+                or p.is_dir() != (p.name != MANIFEST):
+            return False
+    try:
+        d = read_manifest(root / MANIFEST, TemplateLibraryError)
+    except TemplateLibraryError:
+        return False
+    return (isinstance(d, dict) and d.get("format") == LIBRARY_FORMAT
+            and isinstance(d.get("version"), int) and not isinstance(d.get("version"), bool))
 
 
 class SparseTemplateWarning(UserWarning):
@@ -590,7 +622,7 @@ class _Reader:
     def string(self, d, k, path):
         v = self.key(d, k, path)
         if not isinstance(v, str) or not v:
-            self.fail(f"{path}.{k}", f"expected a non-empty string, got {v!r}")
+            self.fail(f"{path}.{k}", f"expected a non-empty string, got {brief(v)}")
         return v
 
     def ident(self, d, k, path):
@@ -601,15 +633,15 @@ class _Reader:
     def number(self, d, k, path, positive=False):
         v = self.key(d, k, path)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            self.fail(f"{path}.{k}", f"expected a finite number, got {v!r}")
+            self.fail(f"{path}.{k}", f"expected a finite number, got {brief(v)}")
         if positive and v <= 0:
-            self.fail(f"{path}.{k}", f"expected a positive number, got {v!r}")
+            self.fail(f"{path}.{k}", f"expected a positive number, got {brief(v)}")
         return float(v)
 
     def integer(self, d, k, path):
         v = self.key(d, k, path)
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            self.fail(f"{path}.{k}", f"expected an integer >= 0, got {v!r}")
+            self.fail(f"{path}.{k}", f"expected an integer >= 0, got {brief(v)}")
         return v
 
     def array(self, d, k, path, shape):
@@ -638,9 +670,13 @@ class _Reader:
         where = f"{self.file}: {path}.{k}"
         if not isinstance(v, dict) or not isinstance(v.get("file"), str) \
                 or not isinstance(v.get("sha256"), str):
-            self.fail(f"{path}.{k}", f"expected {{\"file\": NAME, \"sha256\": HEX}}, got {v!r}")
+            self.fail(f"{path}.{k}",
+                      f"expected {{\"file\": NAME, \"sha256\": HEX}}, got {brief(v)}")
         p = resolve_inside(self.root, v["file"], f"{where}.file", TemplateLibraryError)
-        if p.is_symlink() or not p.is_file():
+        if p.is_symlink():
+            self.fail(f"{path}.{k}.file", f"array file {v['file']!r} is a symbolic link; "
+                      "array files must be regular files inside the library (rebuild it)")
+        if not p.is_file():
             missing = "is missing" if not p.exists() else "is not a regular file"
             self.fail(f"{path}.{k}.file", f"array file {v['file']!r} {missing} in {self.root}")
         data = p.read_bytes()
@@ -661,11 +697,11 @@ def _read_template(r: _Reader, e, path, clusters) -> Template:
                f"expected one of the clusters' ids {sorted(clusters)}, got {cid}")
     if clusters[cid].name != cname:
         r.fail(f"{path}.cluster_name",
-               f"cluster {cid} is named {clusters[cid].name!r}, got {cname!r}")
+               f"cluster {cid} is named {clusters[cid].name!r}, got {brief(cname)}")
     hand = r.string(e, "hand", path)
     gt = r.string(e, "grasp_type", path)
     if gt not in GRASP_TYPES:
-        r.fail(f"{path}.grasp_type", f"expected one of {GRASP_TYPES}, got {gt!r}")
+        r.fail(f"{path}.grasp_type", f"expected one of {GRASP_TYPES}, got {brief(gt)}")
     n = r.integer(e, "n_points", path)
     h = r.number(e, "h", path, positive=True)
     pts = r.file_array(e, "points", path)
@@ -686,6 +722,10 @@ def _read_template(r: _Reader, e, path, clusters) -> Template:
                f"{lengths.max():.3g}")
     if np.any(w < 0) or not w.sum() > 0:
         r.fail(f"{path}.weights", "expected non-negative weights with a positive sum")
+    total = float(w.sum())
+    if abs(total - 1.0) > WEIGHT_SUM_TOLERANCE:
+        r.fail(f"{path}.weights", f"the weights of template {tid!r} sum to {total:.9g}, "
+               f"expected 1 (within {WEIGHT_SUM_TOLERANCE:g}); rebuild the library")
     box = r.key(e, "obb_wrist", path)
     try:
         obb = OrientedBox.from_dict(box)
@@ -699,12 +739,12 @@ def _read_template(r: _Reader, e, path, clusters) -> Template:
     roi_centre = r.array(roi, "centre_wrist", f"{path}.roi", (3,))
     src = r.key(e, "source", path)
     if not isinstance(src, dict):
-        r.fail(f"{path}.source", f"expected an object, got {src!r}")
+        r.fail(f"{path}.source", f"expected an object, got {brief(src)}")
     for k in ("object", "demo"):
         if not isinstance(src.get(k, ""), str):
-            r.fail(f"{path}.source.{k}", f"expected a string, got {src.get(k)!r}")
+            r.fail(f"{path}.source.{k}", f"expected a string, got {brief(src.get(k))}")
     if src.get("part") is not None and not isinstance(src.get("part"), str):
-        r.fail(f"{path}.source.part", f"expected a string or null, got {src.get('part')!r}")
+        r.fail(f"{path}.source.part", f"expected a string or null, got {brief(src.get('part'))}")
     source = TemplateSource(src.get("object", ""), src.get("demo", ""), src.get("part"))
     extra = {}
     for k in ("tactile", "kinesthetic"):
@@ -873,7 +913,7 @@ class TemplateLibrary:
             "meta": dict(self.meta),
         }
 
-    def save(self, path, demonstrations=()) -> Path:
+    def save(self, path, demonstrations=(), force=False) -> Path:
         """Write the library to the folder ``path``, replacing it only once complete.
 
         Everything is written to a temporary folder beside ``path``, which then
@@ -884,22 +924,26 @@ class TemplateLibrary:
         Parameters
         ----------
         path : str or Path
-            A new folder, an empty one, or an existing template library.
+            A new folder, an empty one, or an existing template library
+            (:func:`is_library_folder`).
         demonstrations : sequence of Demonstration
             Also written, to ``demos/<id>.json`` inside the library.
+        force : bool
+            Replace the contents of any other folder too.
 
         Returns
         -------
         Path
+
+        Raises
+        ------
+        TemplateLibraryError
+            When ``path`` is a symbolic link, not a folder, or (without
+            ``force``) a non-empty folder that is not a template library.
         """
-        target = Path(path)
-        if target.exists():
-            if not target.is_dir() or target.is_symlink():
-                raise TemplateLibraryError(f"{target} exists and is not a folder; "
-                                           "pick another path")
-            if any(target.iterdir()) and not (target / MANIFEST).is_file():
-                raise TemplateLibraryError(f"Refusing to replace {target}: it is not empty and "
-                                           f"holds no {MANIFEST}; pick an empty or new folder")
+        target = check_output_folder(path, is_library_folder, force,
+                                     what="a graspmatch template library",
+                                     fix="pass force=True", error=TemplateLibraryError)
         return replace_folder(target, lambda folder: self._write(folder, demonstrations))
 
     def _write(self, folder: Path, demonstrations):
@@ -942,25 +986,19 @@ class TemplateLibrary:
         r = _Reader(root)
         if not root.is_dir():
             raise TemplateLibraryError(f"{root}: no such template library folder")
-        if not r.file.is_file():
+        if not r.file.is_file() and not r.file.is_symlink():
             raise TemplateLibraryError(f"{r.file}: missing; {root} is not a template library "
                                        "(build one with `graspmatch library build`)")
-        try:
-            d = json.loads(r.file.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
-            raise TemplateLibraryError(f"{r.file}: not valid JSON (line {exc.lineno}, column "
-                                       f"{exc.colno}: {exc.msg})") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise TemplateLibraryError(f"{r.file}: cannot read ({exc})") from None
+        d = read_manifest(r.file, TemplateLibraryError, "template library manifest")
         if not isinstance(d, dict):
             raise TemplateLibraryError(f"{r.file}: expected a JSON object, got {type(d).__name__}")
         if d.get("format") != LIBRARY_FORMAT:
-            r.fail("format", f"expected {LIBRARY_FORMAT!r}, got {d.get('format')!r}")
+            r.fail("format", f"expected {LIBRARY_FORMAT!r}, got {brief(d.get('format'))}")
         if d.get("version") != LIBRARY_VERSION:
-            r.fail("version", f"expected {LIBRARY_VERSION}, got {d.get('version')!r}; this "
+            r.fail("version", f"expected {LIBRARY_VERSION}, got {brief(d.get('version'))}; this "
                    f"graspmatch reads version {LIBRARY_VERSION}")
         if d.get("units", "m") != "m":
-            r.fail("units", f"expected 'm', got {d.get('units')!r}")
+            r.fail("units", f"expected 'm', got {brief(d.get('units'))}")
         raw = r.key(d, "clusters", "$")
         if not isinstance(raw, list):
             r.fail("clusters", f"expected a list, got {type(raw).__name__}")
@@ -971,7 +1009,7 @@ class TemplateLibrary:
             name = r.ident(c, "name", p)
             parts = c.get("parts", []) if isinstance(c, dict) else []
             if not isinstance(parts, list) or not all(isinstance(x, str) for x in parts):
-                r.fail(f"{p}.parts", f"expected a list of part names, got {parts!r}")
+                r.fail(f"{p}.parts", f"expected a list of part names, got {brief(parts)}")
             if cid in clusters:
                 r.fail(f"{p}.id", f"cluster id {cid} repeats")
             if name in {x.name for x in clusters.values()}:
@@ -991,7 +1029,9 @@ class TemplateLibrary:
         if not isinstance(demos, list):
             r.fail("demonstrations", f"expected a list of file names, got {type(demos).__name__}")
         for i, name in enumerate(demos):
-            resolve_inside(root, name, f"{r.file}: demonstrations[{i}]", TemplateLibraryError)
+            regular_file(resolve_inside(root, name, f"{r.file}: demonstrations[{i}]",
+                                        TemplateLibraryError),
+                         f"{r.file}: demonstrations[{i}]", TemplateLibraryError)
         meta = d.get("meta", {})
         if not isinstance(meta, dict):
             r.fail("meta", f"expected an object, got {type(meta).__name__}")
@@ -1000,9 +1040,15 @@ class TemplateLibrary:
     def demonstration_files(self, path) -> list:
         """The demonstration files a saved library lists (paths inside ``path``)."""
         root = Path(path)
-        d = json.loads((root / MANIFEST).read_text(encoding="utf-8"))
-        return [resolve_inside(root, n, f"{root / MANIFEST}: demonstrations", TemplateLibraryError)
-                for n in d.get("demonstrations", [])]
+        d = read_manifest(root / MANIFEST, TemplateLibraryError, "template library manifest")
+        names = d.get("demonstrations", []) if isinstance(d, dict) else None
+        if not isinstance(names, list):
+            raise TemplateLibraryError(f"{root / MANIFEST}: demonstrations: expected a list of "
+                                       f"file names, got {brief(names)}")
+        return [regular_file(resolve_inside(root, n, f"{root / MANIFEST}: demonstrations[{i}]",
+                                            TemplateLibraryError),
+                             f"{root / MANIFEST}: demonstrations[{i}]", TemplateLibraryError)
+                for i, n in enumerate(names)]
 
 
 def library_size(path) -> dict:

@@ -31,7 +31,6 @@ from __future__ import annotations
 import functools
 import glob
 import importlib.metadata
-import json
 import math
 import site
 import sys
@@ -40,7 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-from graspmatch.exceptions import InputError, RobotModelError
+from graspmatch.exceptions import InputError, RobotModelError, brief
+from graspmatch.files import read_manifest, resolve_inside
 from graspmatch.obb import OrientedBox
 from graspmatch.poses import invert
 
@@ -50,6 +50,7 @@ __all__ = [
     "OrientedBox",
     "Pad",
     "available_hands",
+    "check_description",
     "convex_hull",
     "example_robot_data_dir",
     "geometry_mesh",
@@ -122,8 +123,10 @@ def available_hands() -> tuple[str, ...]:
     return tuple(sorted(p.stem for p in _HANDS_DIR.glob("*.json")))
 
 
-def _package_dirs(base: Path, extra) -> list[str]:
-    dirs = [str((base / p).resolve()) for p in extra]
+def _package_dirs(base: Path, extra, where="hand description") -> list[str]:
+    dirs = [str(base.resolve() if p == "." else resolve_inside(
+        base, p, f"{where}: package_dirs[{i}]", RobotModelError).resolve())
+        for i, p in enumerate(extra)]
     try:
         dirs.append(str(example_robot_data_dir().parent.parent))  # .../share
     except RobotModelError:
@@ -131,26 +134,155 @@ def _package_dirs(base: Path, extra) -> list[str]:
     return dirs
 
 
-def _resolve(path: str, base: Path, package_dirs: list[str]) -> Path:
-    """Resolve ``package://pkg/rest``, an absolute path, or a path relative to ``base``."""
+def _resolve(path: str, base: Path, package_dirs: list[str], where="hand description") -> Path:
+    """Resolve ``package://pkg/rest`` in the package folders, or a path relative to ``base``.
+
+    Neither may leave its folder: an absolute path, a ``..`` component or a
+    symbolic link that escapes is refused.
+    """
     if path.startswith("package://"):
         rest = path[len("package://"):]
         for d in package_dirs:
-            cand = Path(d) / rest
+            cand = resolve_inside(Path(d), rest, f"{where}: urdf", RobotModelError)
             if cand.is_file():
                 return cand
         raise RobotModelError(
             f"Expected {path!r} under one of the package folders {package_dirs}, found it in none; "
             "add the folder that holds the package to the description's \"package_dirs\""
         )
-    p = Path(path)
-    if not p.is_absolute():
-        p = base / p
+    if Path(path).is_absolute() or path.startswith("~"):
+        raise RobotModelError(
+            f"{where}: urdf: expected package://<package>/<path> or a path relative to the "
+            f"description's folder {base}, got the absolute path {brief(path)}; copy the URDF "
+            "beside the description or name it by package://"
+        )
+    p = resolve_inside(base, path, f"{where}: urdf", RobotModelError)
     if not p.is_file():
         raise RobotModelError(
             f"Expected a URDF file at {p}, found none; fix the description's \"urdf\""
         )
     return p
+
+
+class _Checker:
+    """Checks a hand description's values; errors name the file, the key and the form."""
+
+    def __init__(self, where):
+        self.where = where
+
+    def fail(self, key, expected, got):
+        raise RobotModelError(f"{self.where}: {key}: expected {expected}, got {brief(got)}; "
+                              "see docs/hands.md")
+
+    def number(self, v, key):
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+        try:
+            ok = ok and math.isfinite(float(v))
+        except OverflowError:
+            ok = False
+        if not ok:
+            self.fail(key, "a finite number", v)
+
+    def vector(self, v, key, n, what="numbers"):
+        if not isinstance(v, list) or len(v) != n:
+            self.fail(key, f"a list of {n} {what}", v)
+        for i, x in enumerate(v):
+            self.number(x, f"{key}[{i}]")
+
+    def string(self, v, key):
+        if not isinstance(v, str) or not v:
+            self.fail(key, "a non-empty string", v)
+
+    def strings(self, v, key, n=None):
+        form = "a list of strings" if n is None else f"a list of {n} strings"
+        if not isinstance(v, list) or (n is not None and len(v) != n) \
+                or not all(isinstance(x, str) and x for x in v):
+            self.fail(key, form, v)
+
+    def mapping(self, v, key):
+        if not isinstance(v, dict):
+            self.fail(key, "a JSON object", v)
+
+    def pose(self, v, key, link=False):
+        self.mapping(v, key)
+        if link and "link" in v:
+            self.string(v["link"], f"{key}.link")
+        for k in ("xyz", "rpy", "x_axis", "z_axis"):
+            if k in v:
+                self.vector(v[k], f"{key}.{k}", 3)
+        if ("x_axis" in v) != ("z_axis" in v):
+            self.fail(key, "both x_axis and z_axis, or neither", sorted(v))
+
+
+def check_description(d, where="hand description") -> None:
+    """Check the form of a hand description (docs/hands.md) before it is used.
+
+    Parameters
+    ----------
+    d : object
+        The parsed JSON.
+    where : str or Path
+        The file, for the messages.
+
+    Raises
+    ------
+    RobotModelError
+        Naming the file, the key and the expected form, at the first key that
+        does not fit: a description that is not a JSON object, a missing key,
+        a string where a number belongs (``"tcp_z": "x"``), a vector of the
+        wrong length, a joint configuration of the wrong length.
+    """
+    c = _Checker(where)
+    if not isinstance(d, dict):
+        raise RobotModelError(f"{where}: expected a JSON object (a hand description with "
+                              f"\"name\", \"urdf\", \"root_link\", \"joints\", "
+                              f"\"grasp_types\"), got a {type(d).__name__}; see docs/hands.md")
+    for k in ("name", "urdf", "root_link", "joints", "grasp_types"):
+        if k not in d:
+            raise RobotModelError(f"{where}: expected key {k!r} in the hand description, found "
+                                  "none; see docs/hands.md for the format")
+    for k in ("name", "urdf", "root_link"):
+        c.string(d[k], k)
+    c.strings(d["joints"], "joints")
+    n = len(d["joints"])
+    if "package_dirs" in d:
+        c.strings(d["package_dirs"], "package_dirs")
+    if d.get("collision_links") is not None:
+        c.strings(d["collision_links"], "collision_links")
+    if "tcp_z" in d:
+        c.number(d["tcp_z"], "tcp_z")
+    if "wrist" in d:
+        c.pose(d["wrist"], "wrist", link=True)
+    if d.get("mount") is not None:
+        c.pose(d["mount"], "mount")
+    pads = d.get("pads", {})
+    c.mapping(pads, "pads")
+    for link, spec in pads.items():
+        c.mapping(spec, f"pads.{link}")
+        for k in ("point", "normal"):
+            if k not in spec:
+                c.fail(f"pads.{link}", "keys 'point' and 'normal'", sorted(spec))
+            c.vector(spec[k], f"pads.{link}.{k}", 3)
+        if not any(x != 0 for x in spec["normal"]):
+            c.fail(f"pads.{link}.normal", "a non-zero vector", spec["normal"])
+    c.mapping(d["grasp_types"], "grasp_types")
+    for gt, spec in d["grasp_types"].items():
+        key = f"grasp_types.{gt}"
+        c.mapping(spec, key)
+        for k in ("preshape", "closed", "opposition"):
+            if k not in spec:
+                c.fail(key, "keys 'preshape', 'closed' and 'opposition'", sorted(spec))
+        c.vector(spec["preshape"], f"{key}.preshape", n, "joint values (one per joint)")
+        c.vector(spec["closed"], f"{key}.closed", n, "joint values (one per joint)")
+        c.strings(spec["opposition"], f"{key}.opposition", 2)
+        if "contact_links" in spec:
+            c.strings(spec["contact_links"], f"{key}.contact_links")
+        if "region_margin" in spec:
+            m = spec["region_margin"]
+            if isinstance(m, list):
+                c.vector(m, f"{key}.region_margin", 2)
+            else:
+                c.number(m, f"{key}.region_margin")
 
 
 # --------------------------------------------------------------------------- small types
@@ -347,6 +479,8 @@ class Hand:
         self._pin = pin
         d = description
         self.description_path = description_path
+        where = description_path if description_path is not None else "hand description"
+        check_description(d, where)
         try:
             self.name = str(d["name"])
             urdf = str(d["urdf"])
@@ -359,8 +493,8 @@ class Hand:
                 f"Expected key {e.args[0]!r} in the hand description {description_path}, "
                 "found none; see docs/hands.md for the format"
             ) from None
-        pkg = _package_dirs(base_dir, d.get("package_dirs", ()))
-        urdf_path = _resolve(urdf, base_dir, pkg)
+        pkg = _package_dirs(base_dir, d.get("package_dirs", ()), where)
+        urdf_path = _resolve(urdf, base_dir, pkg, where)
         self.urdf_path = urdf_path
 
         full = pin.buildModelFromUrdf(str(urdf_path))
@@ -728,10 +862,7 @@ class Hand:
 @functools.lru_cache(maxsize=16)
 def _load_cached(path: str) -> Hand:
     p = Path(path)
-    try:
-        description = json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise RobotModelError(f"Expected a JSON hand description at {p}, got: {e}") from e
+    description = read_manifest(p, RobotModelError, "hand description", allow_symlink=True)
     return Hand(description, p.parent, p)
 
 

@@ -103,6 +103,6 @@ def heuristic_dataset(objects, hand, seed=0, grasp_types=None, cache_dir="out/sa
                                        config=config, progress=progress)
         ds = GraspDataset.from_demonstrations(res.demonstrations, hand=hand, objects={name: obj})
         if path is not None:
-            ds.save(path)
+            ds.save(path, force=True)  # a file of the cache's own naming: rebuild it
         parts.append(ds)
     return GraspDataset.concatenate(parts)
