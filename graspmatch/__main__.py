@@ -2,6 +2,10 @@
 
 import sys
 
-from graspmatch.cli import main
+try:
+    from graspmatch.cli import main
+except KeyboardInterrupt:  # Ctrl-C while the command line itself loads
+    print("graspmatch: interrupted", file=sys.stderr)
+    sys.exit(130)
 
 sys.exit(main())

@@ -24,7 +24,7 @@ from scipy.spatial import ConvexHull
 from graspmatch.core.alignment import AlignConfig, align
 from graspmatch.core.surface import SurfaceDistribution
 from graspmatch.core.voxels import voxel_means
-from graspmatch.exceptions import InputError
+from graspmatch.exceptions import InputError, brief
 from graspmatch.learn.haptics import predict_success
 from graspmatch.library.templates import TemplateLibrary
 from graspmatch.obb import OrientedBox
@@ -33,8 +33,8 @@ from graspmatch.poses import invert
 from graspmatch.robots.collision import Environment, check_arm, check_hand, fit_support_plane
 from graspmatch.robots.hands import load_hand
 
-__all__ = ["CANON_DECIMALS", "EngineConfig", "Grasp", "GraspEngine", "PreparedScene", "QueryResult",
-           "TemplateReport"]
+__all__ = ["CANON_DECIMALS", "EngineConfig", "Grasp", "GraspEngine", "PartRows", "PreparedScene",
+           "QueryResult", "TemplateReport", "part_rows"]
 
 
 @dataclass(frozen=True)
@@ -164,12 +164,17 @@ class TemplateReport:
 
 @dataclass(frozen=True)
 class QueryResult:
-    """Ranked grasps (best first) and the report of what was rejected and why."""
+    """Ranked grasps (best first) and the report of what was rejected and why.
+
+    ``part_nonfinite`` counts the rows a part's indices or mask named that are
+    NaN or inf in the scene: they were dropped from the part.
+    """
 
     grasps: tuple
     report: tuple
     seconds: dict
     part_obb: object
+    part_nonfinite: int = 0
 
     def __len__(self):
         return len(self.grasps)
@@ -229,6 +234,7 @@ class QueryResult:
             "rejections": self.rejection_counts(),
             "seconds": dict(self.seconds),
             "part_obb": None if self.part_obb is None else self.part_obb.to_dict(),
+            "part_nonfinite": int(self.part_nonfinite),
         }
 
 
@@ -248,15 +254,92 @@ class PreparedScene:
     every grasp by that transform.
     """
 
-    points_world: np.ndarray  # the finite input points, which part masks and indices index
+    points_world: np.ndarray  # the finite input points
     T_world_canon: np.ndarray
     distribution: object  # canon frame, voxel-merged, normals facing the viewpoint
     environment: object  # canon frame
     key: str
+    #: which rows of the scene as given are finite (N,): part indices and masks name those
+    #: rows; None when every row is (then the rows are ``points_world``'s)
+    rows_finite: np.ndarray | None = None
 
     def to_canon(self, points_world):
         T = self.T_world_canon
         return np.round((np.asarray(points_world, float) - T[:3, 3]) @ T[:3, :3], CANON_DECIMALS)
+
+
+@dataclass(frozen=True)
+class PartRows:
+    """A part given by rows of a scene, mapped onto the scene's finite points.
+
+    indices : int64 (M,), indices into the finite points (the rows as given, less
+        the NaN or inf rows), in the order named.
+    nonfinite : how many named rows were NaN or inf, and dropped.
+    """
+
+    indices: np.ndarray
+    nonfinite: int
+
+
+def part_rows(part, rows_finite) -> PartRows:
+    """The rules for a part given by row numbers or a mask of a scene's rows.
+
+    Row numbers count every row of the scene as given, NaN rows included, so
+    the same file gives the same part with or without NaN rows. A named row
+    that is NaN or inf is dropped and counted.
+
+    Parameters
+    ----------
+    part : array-like of int, of whole floats, or of bool
+        Row numbers in [0, N) (1-D; negative numbers are refused, not counted
+        from the end), or a mask with one entry per row (shape (N,)).
+    rows_finite : array-like of bool, shape (N,)
+        Which rows of the scene are finite.
+
+    Returns
+    -------
+    PartRows
+
+    Raises
+    ------
+    InputError
+        A mask of another length, a row number out of [0, N), a float that is
+        not a whole number, or an array of another kind.
+    """
+    finite = np.asarray(rows_finite, dtype=bool).ravel()
+    n = len(finite)
+    try:
+        sel = np.asarray(part)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"Expected the part as row numbers or a boolean mask, got {brief(part)} "
+                         f"({exc})") from None
+    if sel.dtype == bool:
+        if sel.shape != (n,):
+            raise InputError(f"Expected a part mask of shape ({n},), one entry per scene row "
+                             f"(NaN rows included), got shape {sel.shape}")
+        named = np.flatnonzero(sel)
+    else:
+        if sel.ndim != 1:
+            raise InputError(f"Expected part indices as a 1-D array of row numbers, got shape "
+                             f"{sel.shape}")
+        if np.issubdtype(sel.dtype, np.floating):
+            bad = ~np.isfinite(sel) | (np.round(sel) != sel)
+            if bad.any():
+                raise InputError(f"Part indices must be whole row numbers, got "
+                                 f"{brief(sel[bad][0].item())}")
+        elif not np.issubdtype(sel.dtype, np.integer):
+            raise InputError("Expected the part as an OrientedBox, row numbers or a boolean "
+                             f"mask, got an array of dtype {sel.dtype}")
+        if sel.size and (sel.min() < 0 or sel.max() >= n):
+            worst = sel.min() if sel.min() < 0 else sel.max()
+            raise InputError(f"Part indices must be row numbers in [0, {n}) of the scene "
+                             f"(NaN rows included; negative numbers are not counted from the "
+                             f"end), got {brief(worst.item())}")
+        named = sel.astype(np.int64)
+    keep = finite[named]
+    position = np.cumsum(finite) - 1  # row -> index among the finite rows
+    return PartRows(np.ascontiguousarray(position[named[keep]], dtype=np.int64),
+                    int(np.count_nonzero(~keep)))
 
 
 def _canonical_frame(points, plane, viewpoint):
@@ -386,7 +469,8 @@ class GraspEngine:
                               digest_size=16).hexdigest()
         if key in self._scene_cache:
             return self._scene_cache[key]
-        finite = pts[np.isfinite(pts).all(axis=1)]
+        rows_finite = np.isfinite(pts).all(axis=1)
+        finite = pts[rows_finite]
         if len(finite) < 10:
             raise InputError(f"The scene has {len(finite)} finite points; need at least 10")
         cfg = self.config
@@ -414,7 +498,8 @@ class GraspEngine:
         env = Environment.from_points(dist.positions, resolution=cfg.collision_resolution,
                                       support_plane=plane_canon,
                                       plane_tolerance=cfg.plane_tolerance)
-        prepared = PreparedScene(finite, T_world_canon, dist, env, key)
+        prepared = PreparedScene(finite, T_world_canon, dist, env, key,
+                                 None if rows_finite.all() else rows_finite)
         self._remember(key, prepared)
         return prepared
 
@@ -430,37 +515,36 @@ class GraspEngine:
         ----------
         prepared : PreparedScene
         part : OrientedBox, int indices or bool mask
-            A box in the world frame, or indices or a mask of the scene's finite points.
+            A box in the world frame, or row numbers or a mask of the rows of the
+            scene as it was given, NaN rows included (see :func:`part_rows`).
 
         Returns
         -------
         (OrientedBox, ndarray of shape (M, 3))
             The part's tight box and its points, canon frame, metres.
         """
+        obb, inside, _ = self._locate(prepared, part)
+        return obb, inside
+
+    def _locate(self, prepared, part):
+        """:meth:`locate_part`, and how many of the rows the part named were not finite."""
         pts = prepared.points_world
         if isinstance(part, OrientedBox):
             inside = pts[part.contains(pts)]
             if len(inside) == 0:
                 raise InputError("The part's box holds no scene point; check its frame and units")
-            return part.transform(invert(prepared.T_world_canon)), prepared.to_canon(inside)
-        sel = np.asarray(part)
-        if sel.dtype == bool:
-            if sel.shape != (len(pts),):
-                raise InputError(f"Expected a part mask of shape ({len(pts)},), got {sel.shape}; "
-                                 "a mask must cover the (finite) scene points")
-            inside = pts[sel]
-        elif np.issubdtype(sel.dtype, np.integer):
-            if sel.ndim != 1 or (len(sel) and (sel.min() < 0 or sel.max() >= len(pts))):
-                raise InputError(f"Part indices must be a 1-D array within [0, {len(pts)})")
-            inside = pts[sel]
-        else:
-            raise InputError("Expected the part as an OrientedBox, point indices or a boolean mask, "
-                             f"got an array of dtype {sel.dtype}")
+            return part.transform(invert(prepared.T_world_canon)), prepared.to_canon(inside), 0
+        rows_finite = prepared.rows_finite
+        if rows_finite is None:
+            rows_finite = np.ones(len(pts), dtype=bool)
+        rows = part_rows(part, rows_finite)
+        inside = pts[rows.indices]
         if len(inside) < 3:
-            raise InputError(f"The part has {len(inside)} points; need at least 3")
+            dropped = f" ({rows.nonfinite} named rows are NaN or inf)" if rows.nonfinite else ""
+            raise InputError(f"The part has {len(inside)} points{dropped}; need at least 3")
         inside = prepared.to_canon(inside)
         # the tight (minimum-volume) box: a PCA box of a one-sided view is tilted and loose
-        return OrientedBox.from_points(inside, method="tight"), inside
+        return OrientedBox.from_points(inside, method="tight"), inside, rows.nonfinite
 
     # ------------------------------------------------------------------ query
     def query(self, scene, part, cluster=None, k=5, seed=None, viewpoint=None) -> QueryResult:
@@ -471,13 +555,15 @@ class GraspEngine:
         scene : array-like (N, 3), path, SurfaceDistribution or PreparedScene
             The scene in the world frame (metres).
         part : OrientedBox, int indices or bool mask
-            The selected part (indices and masks index the scene's finite points).
+            The selected part: a box, or row numbers or a mask of the scene's rows
+            as given, NaN rows included (:func:`part_rows`); named rows that are
+            NaN or inf are dropped and counted in ``QueryResult.part_nonfinite``.
         cluster : str or int, optional
             Only this part cluster's templates (name or id); all when None.
         k : int
-            At most this many grasps, one per template, best first.
+            At most this many grasps, one per template, best first; at least 1.
         seed : int, optional
-            Seeds every alignment (the same seed gives the same answer).
+            Seeds every alignment (the same seed gives the same answer); >= 0.
         viewpoint : array-like (3,), optional
             Sensor position for normal orientation (arrays only).
 
@@ -486,11 +572,16 @@ class GraspEngine:
         QueryResult
             Possibly empty; its report says what each filter rejected.
         """
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+            raise InputError(f"Expected k as an integer >= 1 (grasps to return), got {brief(k)}")
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
+                                 or seed < 0):
+            raise InputError(f"Expected seed as None or an integer >= 0, got {brief(seed)}")
         t_start = time.perf_counter()
         seconds = {"prepare": 0.0, "align": 0.0, "collision": 0.0, "ik": 0.0}
         t = time.perf_counter()
         prepared = self.prepare_scene(scene, viewpoint)
-        obb, part_points = self.locate_part(prepared, part)
+        obb, part_points, part_nonfinite = self._locate(prepared, part)
         templates = self.library.select(cluster=cluster, hand=self.hand.name)
         if not templates:
             raise InputError(f"No templates for hand {self.hand.name!r} in cluster {cluster!r}; "
@@ -574,4 +665,4 @@ class GraspEngine:
         grasps.sort(key=lambda g: -g.score)
         seconds["total"] = time.perf_counter() - t_start
         return QueryResult(tuple(grasps[: int(k)]), tuple(reports), seconds,
-                           obb.transform(prepared.T_world_canon))
+                           obb.transform(prepared.T_world_canon), part_nonfinite)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graspmatch.exceptions import FileFormatError, InputError
+from graspmatch.exceptions import FileFormatError, InputError, brief
 from graspmatch.native import obb as _obb
 from graspmatch.pointio import read_json, unit_scale
 from graspmatch.poses import as_transform
@@ -50,6 +50,37 @@ def _rotation(R, name="rotation"):
         raise InputError(f"{name} is not orthonormal (off by {err:.2g}); its columns must be "
                          "the box axes as unit vectors (see poses.orthonormalize)")
     return _right_handed(a)  # a reflection spans the same box; keep a proper rotation
+
+
+def _is_number_list(value) -> bool:
+    """Whether ``value`` is a number, or a list (of lists) of numbers; booleans are not."""
+    if isinstance(value, np.ndarray):
+        return value.dtype != bool and (np.issubdtype(value.dtype, np.integer)
+                                        or np.issubdtype(value.dtype, np.floating))
+    if isinstance(value, (list, tuple)):
+        return all(_is_number_list(v) for v in value)
+    return (isinstance(value, (int, float, np.integer, np.floating))
+            and not isinstance(value, (bool, np.bool_)))
+
+
+def _field(d, key, shape, form) -> np.ndarray:
+    """Entry ``key`` of a box dict as a finite float64 array of ``shape``, or FileFormatError."""
+    value = d[key]
+    if not _is_number_list(value):
+        raise FileFormatError(f"Oriented box field {key!r} must be {form} of numbers, got "
+                              f"{brief(value)}")
+    try:
+        a = np.array(value, dtype=np.float64)
+    except (ValueError, OverflowError):  # ragged lists; an integer beyond float range
+        raise FileFormatError(f"Oriented box field {key!r} must be {form} of numbers, got "
+                              f"{brief(value)}") from None
+    if a.shape != shape:
+        raise FileFormatError(f"Oriented box field {key!r} must be {form}, shape {shape}, got "
+                              f"shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise FileFormatError(f"Oriented box field {key!r} holds NaN or inf, expected finite "
+                              f"numbers: {brief(value)}")
+    return a
 
 
 def _right_handed(R):
@@ -205,13 +236,14 @@ class OrientedBox:
         if missing:
             raise FileFormatError(f"Oriented box is missing {missing}; expected "
                                   '{"centre": [x, y, z], "rotation": 3x3, "extents": [3]}')
-        s = unit_scale(d.get("units", units))
-        try:
-            centre = np.asarray(d["centre"], dtype=np.float64) * s
-            rotation = np.asarray(d["rotation"], dtype=np.float64)
-            extents = np.asarray(d["extents"], dtype=np.float64) * s
-        except (TypeError, ValueError) as exc:
-            raise FileFormatError(f"Oriented box entries must be numbers ({exc})") from None
+        unit = d.get("units", units)
+        if not isinstance(unit, str):
+            raise FileFormatError(f"Oriented box field 'units' must be a name such as \"m\", "
+                                  f"\"cm\" or \"mm\", got {brief(unit)}")
+        s = unit_scale(unit)
+        centre = _field(d, "centre", (3,), "[x, y, z]") * s
+        rotation = _field(d, "rotation", (3, 3), "a 3x3 list (the box axes as columns)")
+        extents = _field(d, "extents", (3,), "[a, b, c] (full side lengths)") * s
         return cls(centre, rotation, extents)
 
     def save(self, path, units="m") -> None:

@@ -7,11 +7,17 @@ import sys
 import time
 import warnings
 
+from graspmatch.cli.args import argument_type, numbers, positive_int, seed_int
 from graspmatch.core.alignment import AlignConfig, align
 from graspmatch.core.surface import SurfaceDistribution
 from graspmatch.exceptions import InputError
 from graspmatch.obb import OrientedBox
 from graspmatch.pointio import unit_scale
+
+
+def parse_viewpoint(text):
+    """``X,Y,Z`` (``X Y Z`` on the command line) -> (3,) in the files' units, or InputError."""
+    return numbers(text, "--viewpoint", (3,), "X Y Z (or X,Y,Z) in --units")
 
 
 def add_arguments(parser):
@@ -20,13 +26,15 @@ def add_arguments(parser):
     parser.add_argument("scene", metavar="SCENE", help="scene point file")
     parser.add_argument("--units", default="m", choices=("m", "cm", "mm"),
                         help="length unit of both files, the part box and the output (default m)")
-    parser.add_argument("--seed", type=int, default=None, help="random seed (same seed, same answer)")
+    parser.add_argument("--seed", type=seed_int, default=None,
+                        help="random seed, 0 to 2**32 - 1 (same seed, same answer)")
     parser.add_argument("--part-obb", metavar="FILE", default=None,
                         help='JSON box {"centre": [3], "rotation": 3x3, "extents": [3]} in the '
                              "scene frame: only poses whose model box meets it are returned")
-    parser.add_argument("--n-results", type=int, default=1, metavar="K",
-                        help="distinct poses to return, best first (default 1)")
-    parser.add_argument("--viewpoint", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
+    parser.add_argument("--n-results", type=positive_int, default=1, metavar="K",
+                        help="distinct poses to return, best first, at least 1 (default 1)")
+    parser.add_argument("--viewpoint", type=argument_type(parse_viewpoint, "--viewpoint"),
+                        metavar="X Y Z", default=None,
                         help="the sensor position in the scene frame (--units) when SCENE is one "
                              "depth view: poses that put the model where the sensor saw through "
                              "are penalised (default: the .pcd file's VIEWPOINT, else none)")

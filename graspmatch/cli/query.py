@@ -12,9 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
+from graspmatch.cli.args import argument_type, numbers, positive_int, seed_int
 from graspmatch.data import default_library, demo_scene
-from graspmatch.engine import GraspEngine
-from graspmatch.exceptions import InputError
+from graspmatch.engine import GraspEngine, part_rows
+from graspmatch.exceptions import FileFormatError, InputError, brief
+from graspmatch.files import load_npy
 from graspmatch.library.templates import TemplateLibrary
 from graspmatch.obb import OrientedBox
 from graspmatch.pointio import read_points, unit_scale
@@ -27,12 +29,7 @@ DEMO_SCENE = demo_scene()
 
 def parse_base(text):
     """``x,y,z[,yaw_deg]`` (metres, degrees) -> T_world_base (4, 4), or InputError."""
-    try:
-        vals = [float(v) for v in text.split(",")]
-    except ValueError:
-        vals = []
-    if len(vals) not in (3, 4):
-        raise InputError(f"--base expects x,y,z[,yaw_deg] in metres/degrees, got {text!r}")
+    vals = numbers(text, "--base", (3, 4), "x,y,z[,yaw_deg] in metres and degrees")
     T = np.eye(4)
     if len(vals) == 4:
         a = np.radians(vals[3])
@@ -43,13 +40,39 @@ def parse_base(text):
 
 def parse_viewpoint(text):
     """``x,y,z`` -> (3,) in the scene's units, or InputError."""
+    return numbers(text, "--viewpoint", (3,), "x,y,z in the scene's units")
+
+
+def read_part_indices(path) -> np.ndarray:
+    """The part of ``--part-indices FILE``: row numbers of the scene file, or a mask.
+
+    A ``.npy`` file holds row numbers (integers, or floats that are whole
+    numbers) or a boolean mask with one entry per row; a text file holds row
+    numbers, separated by spaces, commas or new lines (``#`` starts a comment).
+    The rules that follow (range, NaN rows) are :func:`graspmatch.engine.part_rows`'.
+    """
+    p = Path(path)
+    if p.suffix.lower() == ".npy":
+        return load_npy(p, f"--part-indices {p}").ravel()
     try:
-        vals = [float(v) for v in text.split(",")]
-    except ValueError:
-        vals = []
-    if len(vals) != 3 or not np.isfinite(vals).all():
-        raise InputError(f"--viewpoint expects x,y,z in the scene's units, got {text!r}")
-    return np.array(vals)
+        text = p.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) else "not a text file"
+        raise FileFormatError(f"--part-indices {p}: cannot read ({reason})") from None
+    values = []
+    for number, line in enumerate(text.splitlines(), 1):
+        for word in line.split("#", 1)[0].replace(",", " ").split():
+            try:
+                values.append(int(word))
+            except ValueError:
+                raise FileFormatError(
+                    f"--part-indices {p}: line {number} holds {brief(word)}; expected whole row "
+                    "numbers (0-based), separated by spaces, commas or new lines") from None
+    try:
+        return np.array(values, dtype=np.int64)
+    except OverflowError:
+        raise FileFormatError(f"--part-indices {p}: a row number is beyond the range of 64-bit "
+                              "integers") from None
 
 
 def add_query_arguments(parser, demo=False):
@@ -71,6 +94,7 @@ def add_query_arguments(parser, demo=False):
         parser.add_argument("--units", default="m", choices=("m", "cm", "mm"),
                             help="length unit of the scene and part files (default m)")
         parser.add_argument("--viewpoint", metavar="X,Y,Z", default=None,
+                            type=argument_type(parse_viewpoint, "--viewpoint"),
                             help="sensor position in --units (normals face it and alignment "
                                  "scores the free space it saw; default the file's, else none)")
     parser.add_argument("--hand", default="franka", help="franka, allegro or a hand description file")
@@ -78,9 +102,13 @@ def add_query_arguments(parser, demo=False):
     parser.add_argument("--arm", default="panda", choices=("panda", "none"),
                         help="arm whose reach is checked (none: reach is not checked)")
     parser.add_argument("--base", default=None, metavar="X,Y,Z[,YAW]",
-                        help="arm base pose in the world (default the scene file's, else the origin)")
-    parser.add_argument("--k", type=int, default=5, help="grasps to return (default 5)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+                        type=argument_type(parse_base, "--base"),
+                        help="arm base pose in the world: metres, and a yaw about z in degrees "
+                             "(default the scene file's, else the origin)")
+    parser.add_argument("--k", type=positive_int, default=5,
+                        help="grasps to return, at least 1 (default 5)")
+    parser.add_argument("--seed", type=seed_int, default=0,
+                        help="random seed, 0 to 2**32 - 1 (default 0)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     parser.add_argument("--html", metavar="OUT", default=None, help="write a 3D view (HTML)")
     parser.add_argument("--png", metavar="OUT", default=None, help="write a PNG snapshot")
@@ -90,9 +118,12 @@ def _load_part(args, points, labelled):
     if args.part_obb:
         return OrientedBox.load(args.part_obb, units=args.units)
     if args.part_indices:
-        p = Path(args.part_indices)
-        idx = np.load(p, allow_pickle=False) if p.suffix == ".npy" else np.loadtxt(p, dtype=np.int64, ndmin=1)
-        return np.asarray(idx, dtype=np.int64).ravel()
+        part = read_part_indices(args.part_indices)
+        try:
+            part_rows(part, np.isfinite(points).all(axis=1))  # its errors name the file
+        except InputError as exc:
+            raise InputError(f"--part-indices {args.part_indices}: {exc}") from None
+        return part
     if labelled is None:
         raise InputError("--part-label needs a labelled cloud (.npz); use --part-obb or --part-indices")
     return labelled.part_mask(args.part_label)
@@ -108,6 +139,9 @@ def _print_table(result, file=None):
               f"[{p[0]:+.3f} {p[1]:+.3f} {p[2]:+.3f}]     #{g.candidate_rank + 1}", file=file)
     if not result.grasps:
         print("no feasible grasp", file=file)
+    if result.part_nonfinite:
+        print(f"part: {result.part_nonfinite} of the rows it names are NaN or inf in the scene, "
+              "dropped", file=file)
     print("\nrejections per template (candidates: below score / collision / IK -> accepted #):",
           file=file)
     for r in result.report:
@@ -122,32 +156,28 @@ def _print_table(result, file=None):
           f"collision {s['collision']:.3f}, IK {s['ik']:.3f})", file=file)
 
 
-def _run(args, scene_path, units, viewpoint_text, part_getter):
+def _run(args, scene_path, units, viewpoint, part_getter):
+    """Query ``scene_path``; ``viewpoint`` (3,) in ``units`` overrides the file's."""
     labelled = None
-    viewpoint = None
     if is_labelled_cloud(scene_path):
         labelled = LabelledCloud.load(scene_path)
         points = labelled.points
-        viewpoint = labelled.viewpoint
+        file_viewpoint = labelled.viewpoint
     else:
         pf = read_points(scene_path)
         points = pf.positions * unit_scale(units)
-        viewpoint = None if pf.viewpoint is None else pf.viewpoint * unit_scale(units)
+        file_viewpoint = None if pf.viewpoint is None else pf.viewpoint * unit_scale(units)
+    viewpoint = file_viewpoint if viewpoint is None else viewpoint * unit_scale(units)
+    part = part_getter(points, labelled)  # an OrientedBox, or rows of the file as given
     finite = np.isfinite(points).all(axis=1)
-    if viewpoint_text:
-        viewpoint = parse_viewpoint(viewpoint_text) * unit_scale(units)
-    part = part_getter(points, labelled)
-    if isinstance(part, np.ndarray) and part.dtype == bool:
-        part = part[finite]
-    elif isinstance(part, np.ndarray) and not finite.all():
-        remap = np.cumsum(finite) - 1
-        part = remap[part[finite[part]]]
-    points = points[finite]
     arm = None
     if args.arm != "none":
-        T_base = parse_base(args.base) if args.base else (
-            labelled.T_world_base if labelled is not None and labelled.T_world_base is not None
-            else np.eye(4))
+        if args.base is not None:
+            T_base = args.base
+        elif labelled is not None and labelled.T_world_base is not None:
+            T_base = labelled.T_world_base
+        else:
+            T_base = np.eye(4)
         arm = load_arm(args.arm, hand=args.hand, T_world_base=T_base)
     engine = GraspEngine(_library_dir(args), args.hand, arm=arm)
     cluster = args.cluster
@@ -155,9 +185,10 @@ def _run(args, scene_path, units, viewpoint_text, part_getter):
         cluster = int(cluster)
     result = engine.query(points, part, cluster=cluster, k=args.k, seed=args.seed,
                           viewpoint=viewpoint)
+    points = points[finite]
     part_points = None
     if isinstance(part, np.ndarray):
-        part_points = points[part]
+        part_points = points[part_rows(part, finite).indices]
     if args.html:
         print(f"3D view: {write_html(result, engine, points, args.html, part_points)}", file=sys.stderr)
     if args.png:

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from graspmatch.exceptions import InputError, RobotModelError
+from graspmatch.exceptions import InputError, RobotModelError, brief
 from graspmatch.native import ik as _ik
 from graspmatch.poses import invert
 from graspmatch.robots.collision import Links, check_arm
@@ -92,6 +92,38 @@ class IKResult:
 # --------------------------------------------------------------------------- the arm
 
 
+def _rigid_transform(T, what: str) -> np.ndarray:
+    """``T`` as a float64 (4, 4) rigid transform, or InputError saying what is wrong with it.
+
+    Rigid: finite, the rotation block orthonormal (within 1e-6) with determinant
+    +1, and the last row ``[0, 0, 0, 1]``.
+    """
+    try:
+        a = np.array(T, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"Expected {what} as a (4, 4) rigid transform of numbers, got "
+                         f"{brief(T)}") from None
+    if a.shape != (4, 4):
+        raise InputError(f"Expected {what} as a (4, 4) rigid transform, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise InputError(f"Expected {what} as a (4, 4) rigid transform of finite numbers, got "
+                         f"{int(np.count_nonzero(~np.isfinite(a)))} NaN or inf entries")
+    if np.abs(a[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-9:
+        raise InputError(f"Expected {what}'s last row to be [0, 0, 0, 1], got "
+                         f"{brief(a[3].tolist())}")
+    R = a[:3, :3]
+    err = float(np.abs(R @ R.T - np.eye(3)).max())
+    if err > 1e-6:
+        raise InputError(f"Expected {what}'s rotation block to be orthonormal, it is off by "
+                         f"{err:.3g} (a scale or shear?); orthonormalise it "
+                         "(graspmatch.poses.orthonormalize)")
+    if np.linalg.det(R) < 0:
+        raise InputError(f"Expected {what}'s rotation block to be a rotation (determinant +1), "
+                         "got a reflection (determinant -1)")
+    return a
+
+
+
 class Arm:
     """A serial arm with a hand at its flange. Build it with :func:`load_arm`.
 
@@ -113,6 +145,9 @@ class Arm:
     """
 
     def __init__(self, name: str, hand: Hand, T_world_base, T_flange_wrist=None):
+        self.T_world_base = _rigid_transform(T_world_base, "T_world_base")
+        mount = hand.T_flange_wrist if T_flange_wrist is None else T_flange_wrist
+        self.T_flange_wrist = _rigid_transform(mount, "T_flange_wrist")
         import pinocchio as pin
 
         spec = _ARMS[name]
@@ -136,15 +171,6 @@ class Arm:
         self.lower = model.lowerPositionLimit.copy()
         self.upper = model.upperPositionLimit.copy()
         self.home = np.clip(np.array(spec["home"], dtype=np.float64), self.lower, self.upper)
-        self.T_world_base = np.array(T_world_base, dtype=np.float64)
-        mount = hand.T_flange_wrist if T_flange_wrist is None else T_flange_wrist
-        self.T_flange_wrist = np.array(mount, dtype=np.float64)
-        for what, T in (("T_world_base", self.T_world_base),
-                        ("T_flange_wrist", self.T_flange_wrist)):
-            if T.shape != (4, 4) or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6):
-                raise InputError(
-                    f"Expected {what} as a (4, 4) rigid transform, got shape {T.shape}"
-                )
         self._T_base_world = invert(self.T_world_base)
         flange = model.frames[model.getFrameId(spec["flange"])]
         if flange.parentJoint != self._jid:
@@ -406,14 +432,22 @@ def load_arm(name: str = "panda", hand: Hand | str = "franka", T_world_base=np.e
     hand : Hand or str
         The mounted hand, or a name/description path for :func:`~graspmatch.robots.hands.load_hand`.
     T_world_base : array-like, shape (4, 4)
-        Pose of the arm's base (``panda_link0``) in the world.
+        Pose of the arm's base (``panda_link0``) in the world: a rigid transform
+        (finite, orthonormal rotation with determinant +1, last row 0 0 0 1).
     T_flange_wrist : array-like, shape (4, 4), optional
         The hand's wrist in the flange frame; default the hand description's mount.
 
     Returns
     -------
     Arm
+
+    Raises
+    ------
+    InputError
+        When ``T_world_base`` or ``T_flange_wrist`` is not a rigid transform; the
+        message says what is wrong with it.
     """
     if name not in _ARMS:
         raise RobotModelError(f"Expected an arm among {tuple(_ARMS)}, got {name!r}")
+    T_world_base = _rigid_transform(T_world_base, "T_world_base")  # before the slow loads
     return Arm(name, load_hand(hand), T_world_base, T_flange_wrist)
