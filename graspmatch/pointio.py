@@ -252,15 +252,20 @@ def _pcd_header(path: Path):
         row = sum(s * c for s, c in zip(sizes, counts))
         if mode == "ascii":
             _scan_ascii(f, path, len(lines) + 1, [("points", n, sum(counts))])
-            return n, viewpoint
+            return n, viewpoint, None
         available = path.stat().st_size - offset
         if mode == "binary":
             there = available // row if row else n
-            if there != n:
+            if there != n or available != n * row:
                 raise FileFormatError(f"{path}: the header claims {n} points ({n * row} bytes) but "
                                       f"the file holds {there} ({available} bytes); the file is "
                                       "truncated or its header is wrong")
-            return n, viewpoint
+            # read here, not by Open3D, which reads 8-byte (double) fields as zeros
+            layout = np.dtype([(f"f{i}_{name}", f"<{typ.lower()}{size}", (c,) if c > 1 else ())
+                               for i, (name, size, typ, c)
+                               in enumerate(zip(fields, sizes, header["TYPE"], counts))])
+            rows = np.fromfile(path, dtype=layout, count=n, offset=offset)
+            return n, viewpoint, _pcd_columns(rows, fields, layout)
         if available < 8:
             raise FileFormatError(f"{path}: the header claims {n} binary_compressed points but the "
                                   "file ends before its block sizes; the file is truncated")
@@ -274,7 +279,22 @@ def _pcd_header(path: Path):
             raise FileFormatError(f"{path}: the header claims {n} points ({n * row} bytes) but the "
                                   f"compressed block holds {there} ({unpacked} bytes unpacked from "
                                   f"{packed}); the file is corrupt or its header is wrong")
-        return n, viewpoint
+        return n, viewpoint, None
+
+
+def _pcd_columns(rows, fields, layout):
+    """(positions, normals or None) as float64 from binary PCD rows."""
+    names = dict(zip(fields, layout.names))
+
+    def column(name):
+        col = rows[names[name]]
+        return np.asarray(col if col.ndim == 1 else col[:, 0], dtype=np.float64)
+
+    positions = np.stack([column(a) for a in "xyz"], axis=1)
+    normal_fields = ("normal_x", "normal_y", "normal_z")
+    normals = (np.stack([column(a) for a in normal_fields], axis=1)
+               if set(normal_fields) <= set(fields) else None)
+    return positions, normals
 
 
 def _ply_header(path: Path) -> int:
@@ -388,15 +408,15 @@ def _npy_header(f, where: str, size: int):
             shape, _, dtype = np.lib.format.read_array_header_2_0(f)
         else:
             return None  # numpy's own load checks it
-    except (ValueError, OSError, EOFError) as exc:
+    except Exception as exc:  # numpy parses the header with tokenize/ast: any error there
         raise FileFormatError(f"{where}: not a readable .npy file ({_cut(exc)})") from None
     if not dtype.hasobject:
         there = size - f.tell()
         need = math.prod(shape) * dtype.itemsize
-        if there < need:
+        if there != need:
             raise FileFormatError(f"{where}: the header claims shape {brief(shape)} ({need} "
                                   f"bytes) but the file holds {max(there, 0)} bytes; the file is "
-                                  "truncated")
+                                  "truncated or its header is wrong")
     return dtype
 
 
@@ -455,8 +475,10 @@ def read_json(path):
         return json.loads(path.read_text())
     except OSError as exc:
         raise FileFormatError(f"{path}: cannot read ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise FileFormatError(f"{path}: not valid JSON ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(f"{path}: not UTF-8 text, so not JSON ({_cut(exc)})") from None
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise FileFormatError(f"{path}: not valid JSON ({_cut(exc)})") from None
 
 
 def read_points(path) -> PointFile:
@@ -487,7 +509,10 @@ def read_points(path) -> PointFile:
         # the header is checked against the data first: Open3D allocates what a header
         # claims, and returns uninitialised or zero rows for what a file lacks
         if ext == ".pcd":
-            claimed, vp = _pcd_header(path)
+            claimed, vp, columns = _pcd_header(path)
+            if columns is not None:
+                positions, normals = columns
+                return PointFile(np.ascontiguousarray(positions), normals, None, vp)
         else:
             claimed, vp = _ply_header(path), None
         import open3d as o3d
