@@ -199,6 +199,19 @@ def test_bench_json_replaces_only_its_own_files(tmp_path):
     assert json.loads(foreign.read_text())["value"] == 3
 
 
+def test_bench_json_of_an_earlier_version_may_be_replaced(tmp_path):
+    # reports written before the marker carry the machine record instead
+    old = tmp_path / "bench_kernels.json"
+    old.write_text(json.dumps({"settings": {}, "machine": {"graspmatch": "0.1.0", "numba": "0.68",
+                                                         "python": "3.11"}}))
+    assert is_report_json(old)
+    write_json(old, {"value": 4})
+    assert json.loads(old.read_text())["value"] == 4
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"machine": {"name": "lathe"}}))
+    assert not is_report_json(other)
+
+
 def _speed_result():
     row = {"points": 1000, "templates": 1,
            "seconds": {"total": 0.1, "prepare": 0.01, "align": 0.05, "collision": 0.02,

@@ -93,7 +93,11 @@ def json_ready(value):
 
 
 def is_report_json(path) -> bool:
-    """Whether ``path`` is a JSON file :func:`write_json` wrote (its ``"written_by"`` marker)."""
+    """Whether ``path`` is a JSON report graspmatch wrote.
+
+    Reports carry the ``"written_by"`` marker; those of earlier versions, without
+    it, are recognised by their ``"machine"`` record naming the graspmatch version.
+    """
     path = Path(path)
     if path.is_symlink() or not path.is_file() or path.stat().st_size > _JSON_MAX_BYTES:
         return False
@@ -101,7 +105,12 @@ def is_report_json(path) -> bool:
         d = read_manifest(path, FileFormatError, "report")
     except FileFormatError:
         return False
-    return isinstance(d, dict) and d.get(WRITTEN_BY[0]) == WRITTEN_BY[1]
+    if not isinstance(d, dict):
+        return False
+    if d.get(WRITTEN_BY[0]) == WRITTEN_BY[1]:
+        return True
+    machine = d.get("machine")
+    return isinstance(machine, dict) and "graspmatch" in machine and "numba" in machine
 
 
 def write_json(path, payload, force=False) -> Path:
