@@ -11,6 +11,7 @@ from graspmatch.robots.collision import (CollisionReport, Environment, Links, ch
 from graspmatch.robots.hands import (GRASP_TYPES, Hand, Pad, available_hands, convex_hull,
                                      example_robot_data_dir, geometry_mesh, joint_vector,
                                      link_geometry, load_hand)
+from graspmatch.robots.quality import contact_wrenches, force_closure
 
 __all__ = [
     "GRASP_TYPES",
@@ -26,10 +27,12 @@ __all__ = [
     "check_arm",
     "check_hand",
     "check_links",
+    "contact_wrenches",
     "convex_hull",
     "encode_octomap",
     "example_robot_data_dir",
     "fit_support_plane",
+    "force_closure",
     "geometry_mesh",
     "grasp_waypoints",
     "hand_links",

@@ -43,6 +43,7 @@ import numpy as np
 from graspmatch.exceptions import InputError
 from graspmatch.poses import as_transform
 from graspmatch.robots.hands import load_hand
+from graspmatch.robots.quality import force_closure
 
 __all__ = ["GRAVITY", "GraspJudge", "JudgeConfig", "Verdict", "judge_grasp"]
 
@@ -296,41 +297,11 @@ class GraspJudge:
 
     def _closure(self, points, inward, mu):
         """(epsilon, weight held) of soft-finger contacts (points, inward normals (k, 3))."""
-        from scipy.spatial import ConvexHull, QhullError
-
         cfg = self.config
-        rho = max(self._radius, 1e-6)
-        wrenches = []
-        angles = 2 * np.pi * np.arange(cfg.cone_edges) / cfg.cone_edges
-        for c, n in zip(points, inward):
-            n = n / np.linalg.norm(n)
-            t1 = np.cross(n, [1.0, 0, 0])
-            if np.linalg.norm(t1) < 1e-6:
-                t1 = np.cross(n, [0, 1.0, 0])
-            t1 /= np.linalg.norm(t1)
-            t2 = np.cross(n, t1)
-            r = c - self._com_world
-            for a in angles:
-                f = n + mu * (np.cos(a) * t1 + np.sin(a) * t2)
-                wrenches.append(np.concatenate([f, np.cross(r, f) / rho]))
-            for s in (-1.0, 1.0):
-                tau = np.cross(r, n) + s * mu * cfg.torsion_radius * n
-                wrenches.append(np.concatenate([n, tau / rho]))
-        W = np.array(wrenches)
-        if np.linalg.matrix_rank(W, tol=1e-9) < 6:
-            return 0.0, False  # the wrenches span less than 6 dimensions
-        try:
-            hull = ConvexHull(W)
-        except QhullError:  # nearly flat input: joggled, Qhull always gives a hull
-            hull = ConvexHull(W, qhull_options="QJ")
-        offsets = hull.equations[:, -1]
-        if np.any(offsets >= 0):
-            return 0.0, False
-        eps = float(np.min(-offsets))
         total = cfg.grip_force * len(points)
-        w_hold = np.array([0, 0, self.target.mass * GRAVITY, 0, 0, 0]) / total
-        holds = bool(np.all(hull.equations[:, :-1] @ w_hold + offsets <= 0))
-        return eps, holds
+        hold = np.array([0, 0, self.target.mass * GRAVITY, 0, 0, 0]) / total
+        return force_closure(points, inward, mu, self._com_world, self._radius,
+                             cfg.cone_edges, cfg.torsion_radius, hold=hold)
 
 
 def _surface_sample(vertices, faces, n=400):
