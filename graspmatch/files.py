@@ -409,19 +409,7 @@ def check_output_folder(path, is_ours, force=False, *, what="a folder graspmatch
     Path
         ``path``.
     """
-    path = Path(path)
-    if path.is_symlink():
-        raise error(f"Refusing to replace {path}: it is a symbolic link; give the path of the "
-                    "folder itself, or pick another one")
-    if not path.exists():
-        return path
-    if not path.is_dir():
-        raise error(f"Refusing to replace {path}: it exists and is not a folder; pick another "
-                    "path")
-    if force or not any(path.iterdir()) or _ours(is_ours, path):
-        return path
-    raise error(f"Refusing to replace {path}: the folder is not empty and is not {what}; pick "
-                f"another folder, or {fix} to replace its contents")
+    return _check_output(Path(path), True, is_ours, force, what, fix, error)
 
 
 def check_output_file(path, is_ours, force=False, *, what="a file graspmatch wrote",
@@ -446,17 +434,25 @@ def check_output_file(path, is_ours, force=False, *, what="a file graspmatch wro
     Path
         ``path``.
     """
-    path = Path(path)
+    return _check_output(Path(path), False, is_ours, force, what, fix, error)
+
+
+def _check_output(path: Path, folder: bool, is_ours, force, what, fix, error) -> Path:
+    """The rule of :func:`check_output_folder` (``folder``) and :func:`check_output_file`."""
+    verb, thing = ("replace", "folder") if folder else ("overwrite", "file")
     if path.is_symlink():
-        raise error(f"Refusing to overwrite {path}: it is a symbolic link; give the path of the "
-                    "file itself, or pick another one")
+        raise error(f"Refusing to {verb} {path}: it is a symbolic link; give the path of the "
+                    f"{thing} itself, or pick another one")
     if not path.exists():
         return path
-    if not path.is_file():
-        raise error(f"Refusing to overwrite {path}: it exists and is not a regular file; pick "
-                    "another path")
-    if force or _ours(is_ours, path):
+    if path.is_dir() != folder or not (folder or path.is_file()):
+        kind = "a folder" if folder else "a regular file"
+        raise error(f"Refusing to {verb} {path}: it exists and is not {kind}; pick another path")
+    if force or (folder and not any(path.iterdir())) or _ours(is_ours, path):
         return path
+    if folder:
+        raise error(f"Refusing to replace {path}: the folder is not empty and is not {what}; "
+                    f"pick another folder, or {fix} to replace its contents")
     raise error(f"Refusing to overwrite {path}: it is not {what}; pick another file, or {fix} "
                 "to replace it")
 
