@@ -14,11 +14,13 @@ complex, object or structured arrays are FileFormatErrors naming the file.
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from graspmatch.files import write_file_atomic
 from graspmatch.exceptions import FileFormatError, brief
 
 POINT_FORMATS = (".xyz", ".txt", ".ply", ".pcd", ".npy")
@@ -75,9 +77,9 @@ _PLY_STRUCT = {"char": "b", "int8": "b", "uchar": "B", "uint8": "B", "short": "h
 _LZF_RATIO = 88  # LZF expands 3 bytes to at most 264: no block unpacks to more than 88x its size
 
 
-def _cut(text: str, limit: int = 120) -> str:
-    text = " ".join(str(text).split())
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+def _cut(exc) -> str:
+    """An exception's text for a message, cut as every graspmatch message cuts values."""
+    return brief(str(exc), 120)
 
 
 def _header_int(path: Path, key: str, text: str) -> int:
@@ -458,12 +460,9 @@ def read_npz(path) -> dict:
 
 def write_npz(path, arrays: dict, compressed: bool = False) -> Path:
     """Write arrays to an .npz file through a temporary file: never half-written."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    (np.savez_compressed if compressed else np.savez)(tmp, **arrays)
-    tmp.replace(path)
-    return path
+    buffer = io.BytesIO()
+    (np.savez_compressed if compressed else np.savez)(buffer, **arrays)
+    return write_file_atomic(path, buffer.getvalue())
 
 
 def read_json(path):
