@@ -261,10 +261,8 @@ def test_align_benchmark_on_a_training_object():
     res = run_align(TEMPLATES, "franka", ["container"], "body", scenes=1, seed=2,
                     executor=SerialExecutor())
     ids = {t.template_id for t in res.trials}
-    # every franka body template demonstrated on the container, and only those
-    expected = {t.id for t in TemplateLibrary.load(TEMPLATES).select(hand="franka", cluster="body")
-                if t.source.object == "container"}
-    assert len(expected) >= 2 and ids == expected
+    # the bundled library's franka body templates demonstrated on the container
+    assert ids == {"container-body-franka-parallel-006", "container-rim-franka-parallel-026"}
     for t in res.trials:
         assert t.candidates >= 1 and t.symmetry == "z4"  # the square container's quarter turns
         # the demonstrated grasp moved with the object still holds it: the truth is a grasp

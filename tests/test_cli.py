@@ -17,6 +17,7 @@ import pytest
 
 from graspmatch import __version__
 from graspmatch.cli import VERBS
+from shapes import box_faces
 
 ROOT = Path(__file__).resolve().parents[1]
 VERB_NAMES = [v[0] for v in VERBS]
@@ -163,8 +164,8 @@ def test_library_list_missing_folder_json(tmp_path):
 
 def test_debug_shows_the_traceback(tmp_path):
     proc = run_cli(["--debug", "align", "absent_model.xyz", "absent_scene.xyz"], tmp_path)
-    assert proc.returncode != 0
-    assert "Traceback" in proc.stderr
+    assert proc.returncode == 1
+    assert "Traceback" in proc.stderr and "absent_model.xyz" in proc.stderr
 
 
 # --------------------------------------------------------------------- --json
@@ -182,25 +183,10 @@ def test_library_list_json(tmp_path):
     assert "Traceback" not in proc.stderr
 
 
-def _box_faces(rng, extents, n_per_face):
-    """Points (N, 3) in metres on the faces of a box centred at the origin, outward normals."""
-    extents = np.asarray(extents, dtype=np.float64)
-    points, normals = [], []
-    for axis in range(3):
-        for sign in (-1.0, 1.0):
-            p = rng.uniform(-0.5, 0.5, (n_per_face, 3)) * extents
-            p[:, axis] = sign * extents[axis] / 2
-            n = np.zeros((n_per_face, 3))
-            n[:, axis] = sign
-            points.append(p)
-            normals.append(n)
-    return np.vstack(points), np.vstack(normals)
-
-
 def test_align_json(tmp_path, rng):
     from scipy.spatial.transform import Rotation
 
-    points, normals = _box_faces(rng, [0.10, 0.06, 0.03], 80)
+    points, normals = box_faces(rng, [0.10, 0.06, 0.03], 80)
     R = Rotation.from_rotvec([0.2, -0.4, 0.9]).as_matrix()
     t = np.array([0.3, -0.1, 0.05])
     np.savetxt(tmp_path / "model.xyz", np.c_[points, normals], fmt="%.9g")
@@ -223,7 +209,7 @@ def test_align_json(tmp_path, rng):
 
 
 def test_align_json_in_millimetres(tmp_path, rng):
-    points, normals = _box_faces(rng, [100.0, 60.0, 30.0], 80)
+    points, normals = box_faces(rng, [100.0, 60.0, 30.0], 80)
     np.savetxt(tmp_path / "model.xyz", np.c_[points, normals], fmt="%.9g")
     np.savetxt(tmp_path / "scene.xyz", np.c_[points + [250.0, 0, 0], normals], fmt="%.9g")
     proc = run_cli(["align", "model.xyz", "scene.xyz", "--json", "--seed", "0", "--units", "mm",
@@ -234,7 +220,7 @@ def test_align_json_in_millimetres(tmp_path, rng):
     assert 1 <= len(doc["results"]) <= 2
     # the translation is reported in the files' unit, not metres
     T = np.asarray(doc["T_scene_model"])
-    assert np.linalg.norm(T[:3, 3]) > 10.0
+    np.testing.assert_allclose(T[:3, 3], [250.0, 0.0, 0.0], atol=20.0)
 
 
 def test_a_verb_module_that_fails_to_import_is_a_one_line_error(monkeypatch, capsys):

@@ -20,6 +20,7 @@ from graspmatch.engine import GraspEngine, part_rows
 from graspmatch.exceptions import FileFormatError, InputError
 from graspmatch.obb import OrientedBox
 from graspmatch.robots.arm import load_arm
+from shapes import box_faces
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -148,22 +149,8 @@ def test_align_with_a_two_number_viewpoint_is_bad_usage(capsys):
     assert "argument --viewpoint: expects X Y Z" in line
 
 
-def _box_faces(rng, extents, n_per_face):
-    extents = np.asarray(extents, dtype=np.float64)
-    points, normals = [], []
-    for axis in range(3):
-        for sign in (-1.0, 1.0):
-            p = rng.uniform(-0.5, 0.5, (n_per_face, 3)) * extents
-            p[:, axis] = sign * extents[axis] / 2
-            n = np.zeros((n_per_face, 3))
-            n[:, axis] = sign
-            points.append(p)
-            normals.append(n)
-    return np.vstack(points), np.vstack(normals)
-
-
 def test_align_cli_uses_a_negative_viewpoint(tmp_path, rng):
-    points, normals = _box_faces(rng, [0.10, 0.06, 0.03], 60)
+    points, normals = box_faces(rng, [0.10, 0.06, 0.03], 60)
     np.savetxt(tmp_path / "model.xyz", np.c_[points, normals], fmt="%.9g")
     np.savetxt(tmp_path / "scene.xyz", np.c_[points + [0.3, 0, 0], normals], fmt="%.9g")
     proc = run_cli(["align", "model.xyz", "scene.xyz", "--json", "--seed", "0", "--viewpoint",
@@ -552,7 +539,7 @@ def test_box_file_errors_name_the_file_and_the_field(tmp_path, text, field, expe
 def test_box_file_cli_error_is_one_line(tmp_path, rng):
     (tmp_path / "box.json").write_text('{"centre": [0, NaN, 0], "rotation": %s, '
                                        '"extents": [1, 1, 1]}' % _I)
-    points, normals = _box_faces(rng, [0.10, 0.06, 0.03], 20)
+    points, normals = box_faces(rng, [0.10, 0.06, 0.03], 20)
     np.savetxt(tmp_path / "model.xyz", np.c_[points, normals], fmt="%.9g")
     line = _one_line_error(run_cli(["align", "model.xyz", "model.xyz", "--part-obb",
                                     "box.json"], tmp_path))
