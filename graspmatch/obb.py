@@ -190,7 +190,7 @@ class OrientedBox:
                            self.extents)
 
     def corners(self) -> np.ndarray:
-        """The 8 corners (8, 3), metres, in the box's frame.
+        """The 8 corners (8, 3), metres, in the frame the box is given in.
 
         Corner ``4 i + 2 j + k`` lies on the negative (0) or positive (1) side
         of the box's x, y and z axes by ``i``, ``j`` and ``k``; :data:`BOX_EDGES`
@@ -199,7 +199,7 @@ class OrientedBox:
         return self.centre + (_CORNER_SIGNS * (self.extents / 2.0)) @ self.rotation.T
 
     def edges(self) -> np.ndarray:
-        """The 12 edges (12, 2, 3) as pairs of corners, metres, in the box's frame."""
+        """The 12 edges (12, 2, 3) as pairs of corners, metres, in the frame the box is given in."""
         return self.corners()[np.array(BOX_EDGES)]
 
     def contains(self, points, tol=0.0) -> np.ndarray:

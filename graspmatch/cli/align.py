@@ -10,7 +10,6 @@ import warnings
 from graspmatch.cli.args import argument_type, numbers, positive_int, seed_int
 from graspmatch.core.alignment import AlignConfig, align
 from graspmatch.core.surface import SurfaceDistribution
-from graspmatch.exceptions import InputError
 from graspmatch.obb import OrientedBox
 from graspmatch.pointio import unit_scale
 
@@ -52,8 +51,6 @@ def _pose_in_units(T, scale):
 
 def run(args) -> int:
     """Handler of ``graspmatch align``: 0 on a pose found, 1 when none (reason on stderr)."""
-    if args.n_results < 1:
-        raise InputError(f"--n-results must be at least 1, got {args.n_results}")
     scale = unit_scale(args.units)
     t0 = time.perf_counter()
     model = SurfaceDistribution.from_file(args.model, units=args.units)

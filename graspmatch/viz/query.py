@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 
-from graspmatch.obb import BOX_EDGES
 
 __all__ = ["build_scene", "write_html", "write_png"]
 
@@ -60,9 +59,8 @@ def build_scene(result, engine, points_world, part_points=None, max_points=60000
         scene.add_geometry(trimesh.PointCloud(pp, colors=np.tile(np.append(PART_GREEN, 255), (len(pp), 1))),
                            geom_name="part")
     if result.part_obb is not None:
-        c = result.part_obb.corners()
-        for k, (a, b) in enumerate(BOX_EDGES):
-            seg = trimesh.creation.cylinder(radius=0.0015, segment=np.array([c[a], c[b]]), sections=6)
+        for k, edge in enumerate(result.part_obb.edges()):
+            seg = trimesh.creation.cylinder(radius=0.0015, segment=edge, sections=6)
             seg.visual.face_colors = np.append(BOX_ORANGE, 255)
             scene.add_geometry(seg, geom_name=f"part_obb_{k}")
     for rank, (tpts, meshes) in enumerate(_grasp_geometry(result, engine)):
@@ -114,9 +112,8 @@ def write_png(result, engine, points_world, path, part_points=None, max_points=1
             pp = _subsample(np.asarray(part_points, float), max_points // 3, 1)
             ax.scatter(*pp.T, s=1.2, c=[PART_GREEN / 255], depthshade=False, label="part")
         if result.part_obb is not None:
-            c = result.part_obb.corners()
-            for a, b in BOX_EDGES:
-                ax.plot(*np.array([c[a], c[b]]).T, color=BOX_ORANGE / 255, lw=1.2)
+            for edge in result.part_obb.edges():
+                ax.plot(*edge.T, color=BOX_ORANGE / 255, lw=1.2)
         for rank, (tpts, meshes) in reversed(list(enumerate(geometry))):
             colour = RANK_COLOURS[rank % len(RANK_COLOURS)] / 255
             ax.scatter(*_subsample(tpts, 800, 2).T, s=1.5, c=[colour], depthshade=False)
