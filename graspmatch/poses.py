@@ -8,12 +8,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from graspmatch.exceptions import InputError
+from graspmatch.exceptions import InputError, brief
 
 
 def as_transform(T, name="T", batch=False) -> np.ndarray:
-    """Check and coerce a (4, 4) or (N, 4, 4) rigid transform."""
-    arr = np.asarray(T, dtype=np.float64)
+    """Check and coerce a (4, 4) or (N, 4, 4) rigid transform.
+
+    Rigid: finite, the last row ``[0, 0, 0, 1]``, the rotation block orthonormal
+    (within 1e-5) with determinant +1. The error says which of these fails.
+    """
+    try:
+        arr = np.asarray(T, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"Expected {name} as a (4, 4) rigid transform of numbers, got "
+                         f"{brief(T)}") from None
     if arr.ndim == 2 and batch:
         arr = arr[None]
     shape_ok = arr.shape[-2:] == (4, 4) and arr.ndim == (3 if batch else 2)
@@ -22,11 +30,19 @@ def as_transform(T, name="T", batch=False) -> np.ndarray:
         raise InputError(f"Expected {name} with shape {want}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise InputError(f"{name} holds NaN or inf")
+    if arr.size and np.abs(arr[..., 3, :] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-9:
+        last = arr[..., 3, :].reshape(-1, 4)
+        bad = last[np.abs(last - [0.0, 0.0, 0.0, 1.0]).max(axis=1) > 1e-9][0]
+        raise InputError(f"Expected {name}'s last row to be [0, 0, 0, 1] (a rigid transform), "
+                         f"got {brief(bad.tolist())}")
     R = arr[..., :3, :3]
     err = np.abs(np.einsum("...ji,...jk->...ik", R, R) - np.eye(3)).max() if arr.size else 0.0
     if err > 1e-5:
         raise InputError(f"{name} is not a rigid transform: its rotation block is off "
                          f"orthonormal by {err:.2g}; orthonormalise it (see poses.orthonormalize)")
+    if arr.size and np.any(np.linalg.det(R) < 0):
+        raise InputError(f"Expected {name}'s rotation block to be a rotation (determinant +1), "
+                         "got a reflection (determinant -1)")
     return np.ascontiguousarray(arr)
 
 

@@ -404,12 +404,14 @@ def _T(rotation=np.eye(3), t=(0.0, 0.0, 0.0)):
 
 
 @pytest.mark.parametrize("T_world_base, expect", [
-    (_T(t=(np.nan,) * 3), "of finite numbers, got 3 NaN or inf entries"),
-    (_T(t=(0, 0, np.inf)), "of finite numbers, got 1 NaN or inf entries"),
-    (2 * np.eye(4), "T_world_base's last row to be [0, 0, 0, 1], got [0.0, 0.0, 0.0, 2.0]"),
-    (_T(2 * np.eye(3)), "T_world_base's rotation block to be orthonormal, it is off by 3"),
+    (_T(t=(np.nan,) * 3), "T_world_base holds NaN or inf"),
+    (_T(t=(0, 0, np.inf)), "T_world_base holds NaN or inf"),
+    (2 * np.eye(4), "T_world_base's last row to be [0, 0, 0, 1] (a rigid transform), "
+                    "got [0.0, 0.0, 0.0, 2.0]"),
+    (_T(2 * np.eye(3)), "T_world_base is not a rigid transform: its rotation block is off "
+                        "orthonormal by 3"),
     (_T(np.diag([1.0, 1.0, -1.0])), "got a reflection (determinant -1)"),
-    (np.eye(3), "as a (4, 4) rigid transform, got shape (3, 3)"),
+    (np.eye(3), "T_world_base with shape (4, 4), got (3, 3)"),
     ([["a"] * 4] * 4, "as a (4, 4) rigid transform of numbers"),
 ])
 def test_load_arm_says_what_is_wrong_with_t_world_base(T_world_base, expect):

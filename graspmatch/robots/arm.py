@@ -24,9 +24,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from graspmatch.exceptions import InputError, RobotModelError, brief
+from graspmatch.exceptions import InputError, RobotModelError
 from graspmatch.native import ik as _ik
-from graspmatch.poses import invert
+from graspmatch.poses import as_transform, invert
 from graspmatch.robots.collision import Links, check_arm
 from graspmatch.robots.hands import (Hand, convex_hull, example_robot_data_dir, joint_vector,
                                      link_geometry, load_hand)
@@ -92,37 +92,6 @@ class IKResult:
 # --------------------------------------------------------------------------- the arm
 
 
-def _rigid_transform(T, what: str) -> np.ndarray:
-    """``T`` as a float64 (4, 4) rigid transform, or InputError saying what is wrong with it.
-
-    Rigid: finite, the rotation block orthonormal (within 1e-6) with determinant
-    +1, and the last row ``[0, 0, 0, 1]``.
-    """
-    try:
-        a = np.array(T, dtype=np.float64)
-    except (TypeError, ValueError, OverflowError):
-        raise InputError(f"Expected {what} as a (4, 4) rigid transform of numbers, got "
-                         f"{brief(T)}") from None
-    if a.shape != (4, 4):
-        raise InputError(f"Expected {what} as a (4, 4) rigid transform, got shape {a.shape}")
-    if not np.isfinite(a).all():
-        raise InputError(f"Expected {what} as a (4, 4) rigid transform of finite numbers, got "
-                         f"{int(np.count_nonzero(~np.isfinite(a)))} NaN or inf entries")
-    if np.abs(a[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-9:
-        raise InputError(f"Expected {what}'s last row to be [0, 0, 0, 1], got "
-                         f"{brief(a[3].tolist())}")
-    R = a[:3, :3]
-    err = float(np.abs(R @ R.T - np.eye(3)).max())
-    if err > 1e-6:
-        raise InputError(f"Expected {what}'s rotation block to be orthonormal, it is off by "
-                         f"{err:.3g} (a scale or shear?); orthonormalise it "
-                         "(graspmatch.poses.orthonormalize)")
-    if np.linalg.det(R) < 0:
-        raise InputError(f"Expected {what}'s rotation block to be a rotation (determinant +1), "
-                         "got a reflection (determinant -1)")
-    return a
-
-
 
 class Arm:
     """A serial arm with a hand at its flange. Build it with :func:`load_arm`.
@@ -145,9 +114,9 @@ class Arm:
     """
 
     def __init__(self, name: str, hand: Hand, T_world_base, T_flange_wrist=None):
-        self.T_world_base = _rigid_transform(T_world_base, "T_world_base")
+        self.T_world_base = as_transform(T_world_base, "T_world_base")
         mount = hand.T_flange_wrist if T_flange_wrist is None else T_flange_wrist
-        self.T_flange_wrist = _rigid_transform(mount, "T_flange_wrist")
+        self.T_flange_wrist = as_transform(mount, "T_flange_wrist")
         import pinocchio as pin
 
         spec = _ARMS[name]
@@ -449,5 +418,5 @@ def load_arm(name: str = "panda", hand: Hand | str = "franka", T_world_base=np.e
     """
     if name not in _ARMS:
         raise RobotModelError(f"Expected an arm among {tuple(_ARMS)}, got {name!r}")
-    T_world_base = _rigid_transform(T_world_base, "T_world_base")  # before the slow loads
+    T_world_base = as_transform(T_world_base, "T_world_base")  # before the slow loads
     return Arm(name, load_hand(hand), T_world_base, T_flange_wrist)

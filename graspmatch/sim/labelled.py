@@ -125,9 +125,6 @@ class LabelledCloud:
                 T = as_transform(T, "T_world_base")
             except InputError as exc:
                 raise FileFormatError(f"{path}: {exc}") from None
-            if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0]):
-                raise FileFormatError(f"{path}: T_world_base expects a (4, 4) rigid transform with "
-                                      f"last row 0 0 0 1, got {brief(T[3].tolist())}")
         target = data.get("target", np.array(""))
         if target.dtype.kind != "U" or target.shape != ():
             raise FileFormatError(f"{path}: target expects one string, got dtype "
