@@ -14,7 +14,10 @@ complex, object or structured arrays are FileFormatErrors naming the file.
 
 from __future__ import annotations
 
+import contextlib
 import io
+import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -299,8 +302,13 @@ def _pcd_columns(rows, fields, layout):
     return positions, normals
 
 
-def _ply_header(path: Path) -> int:
-    """The vertex count of a .ply file, once its header agrees with its data."""
+def _ply_header(path: Path):
+    """(vertex count, columns or None) of a .ply file, once its header agrees with its data.
+
+    ``columns`` is (positions, normals or None) read here for an ascii file whose
+    vertices come first with scalar properties: Open3D's ascii reader (RPly) fails on
+    ``inf`` and ``nan`` tokens and then returns unread memory.
+    """
     import struct
 
     with open(path, "rb") as f:
@@ -353,7 +361,10 @@ def _ply_header(path: Path) -> int:
                        None if any(p[0] == "list" for p in props) else len(props))
                       for name, count, props in elements]
             _scan_ascii(f, path, len(lines) + 1, blocks)
-            return n
+            props = elements[vertex][2]
+            if vertex != 0 or any(p[0] == "list" for p in props):
+                return n, None
+            return n, _ply_ascii_columns(path, len(lines), n, [p[1] for p in props])
         end = "<" if fmt == "binary_little_endian" else ">"
         size = path.stat().st_size
         at = offset
@@ -382,7 +393,7 @@ def _ply_header(path: Path) -> int:
         props = elements[vertex][2]
         row = sum(p[2] for p in props if p[0] == "scalar")
         if any(p[0] == "list" for p in props) or row == 0:
-            return n  # rows of varying size: Open3D's count is checked after the read
+            return n, None  # rows of varying size: Open3D's count is checked after the read
         available = max(size - at, 0)
         there = min(available // row, n)
         last = vertex == len(elements) - 1
@@ -392,7 +403,17 @@ def _ply_header(path: Path) -> int:
             raise FileFormatError(f"{path}: the header claims {n} points ({n * row} bytes) but the "
                                   f"file holds {there} ({available} bytes); the file is truncated "
                                   "or its header is wrong")
-        return n
+        return n, None
+
+
+def _ply_ascii_columns(path: Path, header_lines: int, n: int, names: list):
+    """(positions, normals or None) of the first ``n`` ascii rows after the header."""
+    cols = {name: i for i, name in enumerate(names)}
+    normal = ("nx", "ny", "nz")
+    use = [cols[a] for a in "xyz"] + ([cols[a] for a in normal] if set(normal) <= set(cols) else [])
+    rows = np.loadtxt(path, dtype=np.float64, skiprows=header_lines, max_rows=n, usecols=use,
+                      ndmin=2) if n else np.zeros((0, len(use)))
+    return np.ascontiguousarray(rows[:, :3]), (rows[:, 3:6].copy() if len(use) == 6 else None)
 
 
 def _npy_header(f, where: str, size: int):
@@ -480,6 +501,36 @@ def read_json(path):
         raise FileFormatError(f"{path}: not valid JSON ({_cut(exc)})") from None
 
 
+@contextlib.contextmanager
+def _native_output():
+    """Capture what native code prints on stdout and stderr (file descriptors 1 and 2).
+
+    Yields a function returning the captured lines, once the block has ended. A pipe
+    drained by a thread, so nothing is written to disk and no amount of output blocks.
+    """
+    import threading
+
+    chunks: list[bytes] = []
+    read_end, write_end = os.pipe()
+    drain = threading.Thread(target=lambda: chunks.extend(iter(lambda: os.read(read_end, 65536),
+                                                               b"")), daemon=True)
+    drain.start()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    try:
+        os.dup2(write_end, 1)
+        os.dup2(write_end, 2)
+        yield lambda: b"".join(chunks).decode("utf-8", "replace").splitlines()
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, write_end):
+            os.close(fd)
+        drain.join()
+        os.close(read_end)
+
+
 def read_points(path) -> PointFile:
     """Read a point file. Raises FileFormatError on an unknown or unreadable file."""
     path = Path(path)
@@ -509,15 +560,20 @@ def read_points(path) -> PointFile:
         # claims, and returns uninitialised or zero rows for what a file lacks
         if ext == ".pcd":
             claimed, vp, columns = _pcd_header(path)
-            if columns is not None:
-                positions, normals = columns
-                return PointFile(np.ascontiguousarray(positions), normals, None, vp)
         else:
-            claimed, vp = _ply_header(path), None
+            (claimed, columns), vp = _ply_header(path), None
+        if claimed == 0:
+            raise FileFormatError(f"{path}: no points (its header claims 0): an empty file")
+        if columns is not None:  # read here: see _pcd_header and _ply_header
+            return PointFile(np.ascontiguousarray(columns[0]), columns[1], None, vp)
         import open3d as o3d
 
-        pcd = o3d.io.read_point_cloud(str(path), remove_nan_points=False,
-                                      remove_infinite_points=False)
+        with _native_output() as said:
+            pcd = o3d.io.read_point_cloud(str(path), remove_nan_points=False,
+                                          remove_infinite_points=False)
+        failure = [line for line in said() if "fail" in line.lower() or "error" in line.lower()]
+        if failure:  # Open3D reports a failed read on stdout and still returns a cloud
+            raise FileFormatError(f"{path}: Open3D could not read it ({brief(failure[0], 120)})")
         pos = np.asarray(pcd.points, dtype=np.float64)
         if pos.shape[0] == 0:
             raise FileFormatError(f"{path}: Open3D read no points (unreadable or empty file)")

@@ -168,7 +168,7 @@ def test_empty_ply_is_an_error(tmp_path):
     path = tmp_path / "empty.ply"
     path.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\n"
                     "property float y\nproperty float z\nend_header\n")
-    with pytest.raises(FileFormatError, match=r"empty\.ply: Open3D read no points"):
+    with pytest.raises(FileFormatError, match=r"empty\.ply: no points"):
         read_points(path)
 
 
