@@ -259,8 +259,7 @@ class PreparedScene:
     distribution: object  # canon frame, voxel-merged, normals facing the viewpoint
     environment: object  # canon frame
     key: str
-    #: which rows of the scene as given are finite (N,): part indices and masks name those
-    #: rows; None when every row is (then the rows are ``points_world``'s)
+    #: which rows of the scene as given are finite (N,): part indices and masks name those rows
     rows_finite: np.ndarray | None = None
 
     def to_canon(self, points_world):
@@ -498,8 +497,7 @@ class GraspEngine:
         env = Environment.from_points(dist.positions, resolution=cfg.collision_resolution,
                                       support_plane=plane_canon,
                                       plane_tolerance=cfg.plane_tolerance)
-        prepared = PreparedScene(finite, T_world_canon, dist, env, key,
-                                 None if rows_finite.all() else rows_finite)
+        prepared = PreparedScene(finite, T_world_canon, dist, env, key, rows_finite)
         self._remember(key, prepared)
         return prepared
 
@@ -534,10 +532,7 @@ class GraspEngine:
             if len(inside) == 0:
                 raise InputError("The part's box holds no scene point; check its frame and units")
             return part.transform(invert(prepared.T_world_canon)), prepared.to_canon(inside), 0
-        rows_finite = prepared.rows_finite
-        if rows_finite is None:
-            rows_finite = np.ones(len(pts), dtype=bool)
-        rows = part_rows(part, rows_finite)
+        rows = part_rows(part, prepared.rows_finite)
         inside = pts[rows.indices]
         if len(inside) < 3:
             dropped = f" ({rows.nonfinite} named rows are NaN or inf)" if rows.nonfinite else ""
