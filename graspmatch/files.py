@@ -112,7 +112,8 @@ def npy_bytes(arr) -> bytes:
     return buf.getvalue()
 
 
-def load_npy(path: Path, where: str, error=FileFormatError) -> np.ndarray:
+def load_npy(path: Path, where: str, error=FileFormatError, data: bytes | None = None
+             ) -> np.ndarray:
     """Load a numeric ``.npy`` file without pickle.
 
     Parameters
@@ -122,21 +123,24 @@ def load_npy(path: Path, where: str, error=FileFormatError) -> np.ndarray:
         Where the file was named (file and JSON path), for the message.
     error : type
         The exception class to raise.
+    data : bytes, optional
+        The file's bytes, already read (and checked) by the caller: parsed instead of
+        reading the file again.
 
     Raises
     ------
     error
         When the file is missing, unreadable without pickle, or not numeric.
     """
-    if not path.is_file():
+    if data is None and not path.is_file():
         raise error(f"{where}: array file {path} is missing")
     try:
-        arr = np.load(path, allow_pickle=False)
+        arr = np.load(path if data is None else io.BytesIO(data), allow_pickle=False)
     except (ValueError, OSError, EOFError) as exc:
         raise error(f"{where}: {path.name} is not a readable .npy file without pickle ({exc})") \
             from None
-    if not isinstance(arr, np.ndarray) or not (np.issubdtype(arr.dtype, np.number)
-                                               or arr.dtype == np.bool_):
+    if not isinstance(arr, np.ndarray) or np.iscomplexobj(arr) \
+            or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == np.bool_):
         raise error(f"{where}: {path.name} holds dtype {getattr(arr, 'dtype', type(arr))}, "
                     "expected numbers")
     return arr

@@ -685,7 +685,7 @@ class _Reader:
             self.fail(f"{path}.{k}.sha256", f"{v['file']} has checksum {digest[:12]}..., the "
                       f"manifest says {v['sha256'][:12]}...: the file changed or is corrupt; "
                       "rebuild the library")
-        return load_npy(p, f"{where}.file ({v['file']})", TemplateLibraryError)
+        return load_npy(p, f"{where}.file ({v['file']})", TemplateLibraryError, data=data)
 
 
 def _read_template(r: _Reader, e, path, clusters) -> Template:
