@@ -123,7 +123,7 @@ def test_library_list_and_query_default_to_the_bundled_library(capsys):
 
     argv = ["query", "scene.npz", "--part-label", "body"]
     args = build_parser(argv).parse_args(argv)
-    assert args.library is None  # resolved to the bundled library at use
+    assert args.library == str(default_library())
 
 
 # --------------------------------------------------------------------------

@@ -81,7 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser):
     p.set_defaults(library_handler=_generate)
 
     p = sub.add_parser("list", help="list a library's templates")
-    p.add_argument("library", metavar="DIR", nargs="?", default=None,
+    p.add_argument("library", metavar="DIR", nargs="?", default=str(default_library()),
                    help="library folder (default: the bundled library)")
     p.add_argument("--cluster", help="only this cluster (name or id)")
     p.add_argument("--hand", help="only this hand")
@@ -240,8 +240,6 @@ def _generate(args):
 
 
 def _list(args):
-    if args.library is None:
-        args.library = str(default_library())
     lib = TemplateLibrary.load(args.library)
     cluster = args.cluster
     if cluster is not None and cluster.isdigit():

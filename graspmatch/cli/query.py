@@ -81,7 +81,7 @@ def add_query_arguments(parser, demo=False):
         parser.add_argument("scene", metavar="SCENE",
                             help="scene cloud, world frame: .npz labelled cloud, or a point file "
                                  "(.xyz/.txt/.npy/.ply/.pcd)")
-    parser.add_argument("--library", metavar="DIR", default=None,
+    parser.add_argument("--library", metavar="DIR", default=str(default_library()),
                         help="template library folder (default: the bundled library, "
                              "graspmatch/data/templates)")
     if not demo:
@@ -179,7 +179,7 @@ def _run(args, scene_path, units, viewpoint, part_getter):
         else:
             T_base = np.eye(4)
         arm = load_arm(args.arm, hand=args.hand, T_world_base=T_base)
-    engine = GraspEngine(_library_dir(args), args.hand, arm=arm)
+    engine = GraspEngine(args.library, args.hand, arm=arm)
     cluster = args.cluster
     if cluster is not None and cluster.isdigit():
         cluster = int(cluster)
@@ -199,11 +199,6 @@ def _run(args, scene_path, units, viewpoint, part_getter):
     else:
         _print_table(result)
     return 0
-
-
-def _library_dir(args) -> str:
-    """``--library``, or the bundled library when it was not given."""
-    return str(default_library()) if args.library is None else args.library
 
 
 def add_arguments(parser):
@@ -236,11 +231,11 @@ def run_demo(args) -> int:
     args.png = args.png or str(out / "demo.png")
     cloud = LabelledCloud.load(DEMO_SCENE)
     if args.cluster is None:  # the templates of the part's own cluster, as the source does
-        found = TemplateLibrary.load(_library_dir(args)).cluster_of_part(args.part)
+        found = TemplateLibrary.load(args.library).cluster_of_part(args.part)
         args.cluster = found.name if found is not None else None
     print(f"demo scene: {DEMO_SCENE.name}, a simulated 640x480 depth view of a {cloud.target!r} "
           f"(novel object), {len(cloud.points)} points; part {args.part!r}; "
-          f"library {_library_dir(args)}",
+          f"library {args.library}",
           file=sys.stderr)
     return _run(args, DEMO_SCENE, "m", None, lambda points, labelled: labelled.part_mask(args.part))
 
@@ -257,7 +252,8 @@ def run_prepare(args) -> int:
     instead of compiling them; on a warm cache this takes a few seconds.
     """
     t0 = time.perf_counter()
-    demo = argparse.Namespace(library=None, hand="franka", cluster=None, arm="panda", base=None,
+    demo = argparse.Namespace(library=str(default_library()), hand="franka", cluster=None,
+                              arm="panda", base=None,
                               k=1, seed=0, json=False, html=None, png=None, part="body")
     with contextlib.redirect_stdout(io.StringIO()):
         _run(demo, DEMO_SCENE, "m", None, lambda points, labelled: labelled.part_mask(demo.part))
