@@ -44,7 +44,7 @@ from graspmatch.obb import OrientedBox
 __all__ = ["BOUND_SLACK", "LEVELS_PER_SCENE", "MAX_CELLS", "MAX_ITEMS", "SCENE_CACHE_SIZE",
            "VIEW_BEHIND_SPACINGS", "VIEW_BIN_FACTOR", "VIEW_MAX_BEHIND", "AlignConfig",
            "Alignment", "PreparedAlignScene", "ViewImage", "align", "clear_scene_cache",
-           "prepare_scene", "view_image"]
+           "prepare_scene", "score_poses", "view_image"]
 
 #: scenes :func:`align` keeps prepared (most recent first out last), each with its levels
 SCENE_CACHE_SIZE = 2
@@ -596,6 +596,44 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None,
     seconds["polish"] = time.perf_counter() - t3
     seconds["total"] = time.perf_counter() - t0
     return _result(search, proposals, refined, polished, seconds)
+
+
+def score_poses(template, scene, poses, part=None, config=None) -> np.ndarray:
+    """Scores of given template poses, on the scale of :attr:`Alignment.scores`.
+
+    The same fine-level correlation on every template point as the last step
+    of :func:`align` (free space included when the scene has a viewpoint), so
+    a pose moved a little from an aligned one can be compared with it: the
+    engine's refinement keeps a moved pose only while it keeps enough of the
+    aligned pose's score.
+
+    Parameters
+    ----------
+    template : SurfaceDistribution
+    scene : SurfaceDistribution or PreparedAlignScene
+    poses : array-like, shape (k, 4, 4)
+        Template poses in the scene frame.
+    part : OrientedBox, optional
+        As for :func:`align` (it selects the same scene levels).
+    config : AlignConfig, optional
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        Normalised scores (mean scene density at the moved template points over
+        the scene's own), less ``config.free_space`` times the free-space share.
+    """
+    config = AlignConfig() if config is None else config
+    raw_scene, _, keep = _check_inputs(template, scene, part, 1, config, None)
+    prep = prepare_scene(scene)
+    search = _prepare(template, prep, raw_scene, part, config, keep)
+    poses = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4))
+    if search.index_fine is None or len(poses) == 0:
+        return np.zeros(len(poses))
+    raw = np.empty(len(poses))
+    native_search.score_poses(search.index_fine, poses, template.positions,
+                              template.orientations, template.weights, search.mode, raw)
+    return raw / search.fine.norm
 
 
 class _Search(NamedTuple):
