@@ -14,14 +14,17 @@ template becomes a :class:`Grasp`; grasps are ranked by score across templates.
 from __future__ import annotations
 
 import hashlib
+import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
-from scipy.spatial import ConvexHull
+from scipy.spatial import ConvexHull, cKDTree
 
-from graspmatch.core.alignment import AlignConfig, align
+from graspmatch.core.alignment import AlignConfig, align, bandwidths, score_poses
+from graspmatch.core.completion import FreeSpace, complete_part
 from graspmatch.core.surface import SurfaceDistribution
 from graspmatch.core.voxels import voxel_means
 from graspmatch.exceptions import InputError, brief
@@ -30,11 +33,109 @@ from graspmatch.library.templates import TemplateLibrary
 from graspmatch.obb import OrientedBox
 from graspmatch.pointio import read_points
 from graspmatch.poses import invert
-from graspmatch.robots.collision import Environment, check_arm, check_hand, fit_support_plane
+from graspmatch.robots.collision import (CollisionReport, Environment, check_arm, check_hand,
+                                         fit_support_plane)
+from graspmatch.robots.grip import close_on_points, points_in_hand
 from graspmatch.robots.hands import load_hand
 
-__all__ = ["CANON_DECIMALS", "EngineConfig", "Grasp", "GraspEngine", "PartRows", "PreparedScene",
-           "QueryResult", "TemplateReport", "part_rows"]
+__all__ = ["CANON_DECIMALS", "COMPLETIONS", "RANKINGS", "EngineConfig", "Grasp", "GraspEngine",
+           "PartRows", "PreparedScene", "QueryResult", "TemplateReport", "closing_key",
+           "part_rows", "rank_key"]
+
+#: the orders of EngineConfig.rank
+RANKINGS = ("score", "quality", "combined")
+#: the choices of EngineConfig.completion
+COMPLETIONS = ("symmetry", "extrude", None)
+#: the cheap first pass of the pre-screen: a sixth of the part search's proposals,
+#: two short annealing stages, one short polish, one pose per template, one bandwidth
+PRESCREEN_SEARCH = dict(n_proposals=256, stages=((64, 4, 32), (8, 8, 48)), n_polish=1,
+                        polish_steps=6)
+#: templates aligned at a time past the pre-screen's first M, while no grasp holds
+PRESCREEN_STEP = 4
+
+
+def _holds(grasp):
+    """The grasp's closing check found force closure and an antipodal pair (or did not run)."""
+    q = grasp.quality
+    return q is None or (q["epsilon"] > 0 and q["friction_margin_deg"] >= 0)
+
+
+#: the refinement's moves from a pose: metres along the closing axis and the approach
+#: axis (wrist frame), degrees about the approach axis
+REFINE_STEPS = {"closing": (-0.006, -0.004, -0.002, 0.002, 0.004, 0.006),
+                "approach": (-0.005, -0.002, 0.002, 0.005),
+                "turn_deg": (-15.0, -10.0, -5.0, 5.0, 10.0, 15.0)}
+#: candidates of one template that are refined at most (the best-scored that do not hold)
+REFINE_CANDIDATES = 1
+#: candidates of one template that pass the checks before the best of them is taken
+POOL_SIZE = 3
+
+
+class _PartContext(NamedTuple):
+    points: np.ndarray  # the part's known surface: seen (merged) points and completed ones
+    normals: np.ndarray
+    added: np.ndarray  # the completed points alone
+    centre: np.ndarray
+    radius: float
+    completion_dict: dict
+
+
+def _diagonal(points):
+    return float(np.linalg.norm(points.max(axis=0) - points.min(axis=0)))
+
+
+def _moved(T, translation_wrist, angle):
+    """T moved by a translation in its own (wrist) frame or turned about its z axis."""
+    out = np.array(T, dtype=np.float64, copy=True)
+    if translation_wrist is not None:
+        out[:3, 3] += T[:3, :3] @ translation_wrist
+    if angle is not None:
+        c, s = math.cos(angle), math.sin(angle)
+        out[:3, :3] = T[:3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return out
+
+
+def _margin_share(margin_deg, mu):
+    """The friction margin as a share of the cone's half-angle, clipped to [0, 1]."""
+    cone = math.degrees(math.atan(mu))
+    return min(max(float(margin_deg) / cone, 0.0), 1.0)
+
+
+def closing_key(closing, score, mu):
+    """How one template's candidates are compared: (antipodal, S* (0.5 + 0.5 m)).
+
+    ``m`` is the friction margin over the cone's half-angle atan(mu), clipped to
+    [0, 1]: a grasp whose pads oppose along both normals keeps its whole score,
+    one at the edge of a cone half of it. Antipodal candidates come first. With
+    no closing check (None) the key is the score alone.
+    """
+    if closing is None:
+        return (True, float(score))
+    return (bool(closing.antipodal),
+            float(score) * (0.5 + 0.5 * _margin_share(closing.friction_margin_deg, mu)))
+
+
+def rank_key(grasp, rank="combined", mu=0.5):
+    """The sort key (larger first) of grasps across templates under EngineConfig.rank.
+
+    - ``"score"``: S*.
+    - ``"quality"``: grasps that hold first (force closure, epsilon > 0, and the
+      line between the pads inside both friction cones), then by epsilon.
+    - ``"combined"``: grasps that hold first, then S* (0.5 + 0.5 m), m the
+      friction margin's share of the cone (see :func:`closing_key`).
+
+    A grasp without a closing check (``quality`` None) counts as holding.
+    """
+    q = grasp.quality
+    if rank == "score":
+        return (float(grasp.score),)
+    if q is None:
+        return (True, float(grasp.score), float(grasp.score))
+    holds = q["epsilon"] > 0 and q["friction_margin_deg"] >= 0
+    if rank == "quality":
+        return (holds, float(q["epsilon"]), float(grasp.score))
+    return (holds, float(grasp.score) * (0.5 + 0.5 * _margin_share(q["friction_margin_deg"], mu)),
+            float(grasp.score))
 
 
 @dataclass(frozen=True)
@@ -80,6 +181,38 @@ class EngineConfig:
         On ``bench transfer --scenes 5``: 75 of 225 templates executed and 33
         grasps succeeded, against 43 and 27 with ``--no-plane-in-search``;
         the best grasp succeeded in 16 of 45 scenes either way.
+    mu : friction coefficient of the closing check's force-closure quality (0.5).
+    closing_check : close the hand on the part as the engine knows it (observed
+        points plus the completion) and drop candidates whose opposition links
+        touch nothing, whose contacts miss the pads, or whose part is wider
+        than the hand opens (docs/grasp_quality.md).
+    closing_clearance : at the preshape, every hand link must keep this far
+        from the part's known surface (2 mm: the sensor sees a surface only to
+        its point spacing and noise. On the candidates of 4 simulated views
+        (can, container, bottle, tall mug), the check let 28 poses hold at 2 mm
+        and the judge accepted 27; at 3 mm 18 and 18, losing 16 the judge
+        accepted; at 1 mm 38 and 31).
+    completion : how the part's unseen side is filled in before the collision
+        and closing checks: "symmetry" (mirror about a vertical plane, searched
+        and scored by the free space the sensor saw, falling back to
+        extrusion when no plane fits), "extrude" (the silhouette pushed away
+        from the sensor down to the support plane) or None.
+    refine : search a little around each aligned pose (slides along the
+        closing and approach axes, turns about the approach axis) for one that
+        clears the preshape and closes better, without leaving the template's
+        fit (``refine_keep`` of its score).
+    refine_keep : a refined pose keeps at least this share of the candidate's score (0.5:
+        the score is sharply peaked; on views of a can and a container, slides of
+        2, 4 and 8 mm along the closing axis kept a median 93%, 73% and 7% of it,
+        turns of 5 and 15 degrees about the approach 92% and 48%).
+    rank : how grasps are ordered across templates: "score" (S* alone),
+        "quality" (the closing check's epsilon) or "combined" (the default;
+        see :func:`rank_key`).
+    prescreen : align fully only the best M templates of a cheap first pass
+        over the cluster (M = ``prescreen``); 0 aligns every template fully.
+    prescreen_limit : when none of those M gives a grasp that holds, go on down
+        the pre-screen's order, PRESCREEN_STEP templates at a time, up to this
+        many templates aligned in all (24).
     """
 
     n_candidates: int = 24
@@ -95,6 +228,15 @@ class EngineConfig:
     align: object = None
     orientation_kind: str = "s2"
     plane_in_search: bool = True
+    mu: float = 0.5
+    closing_check: bool = True
+    closing_clearance: float = 0.002
+    completion: str | None = "symmetry"
+    refine: bool = True
+    refine_keep: float = 0.5
+    rank: str = "combined"
+    prescreen: int = 8
+    prescreen_limit: int = 24
 
     def align_config(self):
         """The AlignConfig the engine's alignments run with (see ``align``)."""
@@ -125,6 +267,10 @@ class Grasp:
     score: float
     candidate_rank: int
     backoff: float = 0.0
+    #: the closing check's result: {"epsilon", "contacts", "friction_margin_deg"} (None unchecked)
+    quality: dict | None = None
+    #: how the part was completed for this grasp's checks: {"method", "consistency", "points"}
+    completion: dict | None = None
 
     def to_dict(self) -> dict:
         out = {}
@@ -137,11 +283,16 @@ class Grasp:
 class TemplateReport:
     """What happened to one template's candidates.
 
-    candidates : poses the alignment returned; below_score : dropped by min_score;
+    candidates : poses the alignment returned (none when ``screened_out``: the
+    pre-screen did not keep the template; ``best_score`` is then its cheap score);
+    below_score : dropped by min_score;
     collision : dropped because the hand collided (``colliding_links`` counts
     link -> obstacle pairs); ik : dropped because the arm could not reach the
     grasp, pre-grasp or retreat (``ik_failures`` lists the pose and the reason,
-    with the residual); feasible : the rank of the accepted candidate or None.
+    with the residual); closing : dropped by the closing check
+    (``closing_reasons`` counts them by reason); refined : candidates the
+    refinement moved to a pose that passed; feasible : the rank of the accepted
+    candidate or None.
     """
 
     template_id: str
@@ -157,6 +308,10 @@ class TemplateReport:
     best_score: float = 0.0
     align_reason: str = ""
     seconds: dict = field(default_factory=dict)
+    closing: int = 0
+    closing_reasons: dict = field(default_factory=dict)
+    refined: int = 0
+    screened_out: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -175,6 +330,8 @@ class QueryResult:
     seconds: dict
     part_obb: object
     part_nonfinite: int = 0
+    #: the part's completion: {"method", "consistency", "points", "plane"}
+    completion: dict | None = None
 
     def __len__(self):
         return len(self.grasps)
@@ -217,14 +374,20 @@ class QueryResult:
 
     def rejection_counts(self) -> dict:
         """Totals over templates: candidates, below_score, collision, ik, feasible templates."""
-        tot = {"templates": len(self.report), "candidates": 0, "below_score": 0,
-               "collision": 0, "ik": 0, "feasible_templates": 0}
+        tot = {"templates": len(self.report), "screened_out": 0, "candidates": 0,
+               "below_score": 0, "collision": 0, "closing": 0, "ik": 0, "refined": 0,
+               "feasible_templates": 0, "closing_reasons": {}}
         for r in self.report:
+            tot["screened_out"] += r.screened_out
             tot["candidates"] += r.candidates
             tot["below_score"] += r.below_score
             tot["collision"] += r.collision
+            tot["closing"] += r.closing
             tot["ik"] += r.ik
+            tot["refined"] += r.refined
             tot["feasible_templates"] += r.feasible is not None
+            for why, n in r.closing_reasons.items():
+                tot["closing_reasons"][why] = tot["closing_reasons"].get(why, 0) + n
         return tot
 
     def to_dict(self) -> dict:
@@ -235,6 +398,7 @@ class QueryResult:
             "seconds": dict(self.seconds),
             "part_obb": None if self.part_obb is None else self.part_obb.to_dict(),
             "part_nonfinite": int(self.part_nonfinite),
+            "completion": self.completion,
         }
 
 
@@ -384,6 +548,7 @@ class GraspEngine:
         self._templates = {}
         self._hulls = {}
         self._scene_cache = {}
+        self._free_spaces = {}
         if not self.library.select(hand=self.hand.name):
             hands = sorted({t.hand for t in self.library.select()})
             raise InputError(f"The library has no templates for hand {self.hand.name!r}; "
@@ -573,7 +738,8 @@ class GraspEngine:
                                  or seed < 0):
             raise InputError(f"Expected seed as None or an integer >= 0, got {brief(seed)}")
         t_start = time.perf_counter()
-        seconds = {"prepare": 0.0, "align": 0.0, "collision": 0.0, "ik": 0.0}
+        seconds = {"prepare": 0.0, "complete": 0.0, "prescreen": 0.0, "align": 0.0,
+                   "collision": 0.0, "closing": 0.0, "refine": 0.0, "ik": 0.0}
         t = time.perf_counter()
         prepared = self.prepare_scene(scene, viewpoint)
         obb, part_points, part_nonfinite = self._locate(prepared, part)
@@ -581,83 +747,355 @@ class GraspEngine:
         if not templates:
             raise InputError(f"No templates for hand {self.hand.name!r} in cluster {cluster!r}; "
                              f"clusters: {self.library.clusters}")
+        self._check_choices()
         seconds["prepare"] = time.perf_counter() - t
+        t = time.perf_counter()
+        ctx = self._part_context(prepared, part_points)
+        seconds["complete"] = time.perf_counter() - t
         acfg = self.config.align_config()
         rng = np.random.default_rng(seed)
         seeds = rng.integers(0, 2**31 - 1, size=len(templates))
-        grasps, reports = [], []
-        for template, tseed in zip(templates, seeds):
+        t = time.perf_counter()
+        order, cheap = self._prescreen(templates, seeds, prepared, obb)
+        seconds["prescreen"] = time.perf_counter() - t
+        cfg = self.config
+        first = len(order) if cfg.prescreen <= 0 else min(int(cfg.prescreen), len(order))
+        limit = len(order) if cfg.prescreen <= 0 else min(
+            max(int(cfg.prescreen_limit), first), len(order))
+        grasps, reports = [], {}
+
+        def run(batch):
+            # templates of a size share scene levels: aligned one size after another (the
+            # order changes no result, each template has its own seed)
+            for i in sorted(batch, key=lambda i: _diagonal(
+                    self.template_distribution(templates[i]).positions)):
+                template = templates[i]
+                rep = TemplateReport(template.id, template.cluster_name, template.grasp_type)
+                reports[i] = rep
+                g = self._template_grasp(template, int(seeds[i]), prepared, obb, part_points,
+                                         ctx, acfg, rep, seconds)
+                if g is not None:
+                    grasps.append(g)
+
+        run(order[:first])
+        done = first
+        # no grasp that holds among the pre-screen's best: go on down its order
+        while done < limit and not any(_holds(g) for g in grasps):
+            run(order[done:done + PRESCREEN_STEP])
+            done = min(done + PRESCREEN_STEP, limit)
+        for i in order[done:]:
+            template = templates[i]
             rep = TemplateReport(template.id, template.cluster_name, template.grasp_type)
-            t = time.perf_counter()
+            rep.screened_out = True
+            rep.best_score = cheap[i]
+            rep.align_reason = "not among the pre-screen's best templates"
+            reports[i] = rep
+        reports = [reports[i] for i in range(len(templates))]
+        grasps.sort(key=lambda g: rank_key(g, self.config.rank, self.config.mu), reverse=True)
+        seconds["total"] = time.perf_counter() - t_start
+        return QueryResult(tuple(grasps[: int(k)]), tuple(reports), seconds,
+                           obb.transform(prepared.T_world_canon), part_nonfinite,
+                           ctx.completion_dict)
+
+    # ------------------------------------------------------------ query steps
+    def _check_choices(self):
+        cfg = self.config
+        if cfg.rank not in RANKINGS:
+            raise InputError(f"EngineConfig.rank must be one of {RANKINGS}, got {cfg.rank!r}")
+        if cfg.completion not in COMPLETIONS:
+            raise InputError(f"EngineConfig.completion must be one of {COMPLETIONS}, "
+                             f"got {cfg.completion!r}")
+        if isinstance(cfg.prescreen, bool) or not isinstance(cfg.prescreen, (int, np.integer)) \
+                or cfg.prescreen < 0:
+            raise InputError(f"EngineConfig.prescreen must be an integer >= 0, got "
+                             f"{brief(cfg.prescreen)}")
+        if not (np.isfinite(cfg.mu) and cfg.mu > 0):
+            raise InputError(f"EngineConfig.mu must be a positive number, got {brief(cfg.mu)}")
+
+    def _part_context(self, prepared, part_points) -> "_PartContext":
+        """The part's surface as the engine knows it: seen points (merged, with their
+        normals) plus the completion of its unseen side."""
+        dist = prepared.distribution
+        tree = cKDTree(part_points)
+        near, _ = tree.query(dist.positions, distance_upper_bound=max(self.config.scene_voxel,
+                                                                       0.002) * 1.01)
+        sel = np.isfinite(near)
+        surf = np.ascontiguousarray(dist.positions[sel])
+        nrm = np.ascontiguousarray(dist.orientations[sel][:, :3])
+        if len(surf) < 3:  # the merge moved every point: use the raw points, normals to the sensor
+            surf = np.asarray(part_points, np.float64)
+            vp = dist.viewpoint if dist.viewpoint is not None else np.zeros(3)
+            nrm = vp - surf
+            nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+        completion = None
+        if self.config.completion is not None:
+            plane = prepared.environment.support_plane
+            vp = dist.viewpoint if dist.viewpoint is not None else np.zeros(3)
+            completion = complete_part(surf, nrm, vp, plane,
+                                       scene_points=self._free_space(prepared, vp),
+                                       method=self.config.completion)
+        if completion is not None and len(completion.points):
+            known = np.vstack([surf, completion.points])
+            known_n = np.vstack([nrm, completion.normals])
+            added = np.ascontiguousarray(completion.points)
+        else:
+            known, known_n, added = surf, nrm, np.zeros((0, 3))
+        centre = known.mean(axis=0)
+        radius = float(np.linalg.norm(known - centre, axis=1).max())
+        info = (completion.to_dict() if completion is not None else
+                {"method": None, "consistency": 1.0, "points": 0, "plane": None})
+        return _PartContext(known, known_n, added, centre, radius, info)
+
+    def _free_space(self, prepared, viewpoint):
+        """The view's free space for the completion, from the raw points (one depth view's
+        spacing), built once per prepared scene."""
+        fs = self._free_spaces.get(prepared.key)
+        if fs is None:
+            fs = FreeSpace(prepared.to_canon(prepared.points_world), viewpoint)
+            if len(self._free_spaces) >= 4:
+                self._free_spaces.pop(next(iter(self._free_spaces)))
+            self._free_spaces[prepared.key] = fs
+        return fs
+
+    def _prescreen(self, templates, seeds, prepared, obb):
+        """(template indices best first, cheap score per template).
+
+        Without a pre-screen (or with no more templates than it keeps) the order
+        is the library's and the scores are 0."""
+        M = int(self.config.prescreen)
+        if M <= 0 or len(templates) <= M:
+            return list(range(len(templates))), [0.0] * len(templates)
+        acfg = self.config.align_config()
+        # one pair of bandwidths for every template (those of the median-sized one), so
+        # the pass builds one pair of scene levels, which that size's full alignments reuse
+        dists = [self.template_distribution(t) for t in templates]
+        median = dists[int(np.argsort([_diagonal(d.positions) for d in dists])[len(dists) // 2])]
+        h, h_fine = bandwidths(median, prepared.distribution, acfg)
+        cheap = replace(acfg, h=h, h_fine=h_fine, **PRESCREEN_SEARCH)
+        scores = []
+        for template, tseed in zip(templates, seeds):
             al = align(self.template_distribution(template), prepared.distribution, part=obb,
-                       n_results=self.config.n_candidates, seed=int(tseed), config=acfg,
+                       n_results=1, seed=int(tseed), config=cheap,
                        keep_above=self._keep_above(prepared, template.q_preshape))
-            dt = time.perf_counter() - t
-            seconds["align"] += dt
-            rep.seconds["align"] = dt
-            rep.candidates = len(al)
-            rep.align_reason = al.reason
-            rep.best_score = float(al.scores[0]) if len(al) else 0.0
-            q_pre = template.q_preshape
-            for rank, (T_canon_wrist, score) in enumerate(zip(al.T_scene_template, al.scores)):
-                if score < self.config.min_score:
-                    rep.below_score += len(al) - rank
+            scores.append(float(al.scores[0]) if len(al) else -np.inf)
+        order = [int(i) for i in np.argsort(-np.asarray(scores), kind="stable")]
+        return order, [x if np.isfinite(x) else 0.0 for x in scores]
+
+    def _collides(self, prepared, T, template, part_points, ctx):
+        """The first collision of the preshape hand at T (canon frame), or None.
+
+        The scene's points are checked by :func:`check_hand` (the part's points in
+        the closing region allowed); the completed points outside the closing
+        region are obstacles too."""
+        q_pre = template.q_preshape
+        col = check_hand(prepared.environment, self.hand, T, q_pre,
+                         ignore_points_world=part_points, grasp_type=template.grasp_type)
+        if col or not len(ctx.added):
+            return col or None
+        pw = (ctx.added - T[:3, 3]) @ T[:3, :3]
+        free = ~self.hand.closing_region(template.grasp_type).contains(pw)
+        if free.any():
+            _, link = points_in_hand(self.hand, q_pre, pw[free])
+            if link is not None:
+                return CollisionReport(True, link, "completion")
+        return None
+
+    def _clear(self, prepared, T, template, part_points, ctx):
+        """(pose, back-off, collision): T, or T backed off along its approach, if clear."""
+        col = self._collides(prepared, T, template, part_points, ctx)
+        if not col:
+            return T, 0.0, None
+        for d in self.config.backoff:
+            T_back = T.copy()
+            T_back[:3, 3] -= d * T[:3, 2]
+            if not self._collides(prepared, T_back, template, part_points, ctx):
+                return T_back, d, None
+        return T, 0.0, col
+
+    def _close(self, T, template, ctx, epsilon=False):
+        return close_on_points(self.hand, T, template.grasp_type, ctx.points, ctx.normals,
+                               mu=self.config.mu, centre=ctx.centre, radius=ctx.radius,
+                               contacts_per_link=3, epsilon=epsilon,
+                               clearance=self.config.closing_clearance)
+
+    def _refine(self, T, score, template, prepared, obb, part_points, ctx):
+        """A better pose near T: (pose, score, back-off, Closing) or None.
+
+        Coordinate search over the slide that centres the part between the pads
+        (:meth:`_centring`), slides along the closing axis and the approach
+        axis and turns about the approach axis (REFINE_STEPS), two rounds; a
+        move is kept when the hand clears the scene and the completion, the
+        closing check passes, the score stays above ``refine_keep`` of the
+        candidate's, and the closing is better (:func:`closing_key`)."""
+        cfg = self.config
+        dist = self.template_distribution(template)
+        axis = self.hand.closing_region(template.grasp_type).rotation[:, 0]
+        floor = cfg.refine_keep * score
+        best = None
+        current = T
+        for _ in range(2):
+            moves = []
+            centred = self._centring(current, template, ctx)
+            if centred is not None:
+                moves.append(centred)
+            for d in REFINE_STEPS["closing"]:
+                moves.append(_moved(current, axis * d, None))
+            for d in REFINE_STEPS["approach"]:
+                moves.append(_moved(current, np.array([0.0, 0.0, d]), None))
+            for a in REFINE_STEPS["turn_deg"]:
+                moves.append(_moved(current, None, np.radians(a)))
+            moves = np.array(moves)
+            s = score_poses(dist, prepared.distribution, moves, part=obb,
+                            config=cfg.align_config())
+            improved = False
+            for i in np.argsort(-s, kind="stable"):
+                if s[i] < floor:
                     break
+                Tm, back, col = self._clear(prepared, moves[i], template, part_points, ctx)
+                if col:
+                    continue
+                c = self._close(Tm, template, ctx)
+                if not c.ok:
+                    continue
+                sm = float(s[i])
+                if back:  # the backed-off pose is the one returned: its own score counts
+                    sm = float(score_poses(dist, prepared.distribution, Tm[None], part=obb,
+                                           config=cfg.align_config())[0])
+                    if sm < floor:
+                        continue
+                key = closing_key(c, sm, cfg.mu)
+                if best is None or key > best[4]:
+                    best = (Tm, sm, back, c, key)
+                    improved = True
+            if not improved:
+                break
+            current = best[0]
+            if best[3].holds:
+                break
+        return None if best is None else best[:4]
+
+    def _centring(self, T, template, ctx):
+        """T slid along the closing axis to centre the part's known points between the pads
+        (a finger that closes to its end before the part's far side touches nothing), or
+        None when the closing region holds no point or the part is centred already."""
+        box = self.hand.closing_region(template.grasp_type)
+        pw = (ctx.points - T[:3, 3]) @ T[:3, :3]
+        local = (pw - box.centre) @ box.rotation
+        inside = np.all(np.abs(local) <= 0.5 * box.extents, axis=1)
+        if not inside.any():
+            return None
+        x = local[inside, 0]
+        shift = 0.5 * (float(x.min()) + float(x.max()))
+        if abs(shift) < 1e-3:
+            return None
+        return _moved(T, box.rotation[:, 0] * shift, None)
+
+    def _template_grasp(self, template, tseed, prepared, obb, part_points, ctx, acfg, rep,
+                        seconds):
+        """The template's best feasible grasp (or None), filling its report."""
+        cfg = self.config
+        t = time.perf_counter()
+        al = align(self.template_distribution(template), prepared.distribution, part=obb,
+                   n_results=cfg.n_candidates, seed=tseed, config=acfg,
+                   keep_above=self._keep_above(prepared, template.q_preshape))
+        dt = time.perf_counter() - t
+        seconds["align"] += dt
+        rep.seconds["align"] = dt
+        rep.candidates = len(al)
+        rep.align_reason = al.reason
+        rep.best_score = float(al.scores[0]) if len(al) else 0.0
+        pool = []  # (key, rank, T, score, backoff, Closing)
+        refines = 0
+        for rank, (T0, score) in enumerate(zip(al.T_scene_template, al.scores)):
+            score = float(score)
+            if score < cfg.min_score:
+                rep.below_score += len(al) - rank
+                break
+            t = time.perf_counter()
+            T, backoff, col = self._clear(prepared, T0, template, part_points, ctx)
+            seconds["collision"] += time.perf_counter() - t
+            closing = None
+            if not col and cfg.closing_check:
                 t = time.perf_counter()
-                backoff = 0.0
-                col = check_hand(prepared.environment, self.hand, T_canon_wrist, q_pre,
-                                 ignore_points_world=part_points, grasp_type=template.grasp_type)
-                for d in self.config.backoff if col else ():
-                    T_back = T_canon_wrist.copy()
-                    T_back[:3, 3] -= d * T_canon_wrist[:3, 2]
-                    if not check_hand(prepared.environment, self.hand, T_back, q_pre,
-                                      ignore_points_world=part_points,
-                                      grasp_type=template.grasp_type):
-                        col, backoff, T_canon_wrist = None, d, T_back
-                        break
-                seconds["collision"] += time.perf_counter() - t
+                closing = self._close(T, template, ctx)
+                seconds["closing"] += time.perf_counter() - t
+            passed = not col and (closing is None or closing.ok)
+            holds = passed and (closing is None or closing.holds)
+            if passed:
+                pool.append((closing_key(closing, score, cfg.mu), rank, T, score, backoff,
+                             closing))
+            if not holds and cfg.refine and cfg.closing_check and refines < REFINE_CANDIDATES:
+                refines += 1
+                t = time.perf_counter()
+                better = self._refine(T0, score, template, prepared, obb, part_points, ctx)
+                seconds["refine"] += time.perf_counter() - t
+                if better is not None:
+                    Tr, sr, br, cr = better
+                    pool.append((closing_key(cr, sr, cfg.mu), rank, Tr, sr, br, cr))
+                    rep.refined += 1
+                    holds = cr.holds
+                    passed = True
+            if not passed:
                 if col:
                     rep.collision += 1
                     key = f"{col.link}->{col.obstacle}"
                     rep.colliding_links[key] = rep.colliding_links.get(key, 0) + 1
-                    continue
-                T_world_wrist = prepared.T_world_canon @ T_canon_wrist
-                T_pre = T_world_wrist @ template.T_wrist_pregrasp
-                # lifted along the support plane's normal (the canon frame's z)
-                T_ret = prepared.T_world_canon @ _lift(T_canon_wrist, self.config.retreat_lift)
-                q_arm = (None, None, None)
-                if self.arm is not None:
-                    t = time.perf_counter()
-                    sols = self.arm.check_sequence([T_world_wrist, T_pre, T_ret], seed=int(tseed),
-                                                   restarts=self.config.ik_restarts)
-                    ok = all(bool(s) for s in sols)
-                    if ok and self.config.check_arm_collision:
-                        for s in sols:
-                            arm_col = check_arm(prepared.environment, self.arm, s.q,
-                                                T_env_world=invert(prepared.T_world_canon))
-                            if arm_col:
-                                ok = False
-                                rep.ik_failures.append({"pose": "arm", "reason": f"arm collides: {arm_col.link}",
-                                                        "residual": 0.0})
-                                break
-                    seconds["ik"] += time.perf_counter() - t
-                    if not ok:
-                        rep.ik += 1
-                        for name, s in zip(("grasp", "pregrasp", "retreat"), sols):
-                            if not s:
-                                rep.ik_failures.append({"pose": name, "reason": s.reason,
-                                                        "residual": float(s.residual)})
-                                break
-                        continue
-                    q_arm = tuple(np.asarray(s.q) for s in sols)
-                rep.feasible = rank
-                grasps.append(Grasp(
-                    np.array(T_world_wrist), T_pre, T_ret, template.grasp_type,
-                    np.array(q_pre), np.array(template.q_grasp), q_arm[0], q_arm[1], q_arm[2],
-                    template.id, template.cluster_name, float(score), rank, backoff))
+                else:
+                    rep.closing += 1
+                    why = closing.reason.split(":")[0].split(" of ")[0].split(" on ")[0]
+                    rep.closing_reasons[why] = rep.closing_reasons.get(why, 0) + 1
+            if holds or len(pool) >= POOL_SIZE:
                 break
-            reports.append(rep)
-        grasps.sort(key=lambda g: -g.score)
-        seconds["total"] = time.perf_counter() - t_start
-        return QueryResult(tuple(grasps[: int(k)]), tuple(reports), seconds,
-                           obb.transform(prepared.T_world_canon), part_nonfinite)
+        pool.sort(key=lambda p: (p[0], -p[1]), reverse=True)
+        for _, rank, T_canon_wrist, score, backoff, closing in pool:
+            g = self._reach(template, tseed, prepared, T_canon_wrist, score, rank, backoff,
+                            closing, ctx, rep, seconds)
+            if g is not None:
+                rep.feasible = rank
+                return g
+        return None
+
+    def _reach(self, template, tseed, prepared, T_canon_wrist, score, rank, backoff, closing,
+               ctx, rep, seconds):
+        """The Grasp at T_canon_wrist if the arm reaches it (or without an arm), else None."""
+        T_world_wrist = prepared.T_world_canon @ T_canon_wrist
+        T_pre = T_world_wrist @ template.T_wrist_pregrasp
+        # lifted along the support plane's normal (the canon frame's z)
+        T_ret = prepared.T_world_canon @ _lift(T_canon_wrist, self.config.retreat_lift)
+        q_arm = (None, None, None)
+        if self.arm is not None:
+            t = time.perf_counter()
+            sols = self.arm.check_sequence([T_world_wrist, T_pre, T_ret], seed=int(tseed),
+                                           restarts=self.config.ik_restarts)
+            ok = all(bool(s) for s in sols)
+            if ok and self.config.check_arm_collision:
+                for s in sols:
+                    arm_col = check_arm(prepared.environment, self.arm, s.q,
+                                        T_env_world=invert(prepared.T_world_canon))
+                    if arm_col:
+                        ok = False
+                        rep.ik_failures.append({"pose": "arm",
+                                                "reason": f"arm collides: {arm_col.link}",
+                                                "residual": 0.0})
+                        break
+            seconds["ik"] += time.perf_counter() - t
+            if not ok:
+                rep.ik += 1
+                for name, s in zip(("grasp", "pregrasp", "retreat"), sols):
+                    if not s:
+                        rep.ik_failures.append({"pose": name, "reason": s.reason,
+                                                "residual": float(s.residual)})
+                        break
+                return None
+            q_arm = tuple(np.asarray(s.q) for s in sols)
+        quality = None
+        if closing is not None:
+            t = time.perf_counter()
+            closing = self._close(T_canon_wrist, template, ctx, epsilon=True)
+            seconds["closing"] += time.perf_counter() - t
+            quality = closing.quality()
+        return Grasp(
+            np.array(T_world_wrist), T_pre, T_ret, template.grasp_type,
+            np.array(template.q_preshape), np.array(template.q_grasp), q_arm[0], q_arm[1],
+            q_arm[2], template.id, template.cluster_name, float(score), rank, backoff,
+            quality, dict(ctx.completion_dict))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from graspmatch.data import default_library
-from graspmatch.engine import GraspEngine
+from graspmatch.engine import GraspEngine, rank_key
 from graspmatch.exceptions import InputError
 from graspmatch.library.templates import TemplateLibrary
 from graspmatch.poses import random_transforms
@@ -50,10 +50,14 @@ def test_finds_grasps_and_reports(box_result):
     engine, result = box_result
     assert len(result) >= 1
     counts = result.rejection_counts()
-    assert counts["templates"] == 5 and len(result) == min(3, counts["feasible_templates"])
-    scores = [g.score for g in result]
-    assert scores == sorted(scores, reverse=True)
+    assert counts["templates"] == len(engine.library.select(cluster="body", hand="franka"))
+    assert len(result) == min(3, counts["feasible_templates"])
+    # ranked by the combined key: grasps that hold first, then the margin-weighted score
+    keys = [rank_key(g, "combined", engine.config.mu) for g in result]
+    assert keys == sorted(keys, reverse=True)
     for g in result:
+        assert set(g.quality) == {"epsilon", "contacts", "friction_margin_deg"}
+        assert g.quality["contacts"] >= 2 and g.completion["method"] in ("symmetry", "extrude")
         assert g.q_arm is not None and g.q_arm.shape == (7,)
         # the arm's forward kinematics reaches the returned wrist pose
         np.testing.assert_allclose(engine.arm.fk(g.q_arm), g.T_world_wrist, atol=2e-3)

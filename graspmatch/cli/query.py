@@ -14,7 +14,7 @@ import numpy as np
 
 from graspmatch.cli.args import argument_type, numbers, positive_int, seed_int
 from graspmatch.data import default_library, demo_scene
-from graspmatch.engine import GraspEngine, part_rows
+from graspmatch.engine import EngineConfig, GraspEngine, part_rows
 from graspmatch.exceptions import FileFormatError, InputError, brief
 from graspmatch.files import load_npy
 from graspmatch.library.templates import TemplateLibrary
@@ -109,6 +109,12 @@ def add_query_arguments(parser, demo=False):
                         help="grasps to return, at least 1 (default 5)")
     parser.add_argument("--seed", type=seed_int, default=0,
                         help="random seed, 0 to 2**32 - 1 (default 0)")
+    parser.add_argument("--rank", default="combined", choices=("score", "quality", "combined"),
+                        help="order of the grasps: alignment score S*, closing quality, or both "
+                             "(default combined; docs/grasp_quality.md)")
+    parser.add_argument("--completion", default="symmetry", choices=("symmetry", "extrude", "none"),
+                        help="how the part's unseen side is completed before the collision and "
+                             "closing checks (default symmetry, falling back to extrude)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     parser.add_argument("--html", metavar="OUT", default=None, help="write a 3D view (HTML)")
     parser.add_argument("--png", metavar="OUT", default=None, help="write a PNG snapshot")
@@ -131,29 +137,45 @@ def _load_part(args, points, labelled):
 
 def _print_table(result, file=None):
     file = sys.stdout if file is None else file
-    print(f"{'rank':>4} {'score':>6} {'template':<40} {'type':<9} {'wrist position (m)':<26} cand",
-          file=file)
+    print(f"{'rank':>4} {'score':>6} {'eps':>6} {'margin':>7} {'template':<40} {'type':<9} "
+          f"{'wrist position (m)':<26} cand", file=file)
     for i, g in enumerate(result.grasps):
         p = g.T_world_wrist[:3, 3]
-        print(f"{i + 1:>4} {g.score:>6.3f} {g.template_id:<40} {g.grasp_type:<9} "
-              f"[{p[0]:+.3f} {p[1]:+.3f} {p[2]:+.3f}]     #{g.candidate_rank + 1}", file=file)
+        q = g.quality or {}
+        eps = f"{q['epsilon']:.3f}" if q else "-"
+        margin = f"{q['friction_margin_deg']:+.0f} deg" if q else "-"
+        print(f"{i + 1:>4} {g.score:>6.3f} {eps:>6} {margin:>7} {g.template_id:<40} "
+              f"{g.grasp_type:<9} [{p[0]:+.3f} {p[1]:+.3f} {p[2]:+.3f}]     "
+              f"#{g.candidate_rank + 1}", file=file)
     if not result.grasps:
         print("no feasible grasp", file=file)
     if result.part_nonfinite:
         print(f"part: {result.part_nonfinite} of the rows it names are NaN or inf in the scene, "
               "dropped", file=file)
-    print("\nrejections per template (candidates: below score / collision / IK -> accepted #):",
-          file=file)
+    c = result.completion
+    if c and c.get("method"):
+        print(f"part completion: {c['method']}, {c['points']} points added, "
+              f"{100 * c['consistency']:.0f}% consistent with the free space seen", file=file)
+    print("\nrejections per template (candidates: below score / collision / closing / IK -> "
+          "accepted #):", file=file)
     for r in result.report:
+        if r.screened_out:
+            print(f"  {r.template_id:<40} not aligned: below the pre-screen's best "
+                  f"(cheap score {r.best_score:.3f})", file=file)
+            continue
         acc = "-" if r.feasible is None else f"#{r.feasible + 1}"
         why = ", ".join(f"{k} x{v}" for k, v in sorted(r.colliding_links.items()))
+        closing = ", ".join(f"{k} x{v}" for k, v in sorted(r.closing_reasons.items()))
         ik = "; ".join(f"{f['pose']}: {f['reason']} ({f['residual']:.3g})" for f in r.ik_failures[:2])
-        print(f"  {r.template_id:<40} {r.candidates:>2}: {r.below_score} / {r.collision} / {r.ik}"
-              f" -> {acc}" + (f"  [{why}]" if why else "") + (f"  [IK {ik}]" if ik else "")
+        print(f"  {r.template_id:<40} {r.candidates:>2}: {r.below_score} / {r.collision} / "
+              f"{r.closing} / {r.ik} -> {acc}" + (f"  [{why}]" if why else "")
+              + (f"  [closing: {closing}]" if closing else "") + (f"  [IK {ik}]" if ik else "")
               + (f"  [{r.align_reason}]" if r.align_reason else ""), file=file)
     s = result.seconds
-    print(f"\ntime: {s['total']:.2f} s (prepare {s['prepare']:.2f}, align {s['align']:.2f}, "
-          f"collision {s['collision']:.3f}, IK {s['ik']:.3f})", file=file)
+    print(f"\ntime: {s['total']:.2f} s (prepare {s['prepare']:.2f}, completion "
+          f"{s.get('complete', 0.0):.2f}, pre-screen {s.get('prescreen', 0.0):.2f}, align "
+          f"{s['align']:.2f}, collision {s['collision']:.3f}, closing {s.get('closing', 0.0):.3f}, "
+          f"refinement {s.get('refine', 0.0):.3f}, IK {s['ik']:.3f})", file=file)
 
 
 def _run(args, scene_path, units, viewpoint, part_getter):
@@ -179,7 +201,9 @@ def _run(args, scene_path, units, viewpoint, part_getter):
         else:
             T_base = np.eye(4)
         arm = load_arm(args.arm, hand=args.hand, T_world_base=T_base)
-    engine = GraspEngine(args.library, args.hand, arm=arm)
+    config = EngineConfig(rank=args.rank,
+                          completion=None if args.completion == "none" else args.completion)
+    engine = GraspEngine(args.library, args.hand, arm=arm, config=config)
     cluster = args.cluster
     if cluster is not None and cluster.isdigit():
         cluster = int(cluster)
@@ -254,7 +278,8 @@ def run_prepare(args) -> int:
     t0 = time.perf_counter()
     demo = argparse.Namespace(library=str(default_library()), hand="franka", cluster=None,
                               arm="panda", base=None,
-                              k=1, seed=0, json=False, html=None, png=None, part="body")
+                              k=1, seed=0, json=False, html=None, png=None, part="body",
+                              rank="combined", completion="symmetry")
     with contextlib.redirect_stdout(io.StringIO()):
         _run(demo, DEMO_SCENE, "m", None, lambda points, labelled: labelled.part_mask(demo.part))
     print(f"graspmatch kernels ready ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)

@@ -44,12 +44,12 @@ from graspmatch.obb import OrientedBox
 __all__ = ["BOUND_SLACK", "LEVELS_PER_SCENE", "MAX_CELLS", "MAX_ITEMS", "SCENE_CACHE_SIZE",
            "VIEW_BEHIND_SPACINGS", "VIEW_BIN_FACTOR", "VIEW_MAX_BEHIND", "AlignConfig",
            "Alignment", "PreparedAlignScene", "ViewImage", "align", "clear_scene_cache",
-           "prepare_scene", "score_poses", "view_image"]
+           "bandwidths", "prepare_scene", "score_poses", "view_image"]
 
 #: scenes :func:`align` keeps prepared (most recent first out last), each with its levels
 SCENE_CACHE_SIZE = 2
 #: levels (one bandwidth around one part) kept per prepared scene
-LEVELS_PER_SCENE = 8
+LEVELS_PER_SCENE = 16
 
 
 @dataclass(frozen=True)
@@ -596,6 +596,19 @@ def align(template, scene, part=None, n_results=1, seed=None, config=None,
     seconds["polish"] = time.perf_counter() - t3
     seconds["total"] = time.perf_counter() - t0
     return _result(search, proposals, refined, polished, seconds)
+
+
+def bandwidths(template, scene, config=None) -> tuple:
+    """(coarse h, fine h) in metres that :func:`align` uses for a template in a scene.
+
+    They follow the template's diagonal (``h_factor``, ``h_fine_factor``),
+    snapped to the ``h_ladder``, and never fall below ``h_min_spacing`` times
+    the scene's point spacing. Templates with equal bandwidths share the
+    scene's levels (and their cost) within a prepared scene.
+    """
+    config = AlignConfig() if config is None else config
+    prep = prepare_scene(scene)
+    return _bandwidths(_diagonal(template.positions), prep.spacing, config)
 
 
 def score_poses(template, scene, poses, part=None, config=None) -> np.ndarray:

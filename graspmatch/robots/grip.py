@@ -12,8 +12,9 @@ completion added, so :func:`close_on_points` closes the hand on those:
    lie within ``tolerance`` of its hull; up to ``contacts_per_link`` of them,
    spread by farthest-point selection, become point contacts with the
    surface normals the points carry.
-3. The grasp is rejected when an opposition link touches nothing ("no
-   contact"), when an opposition link touches with a face that is not its pad
+3. The grasp is rejected when a link of the open hand comes within
+   ``clearance`` of a point ("preshape within ... of the part"), when an
+   opposition link touches nothing ("no contact"), when an opposition link touches with a face that is not its pad
    ("off the pad"), or when an opposition finger is stopped before it moved
    at all ("wider than the hand opens").
 4. Its quality is the soft-finger force-closure epsilon of the contacts
@@ -36,7 +37,11 @@ import numpy as np
 from graspmatch.robots.hands import load_hand
 from graspmatch.robots.quality import force_closure
 
-__all__ = ["Closing", "close_on_points", "hand_geometry", "points_in_hand"]
+__all__ = ["PATCH_SPREAD", "Closing", "close_on_points", "hand_geometry", "points_in_hand"]
+
+#: a touching patch whose second spread (standard deviation, metres) is below this is a line
+#: or a point, and gives no plane: the normal comes from the surface around it
+PATCH_SPREAD = 0.002
 
 
 @dataclass(frozen=True)
@@ -192,24 +197,36 @@ def _spread(points, k):
     return np.array(chosen)
 
 
-def _patch_normal(points, normals, contacts, contact_normals, radius):
-    """Unit outward normal of the surface around contacts: the least-variance axis of the
-    points within ``radius`` of the contacts' centroid, turned to agree with their normals."""
-    centre = contacts.mean(axis=0)
-    mean_n = contact_normals.mean(axis=0)
-    near = points[((points - centre) ** 2).sum(axis=1) <= radius * radius]
-    if len(near) >= 5:
-        d = near - near.mean(axis=0)
-        _, vecs = np.linalg.eigh(d.T @ d)
-        n = vecs[:, 0]
-        return n if n @ mean_n >= 0 else -n
-    norm = np.linalg.norm(mean_n)
-    return mean_n / norm if norm > 1e-12 else mean_n
+def _patch_normal(points, patch, pad_normal, radius):
+    """Unit outward normal of the surface a pad touches.
+
+    The least-variance axis of the touching patch (the points within the
+    contact tolerance of the link) when it spreads in two directions (a plane
+    is defined), else of the points within ``radius`` of its centroid; turned
+    to face the pad (``pad_normal`` points from the pad at the object, so the
+    surface's outward normal opposes it: the pad is outside the surface).
+    """
+    def axis(p):
+        d = p - p.mean(axis=0)
+        vals, vecs = np.linalg.eigh(d.T @ d / len(p))
+        return vecs[:, 0], vals
+
+    n = None
+    if len(patch) >= 5:
+        v, vals = axis(patch)
+        if vals[1] >= PATCH_SPREAD ** 2:
+            n = v
+    if n is None:
+        centre = patch.mean(axis=0)
+        near = points[((points - centre) ** 2).sum(axis=1) <= radius * radius]
+        n = axis(near)[0] if len(near) >= 5 else -np.asarray(pad_normal, float)
+    return n if n @ pad_normal <= 0 else -n
 
 
 def close_on_points(hand, T_frame_wrist, grasp_type, points, normals, mu=0.5, steps=40,
                     tolerance=0.003, contacts_per_link=4, centre=None, radius=None,
-                    q_start=None, epsilon=True, normal_radius=0.008) -> Closing:
+                    q_start=None, epsilon=True, normal_radius=0.008,
+                    clearance=0.0) -> Closing:
     """Close the hand on a surface given by points (see the module's rules).
 
     Parameters
@@ -234,9 +251,15 @@ def close_on_points(hand, T_frame_wrist, grasp_type, points, normals, mu=0.5, st
     q_start : array-like, optional
         Joints to close from (default the grasp type's preshape).
     normal_radius : float
-        The friction margin takes each opposition link's surface normal from a
-        plane fitted to the points within this radius of its contacts' centroid
-        (metres; a sensor's per-point normals tilt near edges).
+        Each opposition link's surface normal is the plane fitted to the points
+        it touches, or, when they do not spread into a plane (an edge, a
+        point), to the points within this radius of them (metres). It is used
+        for that link's contacts in the force closure and in the margin: a
+        sensor's per-point normals tilt near edges.
+    clearance : float
+        At the preshape every hand link must stay this far from every point
+        (metres): a sensor sees a surface only up to its noise and point
+        spacing, so a link closer than that may already touch it.
     epsilon : bool
         Compute the force-closure epsilon (a 6-D convex hull: most of the
         time of a call); False leaves it 0 and measures only the margin.
@@ -266,6 +289,12 @@ def close_on_points(hand, T_frame_wrist, grasp_type, points, normals, mu=0.5, st
         for TT in (T_pre[li], T_end[li]):
             near[_near_link(geo, li, TT, pw, tolerance + 0.02)] = True
     pw, pts_kept, nrm_kept = pw[near], pts[near], nrm[near]
+    if clearance > 0:
+        for li, name in enumerate(geo.names):
+            idx = _near_link(geo, li, T_pre[li], pw, clearance)
+            if len(idx) and (_signed_distance(geo.planes[li], T_pre[li], pw[idx]) < clearance).any():
+                return Closing(False, f"preshape within {1000 * clearance:g} mm of the part: {name}",
+                               q)
     step = (q_end - q) / max(int(steps), 1)
     active = np.abs(step) > 0
     moved = np.zeros(len(q), dtype=bool)
@@ -292,7 +321,7 @@ def close_on_points(hand, T_frame_wrist, grasp_type, points, normals, mu=0.5, st
         q = q_try
         active &= np.abs(q - q_end) > 1e-12
     T_fin = np.asarray(hand.collision_link_poses(q))
-    c_pts, c_nrm, c_links, on_pad = [], [], [], {}
+    c_pts, c_nrm, c_links, on_pad, patches = [], [], [], {}, {}
     pads = hand.pads()
     for name in contact_links:
         li = index[name]
@@ -305,6 +334,8 @@ def close_on_points(hand, T_frame_wrist, grasp_type, points, normals, mu=0.5, st
             continue
         chosen = touch[_spread(pw[touch], contacts_per_link)]
         pad = pads.get(name)
+        patches[name] = (pts_kept[touch], None if pad is None else
+                         R @ (T_fin[li][:3, :3] @ pad.normal_link))
         if pad is not None:
             A, b = geo.planes[li]
             Rl, tl = T_fin[li][:3, :3], T_fin[li][:3, 3]
@@ -332,8 +363,15 @@ def close_on_points(hand, T_frame_wrist, grasp_type, points, normals, mu=0.5, st
         centre = pts.mean(axis=0)
     if radius is None:
         radius = float(np.linalg.norm(pts - centre, axis=1).max())
-    eps = force_closure(c_pts, -c_nrm, mu, centre, radius)[0] if epsilon else 0.0
     links = np.array(c_links)
+    # one surface normal per opposition pad, from the patch it touches (a sensor's
+    # per-point normals tilt near edges and may face the wrong side of a thin wall)
+    for name in opposition:
+        patch, pad_normal = patches[name]
+        if pad_normal is not None:
+            c_nrm[links == name] = _patch_normal(pts_kept, patch, pad_normal, normal_radius)
+    out["normals"] = c_nrm
+    eps = force_closure(c_pts, -c_nrm, mu, centre, radius)[0] if epsilon else 0.0
     a = c_pts[links == opposition[0]].mean(axis=0)
     b = c_pts[links == opposition[1]].mean(axis=0)
     line = b - a
@@ -342,8 +380,7 @@ def close_on_points(hand, T_frame_wrist, grasp_type, points, normals, mu=0.5, st
         line /= np.linalg.norm(line)
         worst = 0.0
         for name, direction in ((opposition[0], line), (opposition[1], -line)):
-            n_in = -_patch_normal(pts_kept, nrm_kept, c_pts[links == name], c_nrm[links == name],
-                                  normal_radius)
+            n_in = -c_nrm[links == name][0]
             cosang = float(np.clip(n_in @ direction, -1.0, 1.0))
             worst = max(worst, math.degrees(math.acos(cosang)))
         margin = math.degrees(math.atan(mu)) - worst
