@@ -9,16 +9,19 @@ import pytest
 
 from graspmatch.bench.accuracy import demonstrated_poses, pose_error, run_align
 from graspmatch.bench.executors import ProcessExecutor, RayExecutor, SerialExecutor, make_executor
-from graspmatch.bench.inputs import derive_seed
-from graspmatch.bench.report import plot_result, write_json
+from graspmatch.bench.inputs import (DISTRACTOR_GAP, derive_seed, object_set, scene_distractors,
+                                     select_objects)
+from graspmatch.bench.report import (count_with_ci, json_ready, plot_result, wilson_interval,
+                                     write_json)
 from graspmatch.bench.speed import replicate_templates, resize_cloud
-from graspmatch.bench.transfer import (SceneTrial, TemplateTrial, judge_reason_class, run_transfer,
-                                       summarise_transfer)
+from graspmatch.bench.transfer import (SceneTrial, TemplateTrial, format_transfer_table,
+                                       judge_reason_class, run_transfer, summarise_transfer)
 from graspmatch.cli import main
 from graspmatch.data import default_library
 from graspmatch.exceptions import InputError, MissingDependencyError
 from graspmatch.library.templates import TemplateLibrary
 from graspmatch.poses import random_transforms
+from graspmatch.sim.objects import OBJECT_SETS
 
 TEMPLATES = default_library()
 
@@ -36,7 +39,8 @@ def tiny_library(full_library):
 
 @pytest.fixture(scope="module")
 def serial_run(tiny_library):
-    return run_transfer(tiny_library, "franka", ["box"], "body", scenes=2, seed=7,
+    # three scenes: the third (index 2) has a distractor beside the target
+    return run_transfer(tiny_library, "franka", ["box"], "body", scenes=3, seed=7,
                         executor=SerialExecutor())
 
 
@@ -60,7 +64,7 @@ def _outcomes(result):
 
 
 def test_process_executor_gives_the_serial_results(tiny_library, serial_run):
-    par = run_transfer(tiny_library, "franka", ["box"], "body", scenes=2, seed=7,
+    par = run_transfer(tiny_library, "franka", ["box"], "body", scenes=3, seed=7,
                        executor=ProcessExecutor(workers=2))
     assert _outcomes(par) == _outcomes(serial_run)
     assert _rounded(par.summary) == _rounded(serial_run.summary)
@@ -103,47 +107,112 @@ def test_seeds_depend_on_seed_object_index_and_stream_only():
 
 def test_transfer_trials_and_tallies_agree(serial_run, tiny_library):
     tid = tiny_library.templates[0].id
-    assert [(s.object, s.index) for s in serial_run.trials] == [("box", 0), ("box", 1)]
-    assert serial_run.trials[0].scene_seed != serial_run.trials[1].scene_seed
-    for s in serial_run.trials:
+    trials = serial_run.trials
+    assert [(s.object, s.index) for s in trials] == [("box", 0), ("box", 1), ("box", 2)]
+    assert trials[0].scene_seed != trials[1].scene_seed
+    assert [s.distractors for s in trials] == [0, 0, 1]
+    for s in trials:
         assert s.set == "novel" and s.parts == ("body", "rim") and s.part_points > 0
         assert [t.template_id for t in s.templates] == [tid]
         t = s.templates[0]
         assert t.executed == (t.planning_failure == "")
         assert t.executed == (s.best_template == tid)  # one template: it is the best if feasible
         assert s.best_success == (t.executed and t.success)
+        assert s.best_antipodal == (t.executed and t.antipodal)
+        assert s.best_success_by_mu == (t.success_by_mu if t.executed else {})
         if t.executed:
             assert t.judge_reason and (t.judge_reason == "ok") == t.success
             assert set(t.success_by_mu) == {0.2, 0.4, 0.6, 0.8, 1.0, 1.2}
             assert t.mean_success_over_mu == np.mean(list(t.success_by_mu.values()))
         else:
-            assert t.candidates == t.collision + t.ik + t.below_score
+            assert t.candidates == t.collision + t.ik + t.below_score + t.closing
+            assert t.quality is None and t.completion is None and not t.antipodal
+        assert t.closing == sum(t.closing_reasons.values())
     summ = serial_run.summary
     row = summ["objects"][0]
-    executed = sum(t.executed for s in serial_run.trials for t in s.templates)
-    successful = sum(t.success for s in serial_run.trials for t in s.templates)
-    assert (row["planned"], row["executed"], row["successful"]) == (2, executed, successful)
+    executed = sum(t.executed for s in trials for t in s.templates)
+    successful = sum(t.success for s in trials for t in s.templates)
+    assert (row["planned"], row["executed"], row["successful"]) == (3, executed, successful)
+    assert row["distractor_scenes"] == 1
     assert summ["totals"]["novel"] == summ["totals"]["all"] and "training" not in summ["totals"]
     assert sum(summ["reasons"]["judge"].values()) == executed - successful
-    assert sum(summ["reasons"]["planning"].values()) == 2 - executed
-    assert row["best_successful"] == sum(s.best_success for s in serial_run.trials)
-    assert f"| box | novel | 2 | 2 | {executed} | {successful} |" in serial_run.table
+    assert sum(summ["reasons"]["planning"].values()) == 3 - executed
+    assert sum(summ["reasons"]["closing"].values()) == sum(t.closing for s in trials
+                                                           for t in s.templates)
+    assert row["best_successful"] == sum(s.best_success for s in trials)
+    assert row["executed_rate_ci"] == list(wilson_interval(executed, 3))
+    assert f"| box | novel | 3 | 3 | {count_with_ci(executed, 3)} |" in serial_run.table
+    assert f"best grasp per scene: {row['best_successful']}/3 at mu 0.6" in serial_run.table
+    settings = serial_run.settings
+    assert settings["distractors"]["gap_m"] == DISTRACTOR_GAP
+    assert settings["ablation"] == {k: settings["engine_config"][k] for k in
+                                    ("rank", "completion", "refine", "closing_check", "prescreen")}
 
 
-def test_totals_split_training_and_novel():
-    def trial(name, set_, ok):
-        t = TemplateTrial("t", "parallel", "mug-tall", 1, 0, 0, 0, {}, {}, True, "", 0.5, 0,
-                          ok, "ok" if ok else "no force closure with 2 contact(s) at mu=0.6",
-                          0.1, {0.6: ok}, float(ok))
-        return SceneTrial(name, set_, 0, 1, 2, 100, 10, ("body",), (t,), "t", ok, float(ok),
-                          "", {})
+def _trial(name, set_, ok=True, executed=True, reason=None, by_mu=None, antipodal=False,
+           closing_reasons=None, distractors=0):
+    by_mu = {0.4: ok, 0.6: ok} if by_mu is None else by_mu
+    reason = ("ok" if ok else "no force closure with 2 contact(s) at mu=0.6") if reason is None \
+        else reason
+    closing_reasons = closing_reasons or {}
+    t = TemplateTrial("t", "parallel", "mug-tall", 1 + sum(closing_reasons.values()), 0, 0, 0,
+                      {}, {}, executed, "" if executed else "closing check rejects", 0.5, 0,
+                      executed and ok, reason if executed else "", 0.1,
+                      by_mu if executed else {},
+                      float(np.mean(list(by_mu.values()))) if executed else 0.0,
+                      closing=sum(closing_reasons.values()), closing_reasons=closing_reasons,
+                      antipodal=executed and antipodal)
+    return SceneTrial(name, set_, 0, 1, 2, 100, 10, ("body",), (t,), "t" if executed else None,
+                      executed and ok, t.mean_success_over_mu, "", {}, distractors=distractors,
+                      best_success_by_mu=t.success_by_mu, best_antipodal=t.antipodal)
 
-    summ = summarise_transfer([trial("pot", "training", True), trial("box", "novel", False),
-                               trial("plate", "novel", True)], mu_sweep=(0.6,))
-    assert summ["totals"]["training"]["successful"] == 1
-    assert summ["totals"]["novel"]["executed"] == 2 and summ["totals"]["novel"]["successful"] == 1
-    assert summ["totals"]["all"]["success_rate"] == pytest.approx(2 / 3)
+
+def test_totals_split_by_set():
+    summ = summarise_transfer([_trial("pot", "training", True), _trial("box", "novel", False),
+                               _trial("plate", "novel", True), _trial("x", "novel-wide", True)],
+                              mu_sweep=(0.4, 0.6))
+    tot = summ["totals"]
+    assert list(tot) == ["training", "novel", "novel-wide", "all"]
+    assert tot["training"]["successful"] == 1 and tot["novel-wide"]["successful"] == 1
+    assert tot["novel"]["executed"] == 2 and tot["novel"]["successful"] == 1
+    assert tot["all"]["success_rate"] == pytest.approx(3 / 4)
+    assert tot["all"]["success_rate_ci"] == list(wilson_interval(3, 4))
     assert summ["reasons"]["judge"] == {"no force closure": 1}
+    table = format_transfer_table(summ)
+    assert "| **novel-wide** |" in table
+    assert "Novel-wide objects, best grasp per scene: 1/1" in table
+
+
+def test_best_grasp_rates_targets_and_closing_rejections():
+    trials = [
+        _trial("box", "novel", True, by_mu={0.4: True, 0.6: True}, antipodal=True),
+        _trial("box", "novel", True, by_mu={0.4: False, 0.6: True}, distractors=1),
+        _trial("box", "novel", executed=False,
+               closing_reasons={"no contact": 2, "wider than the hand opens": 1}),
+        _trial("box", "novel", False, reason="preshape collides: panda_hand with target",
+               by_mu={0.4: False, 0.6: False}),
+    ]
+    summ = summarise_transfer(trials, mu_sweep=(0.4, 0.6))
+    a = summ["totals"]["all"]
+    assert (a["best_successful"], a["best_successful_by_mu"]) == (2, {0.4: 1, 0.6: 2})
+    assert a["best_success_rate"] == 0.5
+    assert a["best_success_rate_ci"] == list(wilson_interval(2, 4))
+    assert a["best_success_rate_by_mu"][0.4] == 0.25
+    assert (a["best_antipodal"], a["best_antipodal_rate"]) == (1, 0.25)
+    assert (a["no_feasible_grasp"], a["no_feasible_grasp_rate"]) == (1, 0.25)
+    assert (a["preshape_collisions"], a["preshape_collision_rate"]) == (1, pytest.approx(1 / 3))
+    assert a["preshape_collision_rate_ci"] == list(wilson_interval(1, 3))
+    assert a["closing_rejected"] == 3 and a["distractor_scenes"] == 1
+    assert summ["reasons"]["closing"] == {"no contact": 2, "wider than the hand opens": 1}
+    table = format_transfer_table(summ)
+    assert ("best grasp per scene: 2/4 at mu 0.6, 1/4 at mu 0.4, 1/4 strict antipodal at mu 0.5"
+            in table)
+    assert f"scenes with no feasible grasp {count_with_ci(1, 4)}" in table
+    assert f"the preshape collides {count_with_ci(1, 3)}" in table
+    assert "| Candidates dropped by the closing check | candidates |" in table
+    assert "| no contact | 2 |" in table
+    # the table of the summary as written to JSON (keys as strings) is the same
+    assert format_transfer_table(json.loads(json.dumps(json_ready(summ)))) == table
 
 
 def test_judge_reasons_are_counted_by_kind():
@@ -158,7 +227,10 @@ def test_judge_reasons_are_counted_by_kind():
 def test_json_and_plot_are_written(serial_run, tmp_path):
     path = write_json(tmp_path / "t.json", serial_run.to_dict())
     d = json.loads(path.read_text())
-    assert d["settings"]["seed"] == 7 and d["settings"]["scenes"] == 2
+    assert d["settings"]["seed"] == 7 and d["settings"]["scenes"] == 3
+    assert d["trials"][2]["distractors"] == 1
+    assert d["summary"]["totals"]["all"]["best_success_rate_ci"] is not None
+    assert "best_success_by_mu" in d["trials"][0] and "quality" in d["trials"][0]["templates"][0]
     assert {"python", "numpy", "numba", "cpus", "platform"} <= set(d["machine"])
     first = serial_run.trials[0].templates[0]
     assert d["trials"][0]["templates"][0]["template_id"] == first.template_id
@@ -262,7 +334,9 @@ def test_align_benchmark_on_a_training_object():
                     executor=SerialExecutor())
     ids = {t.template_id for t in res.trials}
     # the bundled library's franka body templates demonstrated on the container
-    assert ids == {"container-body-franka-parallel-006", "container-rim-franka-parallel-026"}
+    want = {t.id for t in TemplateLibrary.load(TEMPLATES).select(cluster="body", hand="franka")
+            if t.source.object == "container"}
+    assert ids == want and len(want) >= 1
     for t in res.trials:
         assert t.candidates >= 1 and t.symmetry == "z4"  # the square container's quarter turns
         # the demonstrated grasp moved with the object still holds it: the truth is a grasp
@@ -330,11 +404,109 @@ def test_engine_options_of_the_bench_commands():
     import argparse
 
     from graspmatch.cli.bench import add_arguments, engine_config_from_args
+    from graspmatch.engine import EngineConfig
 
     p = argparse.ArgumentParser()
     add_arguments(p)
     default = engine_config_from_args(p.parse_args(["transfer"]))
     assert default.plane_in_search and default.align_config().free_space > 0
+    base = EngineConfig()
+    assert (default.rank, default.completion, default.refine, default.closing_check,
+            default.prescreen) == ("combined", base.completion, True, True, base.prescreen)
     off = engine_config_from_args(p.parse_args(["align", "--no-free-space", "--no-plane-in-search"]))
     assert not off.plane_in_search and off.align_config().free_space == 0.0
     assert off.align_config().n_proposals == default.align_config().n_proposals  # for_parts both
+    args = p.parse_args(["transfer", "--rank", "score", "--no-completion", "--no-refine",
+                         "--no-closing-check", "--prescreen", "0", "--set", "novel", "training"])
+    ablated = engine_config_from_args(args)
+    assert (ablated.rank, ablated.completion, ablated.refine, ablated.closing_check,
+            ablated.prescreen) == ("score", None, False, False, 0)
+    assert ablated.plane_in_search  # the other options keep their defaults
+    assert args.sets == ["novel", "training"]
+    assert engine_config_from_args(p.parse_args(["transfer", "--rank", "quality",
+                                                 "--prescreen", "3"])).prescreen == 3
+    for bad in (["--rank", "best"], ["--prescreen", "-1"], ["--set", "kitchen"]):
+        with pytest.raises(SystemExit) as e:
+            p.parse_args(["transfer", *bad])
+        assert e.value.code == 2
+
+
+def test_cli_transfer_flags_reach_the_engine(tiny_library, tmp_path, capsys):
+    lib = tiny_library.save(tmp_path / "lib")
+    out = tmp_path / "transfer.json"
+    rc = main(["bench", "transfer", "--library", str(lib), "--objects", "box", "--scenes", "1",
+               "--executor", "serial", "--arm", "none", "--rank", "score", "--no-refine",
+               "--prescreen", "0", "--no-progress", "--json-out", str(out), "--plots", "none"])
+    assert rc == 0
+    table = capsys.readouterr().out
+    assert "best grasp per scene: " in table and "Targets (5% or less each)" in table
+    d = json.loads(out.read_text())
+    config = d["settings"]["engine_config"]
+    assert (config["rank"], config["refine"], config["prescreen"]) == ("score", False, 0)
+    assert d["settings"]["ablation"]["rank"] == "score" and d["settings"]["arm"] is None
+    assert d["settings"]["objects"] == ["box"] and d["settings"]["sets"] is None
+
+
+# ------------------------------------------------------------------ rates, sets, distractors
+
+
+def test_wilson_interval_known_values():
+    lo, hi = wilson_interval(8, 10)
+    assert lo == pytest.approx(0.4902, abs=5e-4) and hi == pytest.approx(0.9433, abs=5e-4)
+    lo, hi = wilson_interval(0, 20)  # not empty at zero successes, unlike p +- z * se
+    assert lo == 0.0 and hi == pytest.approx(0.1611, abs=5e-4)
+    lo, hi = wilson_interval(20, 20)
+    assert hi == 1.0 and lo == pytest.approx(1 - 0.1611, abs=5e-4)
+    lo99, hi99 = wilson_interval(8, 10, z=2.576)
+    assert lo99 < 0.4902 and hi99 > 0.9433  # 99% is wider
+    lo, hi = wilson_interval(80, 100)
+    assert 0.49 < lo < 0.8 < hi < 0.943  # more trials, narrower
+    assert wilson_interval(0, 0) is None
+    assert count_with_ci(12, 20) == "12/20 (60%, 95% CI 39-78%)"
+    assert count_with_ci(0, 0) == "0/0"
+    with pytest.raises(InputError, match="successes"):
+        wilson_interval(11, 10)
+
+
+def test_object_sets_are_selected_in_set_order():
+    training, novel = tuple(OBJECT_SETS["training"]), tuple(OBJECT_SETS["novel"])
+    assert select_objects() == training + novel
+    assert select_objects(sets=["novel"]) == novel
+    assert select_objects(sets=["novel", "training"]) == training + novel
+    # with --objects: the union, a named training object before the novel set
+    assert select_objects([training[0], novel[0]], ["novel"]) == (training[0],) + novel
+    assert select_objects([novel[1], training[0]]) == (novel[1], training[0])  # as given
+    for which, names in OBJECT_SETS.items():
+        assert all(object_set(n) == which for n in names)
+    if "novel-wide" in OBJECT_SETS:
+        wide = tuple(OBJECT_SETS["novel-wide"])
+        assert select_objects(sets=["novel-wide"]) == wide and wide
+        assert not set(wide) & set(training + novel)
+    with pytest.raises(InputError, match=r"Unknown object set 'kitchen'.*'training'"):
+        select_objects(sets=["kitchen"])
+    with pytest.raises(InputError, match="teapot"):
+        select_objects(["teapot"], ["novel"])
+
+
+def test_every_third_scene_has_a_distractor_beside_the_target():
+    from trimesh.collision import CollisionManager
+
+    from graspmatch.sim.labelled import simulated_view
+
+    assert [scene_distractors(i) for i in range(6)] == [0, 0, 1, 0, 0, 1]
+    far, _, _ = simulated_view("box", seed=11, distractors=1, gap=DISTRACTOR_GAP)
+    near, _, cloud = simulated_view("box", seed=11, distractors=1, gap=DISTRACTOR_GAP,
+                                    beside=True)
+
+    def clearance(scene):
+        cm = CollisionManager()
+        cm.add_object("target", scene.target.mesh, scene.T_world_obj[0])
+        return cm.min_distance_single(scene.objects[1].mesh, transform=scene.T_world_obj[1])
+
+    assert clearance(far) > 0.05  # make_scene's gap is a least distance only
+    assert DISTRACTOR_GAP <= clearance(near) <= DISTRACTOR_GAP + 0.001
+    np.testing.assert_array_equal(near.T_world_obj[0], far.T_world_obj[0])  # the target stays
+    np.testing.assert_array_equal(near.T_world_obj[1][:3, :3], far.T_world_obj[1][:3, :3])
+    v = near.object_mesh_world(1).vertices
+    assert np.all(np.abs(v[:, :2]) <= np.array(near.table_size) / 2)  # still on the table
+    assert any(n.startswith(near.objects[1].name + "/") for n in cloud.label_names)

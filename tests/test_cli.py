@@ -139,6 +139,24 @@ def test_bad_option_is_bad_usage(tmp_path, args):
     assert proc.stdout == ""
 
 
+@pytest.mark.parametrize("args", [["--rank", "best"], ["--prescreen", "-1"],
+                                  ["--prescreen", "two"], ["--set", "kitchen"], ["--set"]])
+def test_bench_transfer_bad_flag_is_bad_usage(tmp_path, args):
+    proc = run_cli(["bench", "transfer", *args], tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "usage: graspmatch bench transfer" in proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+
+
+def test_bench_transfer_help_lists_the_ablation_flags(tmp_path):
+    proc = run_cli(["bench", "transfer", "--help"], tmp_path)
+    _assert_usage(proc, "graspmatch bench transfer")
+    for flag in ("--rank", "--no-completion", "--no-refine", "--no-closing-check",
+                 "--prescreen", "--set"):
+        assert flag in proc.stdout
+    assert "{score,quality,combined}" in proc.stdout and "training" in proc.stdout
+
+
 # --------------------------------------------------------------------- errors
 
 

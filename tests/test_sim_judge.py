@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from graspmatch.sim.judge import GraspJudge, JudgeConfig
+from graspmatch.sim.judge import GraspJudge, JudgeConfig, antipodal_margin
 from graspmatch.sim.objects import make_object
 from graspmatch.sim.scene import make_scene
 
@@ -95,3 +95,79 @@ def test_low_friction_loses_the_grasp(box_scene):
     # epsilon grows with mu
     eps = [v.epsilon_by_mu[m] for m in sorted(v.epsilon_by_mu)]
     assert all(b >= a for a, b in zip(eps, eps[1:])) and eps[-1] > eps[0]
+
+
+# ------------------------------------------------------------------ strict antipodal criterion
+
+FINGERS = ("panda_rightfinger", "panda_leftfinger")
+HALF_ANGLE_05 = np.degrees(np.arctan(0.5))  # the friction cone's half angle at mu 0.5
+
+
+def test_a_box_grasped_across_its_faces_is_antipodal(box_scene, box_judge):
+    h = box_scene.target.extents[2]
+    T = world(box_scene, top_down([1, 0, 0], [0, 0.03, h - 0.025]))
+    v = box_judge.judge(T, "parallel")
+    assert v.success and v.antipodal, v.reason
+    assert set(FINGERS) <= set(v.contact_links)
+    # the line between the pads runs along the faces' normals: nearly the whole cone is left
+    assert 0 <= v.friction_margin_deg <= HALF_ANGLE_05
+    assert v.friction_margin_deg > HALF_ANGLE_05 - 3
+    # a cone narrower than the few tenths of a degree the pads are off fails it
+    strict = GraspJudge(box_scene, "franka", config=JudgeConfig(antipodal_mu=1e-4)).judge(
+        T, "parallel")
+    assert strict.success and not strict.antipodal and strict.friction_margin_deg < 0
+
+
+def test_a_grasp_on_a_corner_is_not_antipodal(box_scene, box_judge):
+    """Closing at 45 degrees across a vertical edge: each finger meets one of two faces at
+    right angles, so the line between the pads is 45 degrees off both normals."""
+    w, d, h = box_scene.target.extents
+    s = 0.01
+    T = world(box_scene, top_down([1, -1, 0], [w / 2 - s, d / 2 - s, h - 0.025]))
+    v = box_judge.judge(T, "parallel")
+    assert set(FINGERS) <= set(v.contact_links)  # both fingers touch
+    assert not v.antipodal
+    assert v.friction_margin_deg == pytest.approx(HALF_ANGLE_05 - 45, abs=3)
+
+
+def test_one_finger_touching_is_not_antipodal(box_scene, box_judge):
+    """Closing at 30 degrees beside the box's end: one finger meets its corner, the other
+    closes in the air."""
+    h = box_scene.target.extents[2]
+    c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
+    T = world(box_scene, top_down([c, s, 0], [0, box_scene.target.extents[1] / 2 + 0.015,
+                                              h - 0.025]))
+    v = box_judge.judge(T, "parallel")
+    assert len(set(v.contact_links) & set(FINGERS)) == 1
+    assert not v.antipodal and v.friction_margin_deg is None
+
+
+def test_no_contact_or_a_colliding_preshape_is_not_antipodal(box_scene, box_judge):
+    h = box_scene.target.extents[2]
+    air = box_judge.judge(world(box_scene, top_down([1, 0, 0], [0, 0, 0.4])), "parallel")
+    narrow = box_judge.judge(world(box_scene, top_down([0, 1, 0], [0, 0, h - 0.025])), "parallel")
+    for v in (air, narrow):
+        assert not v.success and not v.antipodal and v.friction_margin_deg is None
+
+
+def test_antipodal_margin_on_hand_built_contacts():
+    a, b = [-0.03, 0.0, 0.0], [0.03, 0.0, 0.0]
+    out_a = [-1.0, 0.0, 0.0]
+    tilt = np.radians(20)
+    out_b = [np.cos(tilt), np.sin(tilt), 0.0]  # 20 degrees off the line between the contacts
+    links = ["left", "right"]
+    face = antipodal_margin([a, b], [out_a, [1.0, 0.0, 0.0]], links, ("left", "right"), 0.5)
+    assert face == pytest.approx(HALF_ANGLE_05)
+    tilted = antipodal_margin([a, b], [out_a, out_b], links, ("left", "right"), 0.5)
+    assert tilted == pytest.approx(HALF_ANGLE_05 - 20)  # inside the cone at mu 0.5 ...
+    assert antipodal_margin([a, b], [out_a, out_b], links, ("left", "right"), 0.3) < 0  # not 0.3
+    # several contacts per link: centroids and mean normals
+    pts = [a, [-0.03, 0.0, 0.01], b, [0.03, 0.0, 0.01]]
+    nrm = [out_a, out_a, [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
+    assert antipodal_margin(pts, nrm, ["left", "left", "right", "right"], ("left", "right"),
+                            0.5) == pytest.approx(HALF_ANGLE_05)
+    # pads pushing outward (normals the wrong way round), one finger only, a third link only
+    assert antipodal_margin([a, b], [[1, 0, 0], out_a], links, ("left", "right"), 0.5) < -90
+    assert antipodal_margin([a], [out_a], ["left"], ("left", "right"), 0.5) is None
+    assert antipodal_margin([a, b], [out_a, out_b], ["palm", "right"], ("left", "right"),
+                            0.5) is None

@@ -6,7 +6,10 @@ into objects, or raise :class:`graspmatch.exceptions.InputError` naming what
 there is. A scene of a run is a :class:`SceneTask`, and everything random in it
 is seeded from (run seed, object, scene index) only (:func:`derive_seed`), so
 the figures are the same whichever executor ran them, with however many
-workers, in whatever order scenes finish.
+workers, in whatever order scenes finish. Objects come by name or by set
+(:data:`graspmatch.sim.objects.OBJECT_SETS`: ``"training"``, ``"novel"``, ``"novel-wide"``,
+:func:`select_objects`); every third scene has a distractor beside the target
+(:func:`scene_distractors`).
 """
 
 from __future__ import annotations
@@ -21,9 +24,14 @@ from graspmatch.data import default_library
 from graspmatch.exceptions import InputError
 from graspmatch.library.templates import TemplateLibrary
 from graspmatch.robots.hands import load_hand
-from graspmatch.sim.objects import TRAINING_OBJECTS, list_objects
+from graspmatch.sim.objects import OBJECT_SETS, list_objects
+
+#: Clearance between the target and a distractor placed beside it, metres (5 mm:
+#: thinner than a Franka finger, so no finger passes between them).
+DISTRACTOR_GAP = 0.005
 
 __all__ = [
+    "DISTRACTOR_GAP",
     "LibrarySource",
     "SceneTask",
     "check_cluster",
@@ -36,7 +44,9 @@ __all__ = [
     "load_library",
     "object_set",
     "part_mask",
+    "scene_distractors",
     "scene_tasks",
+    "select_objects",
 ]
 
 
@@ -175,8 +185,64 @@ def part_mask(cloud, parts) -> np.ndarray:
 
 
 def object_set(name) -> str:
-    """``"training"`` for a training object of the catalogue, ``"novel"`` otherwise."""
-    return "training" if name in TRAINING_OBJECTS else "novel"
+    """The name of the first set of ``OBJECT_SETS`` that holds the object.
+
+    ``"training"``, ``"novel"`` or ``"novel-wide"``; a catalogue object of no
+    set counts as ``"novel"`` (not demonstrated).
+    """
+    for which, names in OBJECT_SETS.items():
+        if name in names:
+            return which
+    return "novel"
+
+
+def select_objects(objects=None, sets=None) -> tuple:
+    """The objects of a run: those named, and those of the named sets.
+
+    Parameters
+    ----------
+    objects : sequence of str, optional
+        Catalogue names (or comma-separated lists of them).
+    sets : sequence of str, optional
+        Names of ``OBJECT_SETS`` (``"training"``, ``"novel"``, ``"novel-wide"``).
+
+    Returns
+    -------
+    tuple of str
+        The union, each once. With ``sets``, in set order (the order of
+        ``OBJECT_SETS``; within a set the set's objects in its order, then
+        those named); with ``objects`` alone, in the order given; the
+        training and the novel objects when neither is given.
+
+    Raises
+    ------
+    InputError
+        For an unknown set or object.
+    """
+    if objects is None and sets is None:
+        sets = ("training", "novel")
+    names = []
+    for which in sets or ():
+        if which not in OBJECT_SETS:
+            raise InputError(f"Unknown object set {which!r}; sets are {list(OBJECT_SETS)}")
+        names.extend(OBJECT_SETS[which])
+    names.extend(objects or ())
+    names = check_objects(names, ())
+    if not sets:
+        return names
+    rank = {which: k for k, which in enumerate(OBJECT_SETS)}
+    return tuple(sorted(names, key=lambda o: rank.get(object_set(o), len(rank))))
+
+
+def scene_distractors(index) -> int:
+    """Distractors in the ``index``-th scene of an object: 1 in every third (index 2, 5, ...).
+
+    The distractor stands :data:`DISTRACTOR_GAP` from the target
+    (:func:`graspmatch.sim.labelled.place_beside`), so that a third of the
+    scenes test grasping beside another object; the other scenes hold the
+    target alone, as before.
+    """
+    return 1 if int(index) % 3 == 2 else 0
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ __all__ = [
     "BenchResult",
     "best_of",
     "check_outputs",
+    "count_with_ci",
     "is_report_json",
     "is_report_png",
     "json_ready",
@@ -49,6 +50,7 @@ __all__ = [
     "plot_path",
     "plot_result",
     "progress_bar",
+    "wilson_interval",
     "write_json",
 ]
 
@@ -293,6 +295,59 @@ def progress_bar(total, desc, enabled):
 def percent(x) -> str:
     """A rate in [0, 1] as a whole percentage for a table, ``"-"`` for None."""
     return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def wilson_interval(successes, n, z=1.96):
+    """The Wilson score interval of a rate of ``successes`` in ``n`` trials.
+
+    Unlike the normal approximation it stays inside [0, 1] and is not empty at
+    0 or n successes, which matters for the small counts of a benchmark.
+
+    Parameters
+    ----------
+    successes : int
+        In [0, n].
+    n : int
+        Trials, >= 0.
+    z : float
+        The normal quantile of the confidence (1.96: 95%).
+
+    Returns
+    -------
+    (float, float) or None
+        (low, high) in [0, 1]; None when ``n`` is 0 (no rate to bound).
+
+    Raises
+    ------
+    InputError
+        When ``n`` < 0, ``successes`` lies outside [0, n] or ``z`` <= 0.
+    """
+    k, n, z = float(successes), float(n), float(z)
+    if n < 0 or not 0 <= k <= n or not z > 0:
+        raise InputError(f"Expected 0 <= successes <= n and z > 0, got successes={successes}, "
+                         f"n={n:g}, z={z:g}")
+    if n == 0:
+        return None
+    p = k / n
+    z2 = z * z
+    denom = 1.0 + z2 / n
+    centre = (p + z2 / (2.0 * n)) / denom
+    half = z * math.sqrt(p * (1.0 - p) / n + z2 / (4.0 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def count_with_ci(successes, n, z=1.96) -> str:
+    """``"12/20 (60%, 95% CI 39-78%)"`` for a table: the count, the rate and its Wilson interval.
+
+    ``"0/0"`` when ``n`` is 0. The confidence in the text is that of ``z``
+    (95% for 1.96).
+    """
+    ci = wilson_interval(successes, n, z)
+    if ci is None:
+        return f"{successes}/{n}"
+    level = 100 * math.erf(float(z) / math.sqrt(2.0))
+    return (f"{successes}/{n} ({100 * successes / n:.0f}%, {level:.0f}% CI "
+            f"{100 * ci[0]:.0f}-{100 * ci[1]:.0f}%)")
 
 
 @dataclass(frozen=True)

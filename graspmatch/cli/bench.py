@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from graspmatch.bench.accuracy import run_align
@@ -19,11 +20,12 @@ from graspmatch.bench.report import check_outputs, plot_result, write_json
 from graspmatch.bench.sampler import add_sampler_arguments, run_sampler_cli
 from graspmatch.bench.speed import run_speed
 from graspmatch.bench.transfer import run_transfer
-from graspmatch.cli.args import positive_int, seed_int
+from graspmatch.cli.args import non_negative_int, positive_int, seed_int
 from graspmatch.core.alignment import AlignConfig
 from graspmatch.data import default_library
 from graspmatch.engine import EngineConfig
 from graspmatch.exceptions import InputError
+from graspmatch.sim.objects import OBJECT_SETS
 
 
 def _common(p, executor=True):
@@ -65,8 +67,28 @@ def _engine_options(p):
                         "filter still rejects it)")
 
 
+def _transfer_engine_options(p):
+    p.add_argument("--rank", choices=("score", "quality", "combined"), default="combined",
+                   help="how grasps are ordered across templates: by alignment score, by the "
+                        "closing check's quality, or both (default combined)")
+    p.add_argument("--no-completion", action="store_true",
+                   help="check collisions and closing on the observed points only (no "
+                        "completion of the part's unseen side)")
+    p.add_argument("--no-refine", action="store_true",
+                   help="keep each aligned pose as it is (no local refinement)")
+    p.add_argument("--no-closing-check", action="store_true",
+                   help="keep candidates the closing check would drop")
+    p.add_argument("--prescreen", type=non_negative_int, default=None, metavar="M",
+                   help="align fully only the best M templates of a cheap first pass; 0 aligns "
+                        f"every template fully (default {EngineConfig().prescreen})")
+
+
 def engine_config_from_args(args) -> EngineConfig:
-    """The EngineConfig that the options ``--no-free-space`` and ``--no-plane-in-search`` ask for.
+    """The EngineConfig that the engine options of ``bench transfer`` and ``bench align`` ask for.
+
+    ``--no-free-space`` and ``--no-plane-in-search`` (both experiments);
+    ``--rank``, ``--no-completion``, ``--no-refine``, ``--no-closing-check``
+    and ``--prescreen`` (``bench transfer``).
 
     Parameters
     ----------
@@ -76,10 +98,22 @@ def engine_config_from_args(args) -> EngineConfig:
     Returns
     -------
     EngineConfig
-        The defaults when neither option is given.
+        The defaults where no option is given.
     """
     align = AlignConfig.for_parts(free_space=0.0) if args.no_free_space else None
-    return EngineConfig(align=align, plane_in_search=not args.no_plane_in_search)
+    config = EngineConfig(align=align, plane_in_search=not args.no_plane_in_search)
+    changes = {}
+    if getattr(args, "rank", None) is not None:
+        changes["rank"] = args.rank
+    if getattr(args, "no_completion", False):
+        changes["completion"] = None
+    if getattr(args, "no_refine", False):
+        changes["refine"] = False
+    if getattr(args, "no_closing_check", False):
+        changes["closing_check"] = False
+    if getattr(args, "prescreen", None) is not None:
+        changes["prescreen"] = args.prescreen
+    return replace(config, **changes)
 
 
 def _objects(p, default_text):
@@ -96,7 +130,11 @@ def add_arguments(parser):
                                    "in random scenes, execute its best feasible pose in the "
                                    "judge, and count planned, executed and successful grasps.")
     _common(t)
-    _objects(t, "the training and the novel objects")
+    _objects(t, "the training and the novel objects, unless --set is given")
+    t.add_argument("--set", nargs="+", default=None, metavar="NAME", dest="sets",
+                   choices=tuple(OBJECT_SETS),
+                   help="object sets whose objects are run, with any --objects: "
+                        f"{', '.join(OBJECT_SETS)} (default training novel)")
     t.add_argument("--cluster", default="body", help="part cluster whose templates are tried "
                                                      "(default body)")
     t.add_argument("--part", nargs="+", default=None, metavar="LABEL",
@@ -107,6 +145,7 @@ def add_arguments(parser):
     t.add_argument("--arm", choices=("panda", "none"), default="panda",
                    help="arm whose reach is checked (default panda)")
     _engine_options(t)
+    _transfer_engine_options(t)
 
     a = sub.add_parser("align", help="pose accuracy of template alignment where the truth is known",
                        description="Align each template to scenes of the object it was "
@@ -163,7 +202,7 @@ def run_bench(args) -> int:
         if args.experiment == "transfer":
             result = run_transfer(args.library, args.hand, args.objects, args.cluster,
                                   args.scenes, args.seed, args.part, arm, executor, progress,
-                                  engine_config=engine_config_from_args(args))
+                                  engine_config=engine_config_from_args(args), sets=args.sets)
         else:
             symmetries = {}
             for item in args.symmetry:

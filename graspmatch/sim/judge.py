@@ -31,6 +31,15 @@ Rules, in order (each failure names its reason):
 
 Success needs 1-5. Steps 4-5 are repeated for every mu of ``mu_sweep``
 (GraspNet-1Billion's 0.2 to 1.2); ``success`` is the verdict at ``mu``.
+
+Beside success the judge gives a stricter verdict, ``antipodal``: the grasp
+type's two opposition links (``hand.opposition_links``) each touch the
+target, and the line between their contact centroids lies inside both
+friction cones at ``antipodal_mu`` (its angle to each link's mean inward
+contact normal is at most atan(mu)), so the two fingers alone squeeze the
+object without slipping (:func:`antipodal_margin`). Force closure can hold
+without it (a palm or a third contact doing the work).
+
 No randomness: the same grasp gives the same verdict.
 """
 
@@ -45,7 +54,7 @@ from graspmatch.poses import as_transform
 from graspmatch.robots.hands import load_hand
 from graspmatch.robots.quality import force_closure
 
-__all__ = ["GRAVITY", "GraspJudge", "JudgeConfig", "Verdict", "judge_grasp"]
+__all__ = ["GRAVITY", "GraspJudge", "JudgeConfig", "Verdict", "antipodal_margin", "judge_grasp"]
 
 GRAVITY = 9.81
 
@@ -62,6 +71,8 @@ class JudgeConfig:
     torsion_radius : contact patch radius for soft-finger torsion (5 mm, a rubber pad).
     grip_force : largest normal force per contact (20 N; the Franka hand holds 70 N continuous).
     contacts_per_link : point contacts kept per touching link's patch (4).
+    antipodal_mu : friction coefficient of the strict antipodal verdict (0.5, below the
+        reported mu: the two opposition contacts alone must hold with margin).
     """
 
     mu: float = 0.6
@@ -72,6 +83,7 @@ class JudgeConfig:
     torsion_radius: float = 0.005
     grip_force: float = 20.0
     contacts_per_link: int = 4
+    antipodal_mu: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -81,6 +93,11 @@ class Verdict:
     ``success`` and ``epsilon`` are at ``JudgeConfig.mu``; ``success_by_mu`` and
     ``epsilon_by_mu`` map each mu of the sweep. ``contact_points`` (k, 3) and
     ``contact_normals`` (k, 3, outward target normals) are in the world frame.
+    ``antipodal`` is the strict criterion at ``JudgeConfig.antipodal_mu``
+    (:func:`antipodal_margin`), False for a failed preshape or no contact;
+    ``friction_margin_deg`` is its margin in degrees (atan(mu) less the larger
+    of the two opposition contacts' angles; >= 0 when antipodal), None unless
+    both opposition links touch.
     """
 
     success: bool
@@ -95,6 +112,8 @@ class Verdict:
     q_final: np.ndarray | None = None
     collided_link: str | None = None
     collided_with: str | None = None
+    antipodal: bool = False
+    friction_margin_deg: float | None = None
 
     def __bool__(self):
         return bool(self.success)
@@ -247,9 +266,9 @@ class GraspJudge:
                 active &= ~stop
             q = q_try
             active &= np.abs(q - q_end) > 1e-12
-        return self._contacts_and_closure(T_world_wrist, q, names)
+        return self._contacts_and_closure(T_world_wrist, q, names, grasp_type)
 
-    def _contacts_and_closure(self, T_world_wrist, q, names) -> Verdict:
+    def _contacts_and_closure(self, T_world_wrist, q, names, grasp_type) -> Verdict:
         import fcl
 
         cfg = self.config
@@ -284,6 +303,8 @@ class GraspJudge:
             eps, holds = self._closure(closest, -normals, mu)
             eps_by_mu[mu], ok_by_mu[mu] = eps, bool(eps > 0 and holds)
         ok = ok_by_mu[cfg.mu]
+        margin = antipodal_margin(closest, normals, links, self.hand.opposition_links(grasp_type),
+                                  cfg.antipodal_mu)
         if ok:
             reason = "ok"
         elif eps_by_mu[cfg.mu] <= 0:
@@ -293,7 +314,8 @@ class GraspJudge:
         return Verdict(ok, reason, eps_by_mu[cfg.mu],
                        {m: ok_by_mu[m] for m in cfg.mu_sweep},
                        {m: eps_by_mu[m] for m in cfg.mu_sweep}, closest, normals, tuple(links),
-                       parts, q_final=q)
+                       parts, q_final=q, antipodal=margin is not None and margin >= 0.0,
+                       friction_margin_deg=margin)
 
     def _closure(self, points, inward, mu):
         """(epsilon, weight held) of soft-finger contacts (points, inward normals (k, 3))."""
@@ -302,6 +324,63 @@ class GraspJudge:
         hold = np.array([0, 0, self.target.mass * GRAVITY, 0, 0, 0]) / total
         return force_closure(points, inward, mu, self._com_world, self._radius,
                              cfg.cone_edges, cfg.torsion_radius, hold=hold)
+
+
+def antipodal_margin(points, normals, links, opposition, mu):
+    """How far inside both friction cones the line between two opposition contacts lies.
+
+    Each opposition link's contacts are merged into one: their centroid and
+    their mean inward normal. The line between the two centroids must make an
+    angle of at most atan(mu) with each merged inward normal (the cone's half
+    angle), pointing into the object.
+
+    Parameters
+    ----------
+    points : array-like, shape (k, 3)
+        Contact points on the object, metres (any one frame).
+    normals : array-like, shape (k, 3)
+        The object's outward unit normals there, same frame.
+    links : sequence of str, length k
+        The hand link of each contact.
+    opposition : (str, str)
+        The two links whose pads oppose each other (``Hand.opposition_links``).
+    mu : float
+        Friction coefficient, > 0.
+
+    Returns
+    -------
+    float or None
+        atan(mu) less the larger of the two angles, in degrees: >= 0 when the
+        grasp is antipodal, < 0 when not. None when either link has no
+        contact, both share one centroid, or a link's normals cancel.
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    links = np.asarray(list(links), dtype=object)
+    if len(links) != len(pts) or len(nrm) != len(pts):
+        raise InputError(f"Expected as many points, normals and links, got {len(pts)}, "
+                         f"{len(nrm)} and {len(links)}")
+    if not float(mu) > 0:
+        raise InputError(f"Expected a friction coefficient mu > 0, got {mu}")
+    merged = []
+    for name in opposition:
+        sel = links == name
+        if not sel.any():
+            return None
+        inward = -nrm[sel].mean(axis=0)
+        size = np.linalg.norm(inward)
+        if size < 1e-9:
+            return None
+        merged.append((pts[sel].mean(axis=0), inward / size))
+    (c_a, n_a), (c_b, n_b) = merged
+    line = c_b - c_a
+    length = np.linalg.norm(line)
+    if length < 1e-9:
+        return None
+    line /= length
+    angle_a = np.degrees(np.arccos(np.clip(line @ n_a, -1.0, 1.0)))
+    angle_b = np.degrees(np.arccos(np.clip(-line @ n_b, -1.0, 1.0)))
+    return float(np.degrees(np.arctan(float(mu))) - max(angle_a, angle_b))
 
 
 def _surface_sample(vertices, faces, n=400):

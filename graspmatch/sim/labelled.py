@@ -15,7 +15,7 @@ named ``body``; ``--part-label mug-tall/handle`` names object and part.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +27,8 @@ from graspmatch.poses import as_transform
 from graspmatch.sim.scene import make_scene
 from graspmatch.sim.sensor import DepthCamera, default_view
 
-__all__ = ["LabelledCloud", "arm_base_for", "from_view", "is_labelled_cloud", "simulated_view"]
+__all__ = ["LabelledCloud", "arm_base_for", "from_view", "is_labelled_cloud", "place_beside",
+           "simulated_view"]
 
 
 @dataclass(frozen=True)
@@ -165,9 +166,100 @@ def arm_base_for(scene, distance=0.5):
     return T
 
 
-def simulated_view(object_name, seed=0, distractors=0):
-    """(scene, view, LabelledCloud) of one object on a table seen by the default camera."""
-    scene = make_scene(object_name, seed=seed, distractors=distractors)
+def place_beside(scene, gap=0.005, margin=0.02, tolerance=0.001):
+    """The scene with each distractor slid toward the target until it stands ``gap`` from it.
+
+    :func:`graspmatch.sim.scene.make_scene` keeps objects at least its ``gap``
+    apart but draws them anywhere on the table, mostly far beyond a hand's
+    reach of the target. Here each other object moves in a straight line from
+    where it was drawn toward the target (its yaw kept, its outline kept
+    ``margin`` inside the table's edge) until its surface is between ``gap``
+    and ``gap + tolerance`` from the nearest other object's surface, which is
+    the target's unless another object stands in the way. An object already
+    that close, or one that reaches the end of its line first, stays there.
+
+    Parameters
+    ----------
+    scene : graspmatch.sim.scene.Scene
+    gap : float
+        Clearance to reach, metres (5 mm: less than a Franka finger's
+        thickness, so a finger cannot pass between the two objects).
+    margin : float
+        Smallest distance from an object's outline to the table edge, metres.
+    tolerance : float
+        The clearance is reached to within this, metres.
+
+    Returns
+    -------
+    graspmatch.sim.scene.Scene
+        A new scene with the same objects; only the distractors' positions differ.
+    """
+    from trimesh.collision import CollisionManager
+
+    if not (np.isfinite(gap) and gap > 0 and np.isfinite(tolerance) and tolerance > 0):
+        raise InputError(f"Expected gap > 0 and tolerance > 0 in metres, got gap={gap}, "
+                         f"tolerance={tolerance}")
+    T_world_obj = np.array(scene.T_world_obj, dtype=np.float64)
+    ti = scene.target_index
+    half = np.asarray(scene.table_size, dtype=np.float64) / 2.0 - margin
+    for i, obj in enumerate(scene.objects):
+        if i == ti:
+            continue
+        others = CollisionManager()
+        for j, other in enumerate(scene.objects):
+            if j != i:
+                others.add_object(str(j), other.mesh, T_world_obj[j])
+        start = T_world_obj[i, :2, 3].copy()
+        offsets = obj.mesh.vertices[:, :2] @ T_world_obj[i, :2, :2].T
+        end = np.clip(T_world_obj[ti, :2, 3], -half - offsets.min(axis=0),
+                      half - offsets.max(axis=0))
+
+        def clearance(t, i=i, start=start, end=end, others=others, obj=obj):
+            T = T_world_obj[i].copy()
+            T[:2, 3] = start + t * (end - start)
+            return others.min_distance_single(obj.mesh, transform=T)
+
+        if clearance(0.0) <= gap + tolerance:
+            continue
+        lo, hi = 0.0, 1.0
+        if clearance(1.0) >= gap:
+            lo = 1.0
+        else:
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                d = clearance(mid)
+                if d < gap:
+                    hi = mid
+                else:
+                    lo = mid
+                    if d <= gap + tolerance:
+                        break
+        T_world_obj[i, :2, 3] = start + lo * (end - start)
+    T_world_obj.setflags(write=False)
+    return replace(scene, T_world_obj=T_world_obj)
+
+
+def simulated_view(object_name, seed=0, distractors=0, gap=0.02, beside=False):
+    """(scene, view, LabelledCloud) of one object on a table seen by the default camera.
+
+    Parameters
+    ----------
+    object_name : str
+        The target, a catalogue name.
+    seed : int
+        Seeds the scene, the camera pose and the sensor noise.
+    distractors : int
+        Other catalogue objects on the table (see :func:`graspmatch.sim.scene.make_scene`).
+    gap : float
+        Smallest distance between two objects' outlines, metres (``make_scene``'s ``gap``).
+    beside : bool
+        Slide every distractor toward the target until it stands ``gap`` from
+        it (:func:`place_beside`), within a hand's reach of the target's
+        outline, so that the hand must find a side the distractor leaves free.
+    """
+    scene = make_scene(object_name, seed=seed, distractors=distractors, gap=gap)
+    if beside and distractors:
+        scene = place_beside(scene, gap=gap)
     T_world_camera = default_view(scene, seed=seed)
     view = DepthCamera(seed=seed).capture(scene, T_world_camera, seed=seed)
     return scene, view, from_view(view, scene, arm_base_for(scene))
