@@ -404,3 +404,38 @@ def test_cli_generate_is_deterministic(tmp_path, capsys):
     assert _tree(tmp_path / "a") == _tree(tmp_path / "b")
     lib = TemplateLibrary.load(tmp_path / "a")
     assert {t.cluster_name for t in lib} == {"body"}  # the container has no handle
+
+
+def test_approach_classes_split_top_oblique_and_side_grasps():
+    from types import SimpleNamespace
+
+    from graspmatch.library.templates import approach_class
+
+    def demo(angle_deg):
+        a = np.radians(angle_deg)
+        T = np.eye(4)
+        # wrist z (the approach) tilted from straight down by angle_deg about world x
+        z = np.array([0.0, np.sin(a), -np.cos(a)])
+        x = np.array([1.0, 0.0, 0.0])
+        T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+        return SimpleNamespace(T_world_obj=None, T_obj_wrist=T)
+
+    assert [approach_class(demo(a)) for a in (0, 29, 31, 64, 66, 90, 120)] == [
+        "top", "top", "oblique", "oblique", "side", "side", "side"]
+    # the object's pose in the world turns the approach with it
+    d = demo(0)
+    R = np.eye(4)
+    R[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
+    assert approach_class(SimpleNamespace(T_world_obj=R, T_obj_wrist=d.T_obj_wrist)) == "side"
+
+
+def test_the_bundled_library_covers_the_training_objects():
+    from graspmatch.data import default_library
+    from graspmatch.sim.objects import TRAINING_OBJECTS
+
+    lib = TemplateLibrary.load(default_library())
+    body = lib.select(cluster="body", hand="franka")
+    assert len(body) >= 40
+    sources = {t.source.object for t in body}
+    assert len(sources) >= 12 and sources <= set(TRAINING_OBJECTS)
+    assert len(lib.select(cluster="body", hand="allegro")) >= 12

@@ -1,7 +1,7 @@
 """``graspmatch library``: build, generate, list and show template libraries.
 
     graspmatch library build DEMOS... -o DIR [--force]
-    graspmatch library generate [--objects ...] [--hand franka ...] [--per-cluster 5]
+    graspmatch library generate [--objects ...] [--hand franka ...] [--per-cluster 48]
                                 [--seed 0] -o DIR [--force]
     graspmatch library list [DIR]
     graspmatch library show DIR ID [--png OUT]
@@ -66,8 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser):
                    help="grasp types to try (default: all of each hand's)")
     p.add_argument("--parts", nargs="+", metavar="PART",
                    help="object parts to try (default: all; parts an object lacks are skipped)")
-    p.add_argument("--per-cluster", type=positive_int, default=5, metavar="N",
-                   help="templates kept per hand and part cluster, at least 1 (default: 5)")
+    p.add_argument("--per-cluster", type=positive_int, default=48, metavar="N",
+                   help="templates kept per hand and part cluster, at least 1 (default: 48)")
     p.add_argument("--seed", type=seed_int, default=0,
                    help="seed of scenes, spins and sensor noise, 0 to 2**32 - 1 (default: 0)")
     p.add_argument("--n-spin", type=positive_int, default=8, metavar="N",

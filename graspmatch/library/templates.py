@@ -44,6 +44,7 @@ from graspmatch.poses import as_transform, invert, rotate_vectors, rotation_angl
 from graspmatch.robots.hands import GRASP_TYPES, load_hand
 
 __all__ = [
+    "APPROACH_CLASSES",
     "DEFAULT_CLUSTERS",
     "LIBRARY_FORMAT",
     "LIBRARY_VERSION",
@@ -56,6 +57,7 @@ __all__ = [
     "is_library_folder",
     "library_size",
     "make_template",
+    "approach_class",
     "select_demonstrations",
 ]
 
@@ -509,11 +511,30 @@ def _pose_distance(Ta, Tb, metres_per_radian=0.05):
                  + metres_per_radian * rotation_angle(Ta[:3, :3], Tb[:3, :3]))
 
 
+#: approach classes by the angle between the approach (wrist z, world frame) and straight
+#: down: "top" under 30 degrees, "oblique" to 65, "side" beyond
+APPROACH_CLASSES = ("top", "oblique", "side")
+
+
+def approach_class(demo) -> str:
+    """``"top"``, ``"oblique"`` or ``"side"``: where a demonstration's hand came from.
+
+    The approach is the wrist's z axis in the world of the demonstration
+    (``T_world_obj @ T_obj_wrist``); the class is its angle from straight down
+    (see :data:`APPROACH_CLASSES`).
+    """
+    T_world_obj = np.eye(4) if demo.T_world_obj is None else np.asarray(demo.T_world_obj, float)
+    z = T_world_obj[:3, :3] @ np.asarray(demo.T_obj_wrist, float)[:3, 2]
+    angle = math.degrees(math.acos(float(np.clip(-z[2] / max(np.linalg.norm(z), 1e-12), -1, 1))))
+    return "top" if angle < 30.0 else "oblique" if angle < 65.0 else "side"
+
+
 def select_demonstrations(demos, per_cluster=5, clusters=DEFAULT_CLUSTERS) -> list:
     """Pick up to ``per_cluster`` varied demonstrations per (hand, cluster).
 
-    Objects take turns, then each object's (part, grasp type) groups take
-    turns; within a group the first pick is the largest judge epsilon
+    Objects take turns, then each object's (part, grasp type, approach class)
+    groups take turns (:func:`approach_class`: top, oblique and side approaches
+    of a part are picked alike); within a group the first pick is the largest judge epsilon
     (``meta["epsilon"]``, when recorded) and each next one the wrist pose
     farthest from those already picked (translation plus 5 cm per radian).
     Deterministic: ties keep the input order.
@@ -531,7 +552,7 @@ def select_demonstrations(demos, per_cluster=5, clusters=DEFAULT_CLUSTERS) -> li
             continue
         obj = d.observation.object_name
         groups.setdefault((d.hand, c.id), {}).setdefault(obj, {}).setdefault(
-            (d.part, d.grasp_type), []).append(d)
+            (d.part, d.grasp_type, APPROACH_CLASSES.index(approach_class(d))), []).append(d)
 
     def ordered(group):
         eps = [float(d.meta.get("epsilon", 0.0)) for d in group]
