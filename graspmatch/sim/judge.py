@@ -51,6 +51,7 @@ import numpy as np
 
 from graspmatch.exceptions import InputError
 from graspmatch.poses import as_transform
+from graspmatch.robots.grip import hand_geometry
 from graspmatch.robots.hands import load_hand
 from graspmatch.robots.quality import force_closure
 
@@ -198,16 +199,7 @@ class GraspJudge:
     # ----------------------------------------------------------- kinematics
     def _joint_link_influence(self):
         """moves[j, l]: joint j moves collision link l (found by a small joint motion)."""
-        hand = self.hand
-        q0 = 0.5 * (hand.lower + hand.upper)
-        T0 = np.asarray(hand.collision_link_poses(q0))
-        moves = np.zeros((len(q0), len(T0)), dtype=bool)
-        for j in range(len(q0)):
-            q1 = q0.copy()
-            q1[j] += 1e-3 * (hand.upper[j] - hand.lower[j])
-            T1 = np.asarray(hand.collision_link_poses(q1))
-            moves[j] = np.abs(T1 - T0).reshape(len(T0), -1).max(axis=1) > 1e-9
-        return moves
+        return hand_geometry(self.hand).moves.copy()
 
     def _place_links(self, T_world_wrist, q):
         T = T_world_wrist @ np.asarray(self.hand.collision_link_poses(q))

@@ -321,7 +321,11 @@ def _box_check(p: dict) -> None:
              "less than half the width")
 
 
-def _pan(p: dict) -> tuple[list, list]:
+def _flared_shell(p: dict):
+    """An open vessel of straight flared walls (body up to the rim band, then the rim).
+
+    Returns (adds, cuts, r_at): the pieces and the outer radius at a height.
+    """
     R0, R1, H = p["radius_bottom"], p["radius_top"], p["height"]
     w, b, rim = p["wall"], p["bottom"], p["rim_height"]
     n = int(p["segments"])
@@ -341,6 +345,13 @@ def _pan(p: dict) -> tuple[list, list]:
         (_frustum(b, zr, r_at(b) - dr, r_at(zr) - dr, n), "body"),
         (_frustum(zr - _EPS, z_top, r_at(zr - _EPS) - dr, r_at(z_top) - dr, n), "rim"),
     ]
+    return adds, cuts, r_at
+
+
+def _pan(p: dict) -> tuple[list, list]:
+    adds, cuts, r_at = _flared_shell(p)
+    w = p["wall"]
+    zr = p["height"] - p["rim_height"]
     tilt = math.radians(p["handle_tilt_deg"])
     t = p["handle_thickness"]
     zc = zr - p["handle_drop"] - 0.5 * t
@@ -617,24 +628,8 @@ def _bottle_check(p: dict) -> None:
 
 
 def _jug(p: dict) -> tuple[list, list]:
-    R0, R1, H = p["radius_bottom"], p["radius_top"], p["height"]
-    w, b, rim = p["wall"], p["bottom"], p["rim_height"]
-    n = int(p["segments"])
-
-    def r_at(z):
-        return R0 + (R1 - R0) * z / H
-
-    dr = w * math.hypot(1.0, (R1 - R0) / H)
-    zr = H - rim
-    adds = [
-        (_frustum(0.0, zr, R0, r_at(zr), n), "body"),
-        (_frustum(zr - _EPS, H, r_at(zr - _EPS), R1, n), "rim"),
-    ]
-    z_top = H + 0.01
-    cuts = [
-        (_frustum(b, zr, r_at(b) - dr, r_at(zr) - dr, n), "body"),
-        (_frustum(zr - _EPS, z_top, r_at(zr - _EPS) - dr, r_at(z_top) - dr, n), "rim"),
-    ]
+    adds, cuts, r_at = _flared_shell(p)
+    R0, R1, w = p["radius_bottom"], p["radius_top"], p["wall"]
     # a D-shaped handle: two struts out of the wall and an upright grip joining them
     t, z_lo, z_hi = p["handle_thickness"], p["handle_low"], p["handle_high"]
     x_grip = max(R0, R1) + p["handle_reach"]
