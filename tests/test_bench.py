@@ -346,7 +346,7 @@ def test_align_benchmark_on_a_training_object():
         # allowing the flip never makes the error larger
         assert t.translation_error_flip + 0.05 * t.rotation_error_flip <= combined + 1e-12
     a = res.summary["all"]
-    assert a["trials"] == 2 and a["within"] == sum(t.within for t in res.trials)
+    assert a["trials"] == len(want) and a["within"] == sum(t.within for t in res.trials)
     assert "**all**" in res.table
     with pytest.raises(InputError, match="demonstrated on"):
         run_align(TEMPLATES, "franka", ["box"], executor=SerialExecutor())
