@@ -442,15 +442,19 @@ def test_cli_nan_base_is_bad_usage_not_a_division_by_zero(tmp_path):
 #: GM_INTERRUPT_AS=ImportError the import turns the interrupt into an ImportError, as
 #: some extension modules do.
 SITECUSTOMIZE = '''
-import os, signal, sys
+import os, signal, sys, threading, time
 
 class _InterruptAt:
     def find_spec(self, name, path=None, target=None):
         if name == os.environ.get("GM_INTERRUPT_AT"):
             sys.meta_path.remove(self)
             try:
-                os.kill(os.getpid(), signal.SIGINT)
-                for _ in range(1000):  # the signal's handler runs between bytecodes
+                # to the main thread itself (another thread of the process may take a
+                # process-wide signal), then wait for its handler, which runs between
+                # bytecodes: a loaded machine may take a while
+                signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+                deadline = time.monotonic() + 5.0
+                while time.monotonic() < deadline:
                     pass
             except KeyboardInterrupt:
                 if os.environ.get("GM_INTERRUPT_AS") == "ImportError":
