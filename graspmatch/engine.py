@@ -200,7 +200,9 @@ class EngineConfig:
     refine : search a little around each aligned pose (slides along the
         closing and approach axes, turns about the approach axis) for one that
         clears the preshape and closes better, without leaving the template's
-        fit (``refine_keep`` of its score).
+        fit (``refine_keep`` of its score). Off by default: on ``bench transfer
+        --scenes 2`` (52 scenes) the best grasp held in 29 scenes with it and
+        31 without, and it took 0.7 to 2.2 s of a 3 to 4 s query.
     refine_keep : a refined pose keeps at least this share of the candidate's score (0.5:
         the score is sharply peaked; on views of a can and a container, slides of
         2, 4 and 8 mm along the closing axis kept a median 93%, 73% and 7% of it,
@@ -232,7 +234,7 @@ class EngineConfig:
     closing_check: bool = True
     closing_clearance: float = 0.002
     completion: str | None = "symmetry"
-    refine: bool = True
+    refine: bool = False
     refine_keep: float = 0.5
     rank: str = "combined"
     prescreen: int = 8

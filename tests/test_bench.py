@@ -412,7 +412,10 @@ def test_engine_options_of_the_bench_commands():
     assert default.plane_in_search and default.align_config().free_space > 0
     base = EngineConfig()
     assert (default.rank, default.completion, default.refine, default.closing_check,
-            default.prescreen) == ("combined", base.completion, True, True, base.prescreen)
+            default.prescreen) == ("combined", base.completion, base.refine, True, base.prescreen)
+    assert engine_config_from_args(p.parse_args(["transfer", "--refine"])).refine
+    with pytest.raises(SystemExit):
+        p.parse_args(["transfer", "--refine", "--no-refine"])
     off = engine_config_from_args(p.parse_args(["align", "--no-free-space", "--no-plane-in-search"]))
     assert not off.plane_in_search and off.align_config().free_space == 0.0
     assert off.align_config().n_proposals == default.align_config().n_proposals  # for_parts both

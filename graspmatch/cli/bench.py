@@ -74,8 +74,12 @@ def _transfer_engine_options(p):
     p.add_argument("--no-completion", action="store_true",
                    help="check collisions and closing on the observed points only (no "
                         "completion of the part's unseen side)")
-    p.add_argument("--no-refine", action="store_true",
-                   help="keep each aligned pose as it is (no local refinement)")
+    refine = p.add_mutually_exclusive_group()
+    refine.add_argument("--refine", action="store_true",
+                        help="refine the best candidate of a template that does not hold by "
+                             "small slides and turns (EngineConfig.refine; off by default)")
+    refine.add_argument("--no-refine", action="store_true",
+                        help="keep each aligned pose as it is (no local refinement: the default)")
     p.add_argument("--no-closing-check", action="store_true",
                    help="keep candidates the closing check would drop")
     p.add_argument("--prescreen", type=non_negative_int, default=None, metavar="M",
@@ -87,7 +91,7 @@ def engine_config_from_args(args) -> EngineConfig:
     """The EngineConfig that the engine options of ``bench transfer`` and ``bench align`` ask for.
 
     ``--no-free-space`` and ``--no-plane-in-search`` (both experiments);
-    ``--rank``, ``--no-completion``, ``--no-refine``, ``--no-closing-check``
+    ``--rank``, ``--no-completion``, ``--refine``, ``--no-refine``, ``--no-closing-check``
     and ``--prescreen`` (``bench transfer``).
 
     Parameters
@@ -109,6 +113,8 @@ def engine_config_from_args(args) -> EngineConfig:
         changes["completion"] = None
     if getattr(args, "no_refine", False):
         changes["refine"] = False
+    if getattr(args, "refine", False):
+        changes["refine"] = True
     if getattr(args, "no_closing_check", False):
         changes["closing_check"] = False
     if getattr(args, "prescreen", None) is not None:
