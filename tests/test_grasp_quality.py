@@ -71,7 +71,7 @@ def test_the_closing_check_agrees_with_the_judge_on_the_same_poses(world, views)
     # a grasp the check says holds is one the judge accepts: what the ranking relies on
     holds = table.get((True, True), 0) + table.get((True, False), 0)
     assert holds >= 5 and table.get((True, True), 0) / holds >= 0.8
-    assert rate >= 0.55
+    assert rate >= 0.7
 
 
 def test_refinement_never_returns_a_colliding_pose_or_leaves_the_fit(world, views):
