@@ -16,6 +16,7 @@ from graspmatch.core.alignment import (AlignConfig, Alignment, PreparedAlignScen
 from graspmatch.core.kernels import (KINDS, MODES, POSITION_KERNELS, coerce_orientations,
                                      concentration, support_radius)
 from graspmatch.core.levels import SceneLevel
+from graspmatch.core.plane import fit_support_plane, refine_plane
 from graspmatch.core.surface import (CleaningReport, SurfaceDistribution, estimate_normals,
                                      suggest_bandwidth)
 from graspmatch.core.views import ViewImage, view_image
@@ -37,8 +38,10 @@ __all__ = [
     "coerce_orientations",
     "concentration",
     "estimate_normals",
+    "fit_support_plane",
     "linear_keys",
     "prepare_scene",
+    "refine_plane",
     "suggest_bandwidth",
     "support_radius",
     "view_image",
