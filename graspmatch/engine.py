@@ -29,6 +29,7 @@ from graspmatch.core.surface import SurfaceDistribution
 from graspmatch.core.voxels import voxel_means
 from graspmatch.exceptions import InputError, brief
 from graspmatch.learn.haptics import predict_success
+from graspmatch.learn.parts import CLASSIFIER_FILE, UNKNOWN, PartClassifier, segment
 from graspmatch.library.templates import TemplateLibrary
 from graspmatch.obb import OrientedBox
 from graspmatch.pointio import read_points
@@ -273,6 +274,9 @@ class Grasp:
     quality: dict | None = None
     #: how the part was completed for this grasp's checks: {"method", "consistency", "points"}
     completion: dict | None = None
+    #: the object and part ids of the segmentation, when the query segmented the scene
+    object: int | None = None
+    part: int | None = None
 
     def to_dict(self) -> dict:
         out = {}
@@ -334,6 +338,10 @@ class QueryResult:
     part_nonfinite: int = 0
     #: the part's completion: {"method", "consistency", "points", "plane"}
     completion: dict | None = None
+    #: the scene's segmentation (graspmatch.learn.parts.SceneSegmentation) when no part was given
+    segmentation: object = None
+    #: why there are no grasps when that is not a filter's doing (no part found, ...)
+    note: str = ""
 
     def __len__(self):
         return len(self.grasps)
@@ -401,7 +409,21 @@ class QueryResult:
             "part_obb": None if self.part_obb is None else self.part_obb.to_dict(),
             "part_nonfinite": int(self.part_nonfinite),
             "completion": self.completion,
+            "segmentation": None if self.segmentation is None else _segmentation_summary(
+                self.segmentation),
+            "note": self.note,
         }
+
+
+def _segmentation_summary(seg) -> dict:
+    """The segmentation of a query without a part, without the row lists."""
+    return {"support_plane": None if seg.support_plane is None else list(map(float, seg.support_plane)),
+            "objects": [{"id": o.id, "points": int(len(o.indices)),
+                         "parts": [{"id": p.id, "cluster": p.cluster,
+                                    "probability": round(float(p.probability), 4),
+                                    "points": int(len(p.indices)), "obb": p.obb.to_dict()}
+                                   for p in o.parts]} for o in seg.objects],
+            "reason": seg.reason}
 
 
 #: decimals (of metres) kept in the working frame: 1 um
@@ -542,8 +564,17 @@ class GraspEngine:
     config : EngineConfig
     """
 
-    def __init__(self, library, hand, arm=None, config=EngineConfig()):
-        self.library = library if isinstance(library, TemplateLibrary) else TemplateLibrary.load(library)
+    def __init__(self, library, hand, arm=None, config=EngineConfig(), part_classifier=None):
+        folder = None if isinstance(library, TemplateLibrary) else Path(library)
+        self.library = library if folder is None else TemplateLibrary.load(folder)
+        if part_classifier is None and folder is not None and (folder / CLASSIFIER_FILE).is_file():
+            part_classifier = folder / CLASSIFIER_FILE
+        if isinstance(part_classifier, (str, Path)):
+            part_classifier = PartClassifier.load(part_classifier, library=self.library)
+        elif part_classifier is not None:
+            part_classifier.check_library(self.library)
+        #: names the parts of a scene queried without a part (None: such queries are refused)
+        self.part_classifier = part_classifier
         self.hand = load_hand(hand)
         self.arm = arm
         self.config = config
@@ -709,17 +740,90 @@ class GraspEngine:
         return OrientedBox.from_points(inside, method="tight"), inside, rows.nonfinite
 
     # ------------------------------------------------------------------ query
-    def query(self, scene, part, cluster=None, k=5, seed=None, viewpoint=None) -> QueryResult:
-        """Ranked grasps of a part.
+    def segment(self, points, viewpoint=None, min_probability=0.5):
+        """The scene's objects and parts, named by the library's part classifier.
+
+        See :func:`graspmatch.learn.parts.segment`; InputError when the engine
+        has no part classifier.
+        """
+        if self.part_classifier is None:
+            raise InputError("This library has no part classifier (part_classifier.json), so "
+                             "a scene cannot be queried without a part; give the part, or "
+                             "rebuild the library with `graspmatch library generate`")
+        pts = np.asarray(points, dtype=np.float64)
+        vp = np.zeros(3) if viewpoint is None else viewpoint
+        return segment(pts, vp, self.part_classifier, min_probability=min_probability)
+
+    def _query_segmented(self, scene, cluster, k, seed, viewpoint, object_id, min_probability,
+                         segmentation=None):
+        """:meth:`query` with ``part=None``: every part of the scene that has templates."""
+        t0 = time.perf_counter()
+        if isinstance(scene, (str, Path)):
+            pf = read_points(scene)
+            scene, viewpoint = pf.positions, viewpoint if viewpoint is not None else pf.viewpoint
+        if isinstance(scene, (SurfaceDistribution, PreparedScene)):
+            raise InputError("A query without a part segments the scene: pass it as points "
+                             "(N, 3) or a file, not a SurfaceDistribution or PreparedScene")
+        points = np.asarray(scene, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise InputError(f"Expected scene points with shape (N, 3), got {points.shape}")
+        seg = segmentation if segmentation is not None else self.segment(points, viewpoint,
+                                                                         min_probability)
+        objects = seg.objects
+        if object_id is not None:
+            objects = (seg.object(object_id),)
+        with_templates = {c.name for c in self.library.clusters
+                          if self.library.select(cluster=c.name, hand=self.hand.name)}
+        if cluster is not None:
+            want = self.library.select(cluster=cluster, hand=self.hand.name)
+            with_templates &= {t.cluster_name for t in want}
+        targets = [(o, p) for o in objects for p in o.parts
+                   if p.cluster != UNKNOWN and p.cluster in with_templates]
+        seconds = {"segment": time.perf_counter() - t0}
+        if not targets:
+            why = seg.reason or ("no part of " + ("that object" if object_id is not None else
+                                                  "the scene") + " belongs to a cluster with "
+                                 f"templates for hand {self.hand.name!r} (parts: "
+                                 + ", ".join(f"object {o.id} part {p.id} {p.cluster}"
+                                             for o in objects for p in o.parts) + ")")
+            seconds["total"] = time.perf_counter() - t0
+            return QueryResult((), (), seconds, None, 0, None, seg, why)
+        grasps, reports, first = [], [], None
+        for o, p in targets:
+            r = self.query(points, p.indices, cluster=p.cluster, k=k, seed=seed,
+                           viewpoint=viewpoint)
+            first = first or r
+            for key, v in r.seconds.items():
+                seconds[key] = seconds.get(key, 0.0) + v
+            grasps += [replace(g, object=o.id, part=p.id) for g in r.grasps]
+            reports += list(r.report)
+        grasps.sort(key=lambda g: rank_key(g, self.config.rank, self.config.mu), reverse=True)
+        best = grasps[0] if grasps else None
+        obb = first.part_obb
+        completion = first.completion
+        if best is not None:
+            obb = seg.object(best.object).parts[best.part].obb
+            completion = best.completion
+        seconds["total"] = time.perf_counter() - t0
+        return QueryResult(tuple(grasps[: int(k)]), tuple(reports), seconds, obb, 0, completion,
+                           seg, "")
+
+    def query(self, scene, part=None, cluster=None, k=5, seed=None, viewpoint=None,
+              object_id=None, min_probability=0.5, segmentation=None) -> QueryResult:
+        """Ranked grasps of a part, or of every part of the scene that has templates.
 
         Parameters
         ----------
         scene : array-like (N, 3), path, SurfaceDistribution or PreparedScene
             The scene in the world frame (metres).
-        part : OrientedBox, int indices or bool mask
+        part : OrientedBox, int indices or bool mask, or None
             The selected part: a box, or row numbers or a mask of the scene's rows
             as given, NaN rows included (:func:`part_rows`); named rows that are
             NaN or inf are dropped and counted in ``QueryResult.part_nonfinite``.
+            None segments the scene (:meth:`segment`; the scene must be points
+            or a file) and queries every part whose cluster has templates for
+            the hand; each grasp names its ``object`` and ``part``, and the
+            result carries the ``segmentation``.
         cluster : str or int, optional
             Only this part cluster's templates (name or id); all when None.
         k : int
@@ -728,17 +832,32 @@ class GraspEngine:
             Seeds every alignment (the same seed gives the same answer); >= 0.
         viewpoint : array-like (3,), optional
             Sensor position for normal orientation (arrays only).
+        object_id : int, optional
+            With ``part=None``: only this object of the segmentation
+            (InputError listing the ids when there is none such).
+        min_probability : float
+            With ``part=None``: parts named with a lower probability are
+            "unknown" and get no templates.
+        segmentation : SceneSegmentation, optional
+            With ``part=None``: this segmentation of the same points (from
+            :meth:`segment`) instead of a new one.
 
         Returns
         -------
         QueryResult
-            Possibly empty; its report says what each filter rejected.
+            Possibly empty; its report says what each filter rejected, and
+            its ``note`` why there was nothing to query.
         """
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
             raise InputError(f"Expected k as an integer >= 1 (grasps to return), got {brief(k)}")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
                                  or seed < 0):
             raise InputError(f"Expected seed as None or an integer >= 0, got {brief(seed)}")
+        if part is None:
+            return self._query_segmented(scene, cluster, k, seed, viewpoint, object_id,
+                                         min_probability, segmentation)
+        if object_id is not None:
+            raise InputError("object_id selects an object of the segmentation: pass part=None")
         t_start = time.perf_counter()
         seconds = {"prepare": 0.0, "complete": 0.0, "prescreen": 0.0, "align": 0.0,
                    "collision": 0.0, "closing": 0.0, "refine": 0.0, "ik": 0.0}

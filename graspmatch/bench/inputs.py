@@ -24,11 +24,8 @@ from graspmatch.data import default_library
 from graspmatch.exceptions import InputError
 from graspmatch.library.templates import TemplateLibrary
 from graspmatch.robots.hands import load_hand
+from graspmatch.sim.labelled import DISTRACTOR_GAP
 from graspmatch.sim.objects import OBJECT_SETS, list_objects
-
-#: Clearance between the target and a distractor placed beside it, metres (5 mm:
-#: thinner than a Franka finger, so no finger passes between them).
-DISTRACTOR_GAP = 0.005
 
 __all__ = [
     "DISTRACTOR_GAP",

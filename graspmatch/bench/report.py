@@ -34,7 +34,7 @@ import numpy as np
 import graspmatch
 from graspmatch.exceptions import FileFormatError, InputError
 from graspmatch.files import check_output_file, read_manifest, write_file_atomic
-from graspmatch.viz.bench import plot_alignment_errors, plot_speed, plot_transfer
+from graspmatch.viz.bench import plot_alignment_errors, plot_segment, plot_speed, plot_transfer
 
 __all__ = [
     "WRITTEN_BY",
@@ -400,7 +400,7 @@ def plot_result(result: BenchResult, folder, force=False) -> Path:
         When the plot file is a folder or a symbolic link, or (without
         ``force``) a file graspmatch did not draw; for an unknown benchmark.
     """
-    if result.name not in ("transfer", "align", "speed"):
+    if result.name not in ("transfer", "align", "speed", "segment"):
         raise InputError(f"No plot for benchmark {result.name!r}")
     check_outputs(None, folder, result.name, force, flag="--force (force=True)")
     path = plot_path(folder, result.name)
@@ -430,5 +430,7 @@ def _draw(result: BenchResult, path: Path) -> None:
                               [t.contact_error for t in ok], path,
                               translation_limit=limits["translation_m"],
                               rotation_limit=math.radians(limits["rotation_deg"]))
+    elif result.name == "segment":
+        plot_segment(s["groups"], s["confusion"], path)
     else:
         plot_speed(s["scene_size"], s["library_size"], s["object"], path)

@@ -16,6 +16,9 @@ from __future__ import annotations
 import re
 import time
 from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
 
 from graspmatch.bench.executors import ProcessExecutor
 from graspmatch.bench.inputs import (DISTRACTOR_GAP, LibrarySource, SceneTask, check_cluster,
@@ -26,6 +29,7 @@ from graspmatch.bench.report import (BenchResult, count_with_ci, json_ready, mac
                                      progress_bar, wilson_interval)
 from graspmatch.engine import EngineConfig, GraspEngine
 from graspmatch.exceptions import InputError
+from graspmatch.learn.parts import CLASSIFIER_FILE
 from graspmatch.robots.arm import load_arm
 from graspmatch.sim.judge import GraspJudge, JudgeConfig
 from graspmatch.sim.labelled import simulated_view
@@ -182,10 +186,19 @@ class _TransferJob:
     engine_config: object
     judge_config: object
     distractors: bool = True
+    part_source: str = "true"
 
     def setup(self):
         library = self.library.load()
-        engine = GraspEngine(library, self.hand, config=self.engine_config).prepare()
+        classifier = None
+        if self.part_source == "predicted":
+            folder = Path(self.library.path) if self.library.path is not None else None
+            if folder is None or not (folder / CLASSIFIER_FILE).is_file():
+                raise InputError("--parts predicted needs a library folder with a part "
+                                 "classifier (part_classifier.json)")
+            classifier = folder / CLASSIFIER_FILE
+        engine = GraspEngine(library, self.hand, config=self.engine_config,
+                             part_classifier=classifier).prepare()
         return {"engine": engine, "templates": library.select(cluster=self.cluster, hand=self.hand)}
 
     def run(self, state, task: SceneTask) -> SceneTrial:
@@ -202,6 +215,17 @@ class _TransferJob:
         seconds["view"] = time.perf_counter() - t0
         mask = part_mask(cloud, self.parts)
         engine, templates = state["engine"], state["templates"]
+        segmentation, object_id = None, None
+        if self.part_source == "predicted":
+            # the parts the segmentation finds on the object that holds most of the target
+            t = time.perf_counter()
+            segmentation = engine.segment(cloud.points, cloud.viewpoint)
+            target = np.flatnonzero(np.isin(cloud.labels, [
+                k for k, n in enumerate(cloud.label_names) if n.split('/')[0] == cloud.target]))
+            overlap = [np.intersect1d(target, o.indices).size for o in segmentation.objects]
+            if overlap and max(overlap) > 0:
+                object_id = segmentation.objects[int(np.argmax(overlap))].id
+            seconds["segment"] = time.perf_counter() - t
         # The arm stands in front of each scene's object (arm_base_for), so it changes per scene.
         engine.arm = (load_arm(self.arm, engine.hand, T_world_base=cloud.T_world_base)
                       if self.arm else None)
@@ -209,14 +233,19 @@ class _TransferJob:
         note, reports, grasps = "", (), ()
         if int(mask.sum()) < 3:
             note = f"part {'+'.join(self.parts)} not visible ({int(mask.sum())} points)"
+        elif self.part_source == "predicted" and object_id is None:
+            note = "segmentation found no object on the target"
         else:
             try:
-                result = engine.query(cloud.points, mask, cluster=self.cluster,
-                                      k=len(templates), seed=q_seed, viewpoint=cloud.viewpoint)
+                part = mask if self.part_source == "true" else None
+                result = engine.query(cloud.points, part, cluster=self.cluster,
+                                      k=len(templates), seed=q_seed, viewpoint=cloud.viewpoint,
+                                      object_id=object_id, segmentation=segmentation)
             except Exception as exc:  # recorded: one scene must not end a long run
                 note = f"engine error: {type(exc).__name__}: {exc}"
             else:
                 reports, grasps = result.report, result.grasps
+                note = result.note
                 seconds.update({f"query_{k}": v for k, v in result.seconds.items()
                                 if k != "total"})
         seconds["query"] = time.perf_counter() - t
@@ -504,7 +533,7 @@ def format_transfer_table(summary, mu=0.6, also_mu=0.4, antipodal_mu=0.5) -> str
 
 def run_transfer(library=None, hand="franka", objects=None, cluster="body", scenes=2, seed=0,
                  parts=None, arm="panda", executor=None, progress=False, engine_config=None,
-                 judge_config=None, sets=None, distractors=True) -> BenchResult:
+                 judge_config=None, sets=None, distractors=True, part_source="true") -> BenchResult:
     """The grasp-transfer experiment (the source's Table 1).
 
     For each object, ``scenes`` random scenes (a random pose on the table, one
@@ -550,6 +579,11 @@ def run_transfer(library=None, hand="franka", objects=None, cluster="body", scen
     distractors : bool
         Put a distractor beside the target in every third scene (False: the
         target alone in every scene).
+    part_source : str
+        ``"true"``: the part from the sensor's labels; ``"predicted"``: the
+        scene is segmented (:meth:`GraspEngine.segment`, the library's part
+        classifier) and the engine queries, with ``part=None``, the parts of
+        the object that holds most of the target whose cluster is ``cluster``.
 
     Returns
     -------
@@ -574,8 +608,10 @@ def run_transfer(library=None, hand="franka", objects=None, cluster="body", scen
     engine_config = EngineConfig() if engine_config is None else engine_config
     judge_config = JudgeConfig() if judge_config is None else judge_config
     executor = ProcessExecutor() if executor is None else executor
+    if part_source not in ("true", "predicted"):
+        raise InputError(f"Expected part_source 'true' or 'predicted', got {part_source!r}")
     job = _TransferJob(LibrarySource.of(lib, folder), hand, c.name, parts, arm, engine_config,
-                       judge_config, bool(distractors))
+                       judge_config, bool(distractors), part_source)
     tasks = scene_tasks(objects, scenes, seed)
     with progress_bar(len(tasks), "transfer scenes", progress) as bar:
         trials = tuple(executor.map(job, tasks, bar))
@@ -584,7 +620,7 @@ def run_transfer(library=None, hand="franka", objects=None, cluster="body", scen
                 for k in ("rank", "completion", "refine", "closing_check", "prescreen")}
     settings = {"objects": list(objects), "sets": None if sets is None else list(sets),
                 "hand": hand, "cluster": c.name, "parts": list(parts),
-                "scenes": scenes, "seed": int(seed), "arm": arm,
+                "scenes": scenes, "seed": int(seed), "arm": arm, "part_source": part_source,
                 "distractors": {"count": 1 if distractors else 0, "every": 3, "from_index": 2,
                                 "gap_m": DISTRACTOR_GAP},
                 "templates": [t.id for t in templates],

@@ -26,7 +26,10 @@ VERBS = (
      "graspmatch.cli.library", "add_arguments"),
     ("haptics", "success prediction from tactile readings: evaluate (leave-one-out), train",
      "graspmatch.cli.haptics", "add_arguments"),
-    ("query", "ranked grasps of a part of a scene, from a template library",
+    ("segment", "the objects and parts of a raw view, each part named by its cluster",
+     "graspmatch.cli.segment", "add_arguments"),
+    ("query", "ranked grasps of a part of a scene (or of every part found), from a template "
+              "library",
      "graspmatch.cli.query", "add_arguments"),
     ("demo", "the main job on bundled defaults: query a simulated novel object with the "
              "bundled library", "graspmatch.cli.query", "add_demo_arguments"),
@@ -50,6 +53,7 @@ def _chosen_verb(argv) -> str | None:
 #: (1: ``X,Y,Z`` in one word; 3: ``X Y Z``, or ``X,Y,Z`` in one word).
 COORDINATE_OPTIONS = {
     "query": {"--viewpoint": 1, "--base": 1},
+    "segment": {"--viewpoint": 1},
     "demo": {"--base": 1},
     "align": {"--viewpoint": 3},
 }

@@ -1,4 +1,4 @@
-"""``graspmatch bench transfer|align|speed|sampler``: the experiments.
+"""``graspmatch bench transfer|align|speed|segment|sampler``: the experiments.
 
 Each prints a markdown table on stdout (the figures as JSON with ``--json``),
 writes every figure with the settings and machine that produced it to
@@ -18,6 +18,7 @@ from graspmatch.bench.accuracy import run_align
 from graspmatch.bench.executors import make_executor
 from graspmatch.bench.report import check_outputs, plot_result, write_json
 from graspmatch.bench.sampler import add_sampler_arguments, run_sampler_cli
+from graspmatch.bench.segment import run_segment
 from graspmatch.bench.speed import run_speed
 from graspmatch.bench.transfer import run_transfer
 from graspmatch.cli.args import non_negative_int, positive_int, seed_int
@@ -150,6 +151,10 @@ def add_arguments(parser):
                    help="random scenes per object (default 2)")
     t.add_argument("--arm", choices=("panda", "none"), default="panda",
                    help="arm whose reach is checked (default panda)")
+    t.add_argument("--parts", choices=("true", "predicted"), default="true", dest="part_source",
+                   help="the part to grasp: from the sensor's labels (true, default), or "
+                        "segmented and named by the library's part classifier (predicted: the "
+                        "engine queries the parts of the object that holds the target)")
     _engine_options(t)
     _transfer_engine_options(t)
 
@@ -181,6 +186,23 @@ def add_arguments(parser):
     s.add_argument("--repeats", type=positive_int, default=2, help="queries per size (default 2)")
     s.add_argument("--arm", choices=("panda", "none"), default="panda")
 
+    g = sub.add_parser("segment", help="object and part segmentation and cluster naming against "
+                                       "the sensor's labels",
+                       description="Segment simulated views of the catalogue objects, alone and "
+                                   "beside a distractor, and score objects, parts and clusters "
+                                   "against the labels.")
+    _common(g, executor=False)
+    _objects(g, "the training and the novel objects, unless --set is given")
+    g.add_argument("--set", nargs="+", default=None, metavar="NAME", dest="sets",
+                   choices=tuple(OBJECT_SETS),
+                   help=f"object sets: {', '.join(OBJECT_SETS)} (default training novel)")
+    g.add_argument("--views", type=positive_int, default=3,
+                   help="views per object alone, and as many beside a distractor (default 3)")
+    g.add_argument("--no-distractors", action="store_true",
+                   help="only the views of each object alone")
+    g.add_argument("--min-probability", type=float, default=0.5, metavar="P",
+                   help="parts named with a lower probability are 'unknown' (default 0.5)")
+
     add_sampler_arguments(sub.add_parser(
         "sampler", help="factorised grasp sampling against its baselines, judged",
         description="Train the factorised sampler (posture, position, vMF rotation) and its "
@@ -198,7 +220,10 @@ def run_bench(args) -> int:
     check_outputs(json_out, plots, args.experiment, args.force)
     progress = not args.no_progress
     arm = None if getattr(args, "arm", "panda") == "none" else "panda"
-    if args.experiment == "speed":
+    if args.experiment == "segment":
+        result = run_segment(args.library, args.objects, args.sets, args.views, args.seed,
+                             not args.no_distractors, args.min_probability, progress=progress)
+    elif args.experiment == "speed":
         result = run_speed(args.library, args.hand, args.cluster, args.object, args.seed,
                            args.sizes, args.library_sizes, args.repeats, arm, progress)
     else:
@@ -208,7 +233,8 @@ def run_bench(args) -> int:
         if args.experiment == "transfer":
             result = run_transfer(args.library, args.hand, args.objects, args.cluster,
                                   args.scenes, args.seed, args.part, arm, executor, progress,
-                                  engine_config=engine_config_from_args(args), sets=args.sets)
+                                  engine_config=engine_config_from_args(args), sets=args.sets,
+                                  part_source=args.part_source)
         else:
             symmetries = {}
             for item in args.symmetry:

@@ -29,7 +29,8 @@ from graspmatch.library.templates import (DEFAULT_CLUSTERS, SparseTemplateWarnin
 from graspmatch.robots.hands import load_hand
 from graspmatch.sim.heuristic import (HeuristicConfig, catalogue_observation,
                                       heuristic_demonstrations)
-from graspmatch.sim.objects import TRAINING_OBJECTS, make_object
+from graspmatch.sim.objects import TRAINING_OBJECTS, list_objects, make_object
+from graspmatch.sim.part_data import train_part_classifier
 from graspmatch.viz.templates import save_template_png
 
 
@@ -50,6 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser):
     p.add_argument("-o", "--output", required=True, metavar="DIR", help=_OUTPUT_HELP)
     p.add_argument("--force", action="store_true", help=_FORCE_HELP)
     _template_options(p)
+    _classifier_options(p)
     p.add_argument("--copy-demos", action="store_true",
                    help="also copy the demonstrations into DIR/demos")
     p.set_defaults(library_handler=_build)
@@ -78,6 +80,7 @@ def add_arguments(parser: argparse.ArgumentParser):
     p.add_argument("-o", "--output", required=True, metavar="DIR", help=_OUTPUT_HELP)
     p.add_argument("--force", action="store_true", help=_FORCE_HELP)
     _template_options(p)
+    _classifier_options(p)
     p.set_defaults(library_handler=_generate)
 
     p = sub.add_parser("list", help="list a library's templates")
@@ -105,6 +108,29 @@ def add_arguments(parser: argparse.ArgumentParser):
         return h(args)
 
     return handler
+
+
+def _classifier_options(p):
+    p.add_argument("--part-views", type=non_negative_int, default=4, metavar="N",
+                   help="simulated views per training object for the part classifier that "
+                        "names the parts of a segmented scene (default 4; 0: no classifier)")
+
+
+def _part_classifier(args, lib, objects) -> dict:
+    """``{part_classifier.json: bytes}`` trained on views of ``objects``, or {} with --part-views 0."""
+    from graspmatch.learn.parts import CLASSIFIER_FILE
+
+    if not args.part_views:
+        return {}
+    known = set(list_objects())
+    objects = [o for o in objects if o in known] or list(TRAINING_OBJECTS)
+    bar = None if args.quiet else (lambda done, total: _note(
+        f"part classifier: {done}/{total} views") if done == total or done % 10 == 0 else None)
+    clf = train_part_classifier(objects, lib.clusters, views=args.part_views, seed=args.seed,
+                                progress=bar)
+    _note(f"part classifier: clusters {list(clf.clusters)}, {len(clf.X_train_)} parts from "
+          f"{len(objects)} objects x {args.part_views} views")
+    return {CLASSIFIER_FILE: json.dumps(clf.to_dict()).encode("utf-8")}
 
 
 def _template_options(p):
@@ -172,7 +198,9 @@ def _build(args):
                             progress=not args.quiet)
     for w in caught:
         _note(f"warning: {w.message}")
-    lib.save(args.output, demos if args.copy_demos else (), force=args.force)
+    seen = sorted({d.observation.object_name for d in demos if d.observation.object_name})
+    extra = _part_classifier(args, lib, seen)
+    lib.save(args.output, demos if args.copy_demos else (), force=args.force, extra_files=extra)
     _print_summary(lib, args.output, library_size(args.output),
                    {"sparse_templates": len(caught)}, args.json)
     return 0
@@ -227,7 +255,8 @@ def _generate(args):
             "adaptive": args.adaptive, "n_points": args.points, "min_points": args.min_points,
             "heuristic": heuristic, "sparse_dropped": sparse}
     lib = TemplateLibrary([templates[d.id] for d in chosen], DEFAULT_CLUSTERS, meta)
-    lib.save(args.output, chosen, force=args.force)
+    extra = _part_classifier(args, lib, objects)
+    lib.save(args.output, chosen, force=args.force, extra_files=extra)
     for hand in args.hand:
         for c in lib.clusters:
             n = len(lib.select(cluster=c.id, hand=hand))

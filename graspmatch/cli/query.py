@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graspmatch.cli.args import argument_type, numbers, positive_int, seed_int
+from graspmatch.cli.args import argument_type, non_negative_int, numbers, positive_int, seed_int
 from graspmatch.data import default_library, demo_scene
 from graspmatch.engine import EngineConfig, GraspEngine, part_rows
 from graspmatch.exceptions import FileFormatError, InputError, brief
@@ -36,6 +36,14 @@ def parse_base(text):
         T[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
     T[:3, 3] = vals[:3]
     return T
+
+
+def parse_probability(text):
+    """A probability in [0, 1], or InputError."""
+    p = numbers(text, "--min-probability", (1,), "a probability from 0 to 1")[0]
+    if not 0.0 <= p <= 1.0:
+        raise InputError(f"--min-probability expects a probability from 0 to 1, got {text}")
+    return float(p)
 
 
 def parse_viewpoint(text):
@@ -85,12 +93,20 @@ def add_query_arguments(parser, demo=False):
                         help="template library folder (default: the bundled library, "
                              "graspmatch/data/templates)")
     if not demo:
-        part = parser.add_mutually_exclusive_group(required=True)
+        part = parser.add_mutually_exclusive_group()
         part.add_argument("--part-obb", metavar="FILE", help="JSON oriented box of the part")
         part.add_argument("--part-indices", metavar="FILE",
                           help="the part's point indices (.npy or text, one per line)")
         part.add_argument("--part-label", metavar="NAME",
                           help="the part's label in a labelled cloud (e.g. body, mug-tall/handle)")
+        part.add_argument("--object", metavar="ID", type=non_negative_int, default=None,
+                          help="without a part: segment the scene and query only this object's "
+                               "parts (ids as `graspmatch segment` prints them)")
+        parser.add_argument("--min-probability", type=argument_type(parse_probability,
+                                                                    "--min-probability"),
+                            default=0.5, metavar="P",
+                            help="without a part: parts named with a lower probability are "
+                                 "'unknown' and get no templates (default 0.5)")
         parser.add_argument("--units", default="m", choices=("m", "cm", "mm"),
                             help="length unit of the scene and part files (default m)")
         parser.add_argument("--viewpoint", metavar="X,Y,Z", default=None,
@@ -130,6 +146,8 @@ def _load_part(args, points, labelled):
         except InputError as exc:
             raise InputError(f"--part-indices {args.part_indices}: {exc}") from None
         return part
+    if not args.part_label:
+        return None  # no part: the scene is segmented and every part with templates queried
     if labelled is None:
         raise InputError("--part-label needs a labelled cloud (.npz); use --part-obb or --part-indices")
     return labelled.part_mask(args.part_label)
@@ -139,14 +157,22 @@ def _print_table(result, file=None):
     file = sys.stdout if file is None else file
     print(f"{'rank':>4} {'score':>6} {'eps':>6} {'margin':>7} {'template':<40} {'type':<9} "
           f"{'wrist position (m)':<26} cand", file=file)
+    if result.segmentation is not None:
+        seg = result.segmentation
+        print("parts found: " + (", ".join(
+            f"object {o.id} part {p.id} {p.cluster} ({p.probability:.2f}, {len(p.indices)} points)"
+            for o, p in seg.parts()) or f"none ({seg.reason})"), file=file)
+    if result.note:
+        print(result.note, file=file)
     for i, g in enumerate(result.grasps):
         p = g.T_world_wrist[:3, 3]
         q = g.quality or {}
         eps = f"{q['epsilon']:.3f}" if q else "-"
         margin = f"{q['friction_margin_deg']:+.0f} deg" if q else "-"
+        where = f"  object {g.object} part {g.part}" if g.object is not None else ""
         print(f"{i + 1:>4} {g.score:>6.3f} {eps:>6} {margin:>7} {g.template_id:<40} "
               f"{g.grasp_type:<9} [{p[0]:+.3f} {p[1]:+.3f} {p[2]:+.3f}]     "
-              f"#{g.candidate_rank + 1}", file=file)
+              f"#{g.candidate_rank + 1}{where}", file=file)
     if not result.grasps:
         print("no feasible grasp", file=file)
     if result.part_nonfinite:
@@ -178,8 +204,12 @@ def _print_table(result, file=None):
           f"refinement {s.get('refine', 0.0):.3f}, IK {s['ik']:.3f})", file=file)
 
 
-def _run(args, scene_path, units, viewpoint, part_getter):
-    """Query ``scene_path``; ``viewpoint`` (3,) in ``units`` overrides the file's."""
+def read_scene(scene_path, units, viewpoint):
+    """(points (N, 3) in metres, viewpoint (3,) or None, LabelledCloud or None) of a scene file.
+
+    ``viewpoint`` (3,) in ``units`` overrides the file's. A labelled cloud
+    (``.npz``) is in metres whatever ``units`` says.
+    """
     labelled = None
     if is_labelled_cloud(scene_path):
         labelled = LabelledCloud.load(scene_path)
@@ -190,7 +220,13 @@ def _run(args, scene_path, units, viewpoint, part_getter):
         points = pf.positions * unit_scale(units)
         file_viewpoint = None if pf.viewpoint is None else pf.viewpoint * unit_scale(units)
     viewpoint = file_viewpoint if viewpoint is None else viewpoint * unit_scale(units)
-    part = part_getter(points, labelled)  # an OrientedBox, or rows of the file as given
+    return points, viewpoint, labelled
+
+
+def _run(args, scene_path, units, viewpoint, part_getter):
+    """Query ``scene_path``; ``viewpoint`` (3,) in ``units`` overrides the file's."""
+    points, viewpoint, labelled = read_scene(scene_path, units, viewpoint)
+    part = part_getter(points, labelled)  # an OrientedBox, rows of the file as given, or None
     finite = np.isfinite(points).all(axis=1)
     arm = None
     if args.arm != "none":
@@ -207,16 +243,26 @@ def _run(args, scene_path, units, viewpoint, part_getter):
     cluster = args.cluster
     if cluster is not None and cluster.isdigit():
         cluster = int(cluster)
+    object_id = getattr(args, "object", None)
+    if object_id is not None and part is not None:
+        raise InputError("--object picks an object of the segmented scene: use it without "
+                         "--part-obb, --part-indices and --part-label")
     result = engine.query(points, part, cluster=cluster, k=args.k, seed=args.seed,
-                          viewpoint=viewpoint)
+                          viewpoint=viewpoint, object_id=object_id,
+                          min_probability=getattr(args, "min_probability", 0.5))
+    all_points = points
     points = points[finite]
     part_points = None
     if isinstance(part, np.ndarray):
         part_points = points[part_rows(part, finite).indices]
+    elif part is None and result.grasps:  # the part of the best grasp
+        best = result.grasps[0]
+        part_points = all_points[result.segmentation.object(best.object).parts[best.part].indices]
     if args.html:
         print(f"3D view: {write_html(result, engine, points, args.html, part_points)}", file=sys.stderr)
     if args.png:
-        print(f"snapshot: {write_png(result, engine, points, args.png, part_points)}", file=sys.stderr)
+        print(f"snapshot: {write_png(result, engine, all_points, args.png, part_points, viewpoint=viewpoint)}",
+              file=sys.stderr)
     if args.json:
         json.dump(result.to_dict(), sys.stdout, indent=1, default=float)
         print()
@@ -242,7 +288,9 @@ def add_demo_arguments(parser):
     add_query_arguments(parser, demo=True)
     parser.add_argument("--out", metavar="DIR", default="out",
                         help="where the demo writes demo.html and demo.png (default out/)")
-    parser.add_argument("--part", default="body", help="the part of the demo scene to grasp")
+    parser.add_argument("--part", default=None,
+                        help="grasp this labelled part of the demo scene (e.g. body) instead of "
+                             "segmenting the view and querying every part found")
     return run_demo
 
 
@@ -254,14 +302,16 @@ def run_demo(args) -> int:
     args.html = args.html or str(out / "demo.html")
     args.png = args.png or str(out / "demo.png")
     cloud = LabelledCloud.load(DEMO_SCENE)
-    if args.cluster is None:  # the templates of the part's own cluster, as the source does
+    if args.part is not None and args.cluster is None:  # the part's own cluster's templates
         found = TemplateLibrary.load(args.library).cluster_of_part(args.part)
         args.cluster = found.name if found is not None else None
+    what = (f"part {args.part!r} (from the labels)" if args.part is not None
+            else "no part given: the view is segmented and every part found is queried")
     print(f"demo scene: {DEMO_SCENE.name}, a simulated 640x480 depth view of a {cloud.target!r} "
-          f"(novel object), {len(cloud.points)} points; part {args.part!r}; "
-          f"library {args.library}",
+          f"(novel object), {len(cloud.points)} points; {what}; library {args.library}",
           file=sys.stderr)
-    return _run(args, DEMO_SCENE, "m", None, lambda points, labelled: labelled.part_mask(args.part))
+    return _run(args, DEMO_SCENE, "m", None, lambda points, labelled: (
+        None if args.part is None else labelled.part_mask(args.part)))
 
 
 def add_prepare_arguments(parser):

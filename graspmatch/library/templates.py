@@ -934,7 +934,7 @@ class TemplateLibrary:
             "meta": dict(self.meta),
         }
 
-    def save(self, path, demonstrations=(), force=False) -> Path:
+    def save(self, path, demonstrations=(), force=False, extra_files=None) -> Path:
         """Write the library to the folder ``path``, replacing it only once complete.
 
         Everything is written to a temporary folder beside ``path``, which then
@@ -951,6 +951,9 @@ class TemplateLibrary:
             Also written, to ``demos/<id>.json`` inside the library.
         force : bool
             Replace the contents of any other folder too.
+        extra_files : dict of str to bytes, optional
+            Files written beside the manifest in the same swap (the part
+            classifier, ``part_classifier.json``): plain file names only.
 
         Returns
         -------
@@ -965,9 +968,15 @@ class TemplateLibrary:
         target = check_output_folder(path, is_library_folder, force,
                                      what="a graspmatch template library",
                                      fix="pass force=True", error=TemplateLibraryError)
-        return replace_folder(target, lambda folder: self._write(folder, demonstrations))
+        extra = dict(extra_files or {})
+        for name in extra:
+            if (not isinstance(name, str) or Path(name).name != name or name in (MANIFEST, ARRAY_DIR, DEMO_DIR)
+                    or name.startswith(".")):
+                raise TemplateLibraryError(f"Expected a plain file name for an extra library "
+                                           f"file, got {name!r}")
+        return replace_folder(target, lambda folder: self._write(folder, demonstrations, extra))
 
-    def _write(self, folder: Path, demonstrations):
+    def _write(self, folder: Path, demonstrations, extra=None):
         (folder / ARRAY_DIR).mkdir()
         files = {}
         for t in self._templates:
@@ -987,6 +996,8 @@ class TemplateLibrary:
             for d in demonstrations:
                 d.save(folder / DEMO_DIR / f"{d.id}.json")
                 names.append(f"{DEMO_DIR}/{d.id}.json")
+        for name, data in (extra or {}).items():
+            write_durable(folder / name, data)
         text = json.dumps(self.manifest(files, names), indent=1) + "\n"
         write_durable(folder / MANIFEST, text.encode("utf-8"))
         fsync_dir(folder)

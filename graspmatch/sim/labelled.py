@@ -27,8 +27,12 @@ from graspmatch.poses import as_transform
 from graspmatch.sim.scene import make_scene
 from graspmatch.sim.sensor import DepthCamera, default_view
 
-__all__ = ["LabelledCloud", "arm_base_for", "from_view", "is_labelled_cloud", "place_beside",
+__all__ = ["DISTRACTOR_GAP", "LabelledCloud", "arm_base_for", "from_view", "is_labelled_cloud", "place_beside",
            "simulated_view"]
+
+#: Clearance between the target and a distractor placed beside it in the benchmarks'
+#: views, metres (5 mm: thinner than a Franka finger, so no finger passes between them).
+DISTRACTOR_GAP = 0.005
 
 
 @dataclass(frozen=True)

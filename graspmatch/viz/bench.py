@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_alignment_errors", "plot_speed", "plot_transfer"]
+__all__ = ["plot_alignment_errors", "plot_segment", "plot_speed", "plot_transfer"]
 
 
 def _pyplot():
@@ -73,6 +73,50 @@ def plot_transfer(rows, title, path) -> Path:
     ax.set_ylim(0, 1.3 * max([r["planned"] for r in rows] + [1]))
     ax2.set_ylim(0, 1.3)
     ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper center", ncol=4)
+    return _save(plt, fig, path)
+
+
+def plot_segment(groups, confusion, path) -> Path:
+    """Median object and part IoU and cluster accuracy per group of views, and the confusion table.
+
+    Parameters
+    ----------
+    groups : dict
+        Name (``"training/single"``, ...) to a dict with ``object_iou_median``,
+        ``cluster_part_iou_median`` and ``cluster_accuracy`` (each in [0, 1] or None).
+    confusion : dict
+        True cluster to {predicted cluster: count}.
+    path : str or Path
+
+    Returns
+    -------
+    Path
+    """
+    plt = _pyplot()
+    names = list(groups)
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [2, 1]})
+    x = np.arange(len(names))
+    w = 0.27
+    for k, (key, label, colour) in enumerate((
+            ("object_iou_median", "object IoU (median)", "#6f9fd8"),
+            ("cluster_part_iou_median", "part IoU, cluster parts (median)", "#3a9a5b"),
+            ("cluster_accuracy", "cluster accuracy", "#d8a06f"))):
+        ax.bar(x + (k - 1) * w, [groups[n][key] or 0 for n in names], w, label=label, color=colour)
+    ax.set_xticks(x, names, fontsize=8)
+    ax.set_ylim(0, 1.15)
+    ax.legend(fontsize=8, loc="upper center", ncol=3)
+    ax.set_title("segmentation against the sensor's labels")
+    rows = list(confusion)
+    cols = list(next(iter(confusion.values()))) if rows else []
+    table = np.array([[confusion[r][c] for c in cols] for r in rows]) if rows else np.zeros((0, 0))
+    ax2.imshow(table if table.size else np.zeros((1, 1)), cmap="Blues")
+    for (i, j), v in np.ndenumerate(table):
+        ax2.text(j, i, str(v), ha="center", va="center", fontsize=9)
+    ax2.set_xticks(range(len(cols)), cols, fontsize=8)
+    ax2.set_yticks(range(len(rows)), rows, fontsize=8)
+    ax2.set_xlabel("predicted")
+    ax2.set_ylabel("true")
+    ax2.set_title("cluster confusion (parts)")
     return _save(plt, fig, path)
 
 

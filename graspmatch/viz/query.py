@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from graspmatch.viz.segment import draw_segmentation
+
 
 __all__ = ["build_scene", "write_html", "write_png"]
 
@@ -87,8 +89,13 @@ def write_html(result, engine, points_world, path, part_points=None) -> Path:
 
 
 def write_png(result, engine, points_world, path, part_points=None, max_points=15000,
-              title=None) -> Path:
-    """Write a PNG snapshot (matplotlib, two viewpoints); returns the path."""
+              title=None, viewpoint=None) -> Path:
+    """Write a PNG snapshot (matplotlib, two viewpoints); returns the path.
+
+    When the query segmented the scene (``result.segmentation``), a third
+    panel shows the view from ``viewpoint`` coloured by part, each part
+    labelled with its cluster and probability (:mod:`graspmatch.viz.segment`).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -104,9 +111,13 @@ def write_png(result, engine, points_world, path, part_points=None, max_points=1
     near = pts[np.all(np.abs(pts - centre) < 2.2 * radius, axis=1)]
     near = _subsample(near, max_points)
     geometry = _grasp_geometry(result, engine)
-    fig = plt.figure(figsize=(13, 6.5))
+    seg = getattr(result, "segmentation", None)
+    panels = 3 if seg is not None else 2
+    fig = plt.figure(figsize=(6.5 * panels, 6.5))
+    if seg is not None:
+        draw_segmentation(fig.add_subplot(1, 3, 3), points_world, seg, viewpoint)
     for col, (elev, azim) in enumerate(((28, -60), (65, 30))):
-        ax = fig.add_subplot(1, 2, col + 1, projection="3d")
+        ax = fig.add_subplot(1, panels, col + 1, projection="3d")
         ax.scatter(*near.T, s=0.6, c=[SCENE_GREY / 255], depthshade=False)
         if part_points is not None and len(part_points):
             pp = _subsample(np.asarray(part_points, float), max_points // 3, 1)
@@ -132,7 +143,9 @@ def write_png(result, engine, points_world, path, part_points=None, max_points=1
         ax.set_zlabel("z (m)")
     n = len(result.grasps)
     fig.suptitle(title or f"{n} grasp(s): hand in preshape at each wrist pose, best in red; "
-                 "green: part, orange: part box", fontsize=10)
+                 "green: part, orange: part box"
+                 + ("; right: the parts found, with cluster and probability" if seg is not None
+                    else ""), fontsize=10)
     fig.tight_layout()
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=110)
