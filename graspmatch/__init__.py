@@ -29,6 +29,8 @@ _LAZY = {
     "GraspEngine": "graspmatch.engine",
     "EngineConfig": "graspmatch.engine",
     "Grasp": "graspmatch.engine",
+    "segment": "graspmatch.learn.parts",
+    "PartClassifier": "graspmatch.learn.parts",
 }
 
 __all__ = ["__version__", *sorted(_LAZY)]

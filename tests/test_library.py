@@ -391,8 +391,8 @@ def test_cli_builds_lists_and_shows_a_library(demos, tmp_path, capsys):
 
 
 def test_cli_generate_is_deterministic(tmp_path, capsys):
-    args = ["library", "generate", "--objects", "container", "--n-spin", "2", "--per-cluster",
-            "2", "--seed", "1", "--quiet", "--json", "--points", "1500", "--grasp-types", "pinch",
+    args = ["library", "generate", "--objects", "container", "--n-spin", "2", "--part-views", "1",
+            "--per-cluster", "2", "--seed", "1", "--quiet", "--json", "--points", "1500", "--grasp-types", "pinch",
             "--parts", "rim", "handle"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", SparseTemplateWarning)
@@ -404,6 +404,10 @@ def test_cli_generate_is_deterministic(tmp_path, capsys):
     assert _tree(tmp_path / "a") == _tree(tmp_path / "b")
     lib = TemplateLibrary.load(tmp_path / "a")
     assert {t.cluster_name for t in lib} == {"body"}  # the container has no handle
+    # the part classifier is retrained with the library, on the container's views
+    from graspmatch.learn.parts import CLASSIFIER_FILE, PartClassifier
+    clf = PartClassifier.load(tmp_path / "a" / CLASSIFIER_FILE, library=lib)
+    assert clf.clusters == ("body",) and len(clf.X_train_) >= 1
 
 
 def test_approach_classes_split_top_oblique_and_side_grasps():

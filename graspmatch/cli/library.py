@@ -126,7 +126,8 @@ def _part_classifier(args, lib, objects) -> dict:
     objects = [o for o in objects if o in known] or list(TRAINING_OBJECTS)
     bar = None if args.quiet else (lambda done, total: _note(
         f"part classifier: {done}/{total} views") if done == total or done % 10 == 0 else None)
-    clf = train_part_classifier(objects, lib.clusters, views=args.part_views, seed=args.seed,
+    clf = train_part_classifier(objects, lib.clusters, views=args.part_views,
+                                seed=getattr(args, "seed", 0),
                                 progress=bar)
     _note(f"part classifier: clusters {list(clf.clusters)}, {len(clf.X_train_)} parts from "
           f"{len(objects)} objects x {args.part_views} views")

@@ -295,14 +295,20 @@ def _off_table(p, low, voxel) -> np.ndarray:
 
     A pot's inner floor lies within a few millimetres of the table's height,
     but walls cut it off from the table around it: of the low points, only the
-    largest connected piece (voxels ``1.5 voxel`` apart) is the table.
+    largest connected piece (voxels ``1.5 voxel`` or three of their median
+    spacings apart, whichever is more) is the table.
     """
     out = np.zeros(len(p), bool)
     rows = np.flatnonzero(low)
     if len(rows) < 2:
         return out
+    from scipy.spatial import cKDTree
+
     centres, inv, _ = _voxelise(p[rows], voxel)
-    i, j = _edges(centres, 1.5 * voxel)
+    # a sparse table (far away, or thinned) is still one piece: link at 3 of its spacings
+    sample = centres[:: max(1, len(centres) // 2000)]
+    spacing = np.median(cKDTree(centres).query(sample, k=2)[0][:, 1]) if len(centres) > 1 else 0
+    i, j = _edges(centres, max(1.5 * voxel, 3.0 * spacing))
     comp = _components(len(centres), i, j)
     table = np.argmax(np.bincount(comp))
     out[rows[comp[inv] != table]] = True
@@ -518,16 +524,16 @@ def _one_footprint(a, b, overlap) -> bool:
     """Whether two pieces seen from above (2-D points) overlap like parts of one object.
 
     True when either's centre lies inside the other's convex outline, or the
-    outlines share more than ``overlap`` of the smaller one's area (estimated
-    on a 64 x 64 grid over the smaller outline's bounds).
+    outlines share more than ``overlap`` of the smaller one's area (areas
+    counted on a 96 x 96 grid over both).
     """
     if len(a) < 3 or len(b) < 3:
         return True
     if _inside_hull(a.mean(axis=0)[None], b)[0] or _inside_hull(b.mean(axis=0)[None], a)[0]:
         return True
-    small = a if np.ptp(a, axis=0).prod() <= np.ptp(b, axis=0).prod() else b
-    lo, hi = small.min(axis=0), small.max(axis=0)
-    g = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], 64), np.linspace(lo[1], hi[1], 64)),
+    both = np.vstack([a, b])
+    lo, hi = both.min(axis=0), both.max(axis=0)
+    g = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], 96), np.linspace(lo[1], hi[1], 96)),
                  -1).reshape(-1, 2)
     in_a, in_b = _inside_hull(g, a), _inside_hull(g, b)
     smaller = min(in_a.sum(), in_b.sum())

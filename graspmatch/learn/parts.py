@@ -24,19 +24,22 @@ import numpy as np
 
 from graspmatch.core.segmentation import (DESCRIPTOR_NAMES, SegmentConfig, part_descriptors,
                                           segment_geometry)
+from graspmatch.data import default_library
 from graspmatch.exceptions import FileFormatError, InputError, brief
 from graspmatch.files import check_output_file, read_manifest, write_file_atomic
+from graspmatch.library.templates import PART_CLASSIFIER
 from graspmatch.obb import OrientedBox
 from graspmatch.pointio import unit_scale
 
 __all__ = ["CLASSIFIER_FILE", "CLASSIFIER_FORMAT", "CLASSIFIER_VERSION", "PartClassifier",
+           "default_classifier",
            "SceneSegmentation", "SegmentedObject", "SegmentedPart", "UNKNOWN", "is_classifier_file",
            "label_parts", "segment"]
 
 CLASSIFIER_FORMAT = "graspmatch-part-classifier"
 CLASSIFIER_VERSION = 1
 #: The classifier's file name inside a library folder.
-CLASSIFIER_FILE = "part_classifier.json"
+CLASSIFIER_FILE = PART_CLASSIFIER
 #: The cluster of a part below the probability threshold: no templates are tried on it.
 UNKNOWN = "unknown"
 _MAX_BYTES = 64 * 2**20
@@ -304,7 +307,18 @@ def _touching(points, parts, distance) -> set:
     return out
 
 
-def segment(points, viewpoint, classifier: PartClassifier | None = None, min_probability=0.5,
+def default_classifier() -> PartClassifier:
+    """The part classifier of the bundled library (loaded once per process)."""
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = PartClassifier.load(default_library() / CLASSIFIER_FILE)
+    return _DEFAULT
+
+
+_DEFAULT = None
+
+
+def segment(points, viewpoint, classifier=None, min_probability=0.5,
             config: SegmentConfig | None = None, support_plane=None) -> SceneSegmentation:
     """Objects, parts and their clusters in a one-sided view.
 
@@ -314,8 +328,9 @@ def segment(points, viewpoint, classifier: PartClassifier | None = None, min_pro
         Metres; NaN rows belong to nothing, and ``indices`` count every row.
     viewpoint : array-like (3,)
         The sensor position.
-    classifier : PartClassifier, optional
-        Without one every part is :data:`UNKNOWN`, and no parts are merged.
+    classifier : PartClassifier, None or False
+        Names the parts; None: the bundled library's (:func:`default_classifier`);
+        False: none, every part is :data:`UNKNOWN` and no parts are merged.
     min_probability : float
         A part whose best cluster is less likely than this is :data:`UNKNOWN`.
     config : SegmentConfig
@@ -330,6 +345,10 @@ def segment(points, viewpoint, classifier: PartClassifier | None = None, min_pro
     if not (isinstance(min_probability, (int, float)) and 0 <= min_probability <= 1):
         raise InputError(f"Expected min_probability in [0, 1], got {min_probability!r}")
     t0 = time.perf_counter()
+    if classifier is None:
+        classifier = default_classifier()
+    elif classifier is False:
+        classifier = None
     cfg = config or SegmentConfig()
     pts = np.asarray(points, dtype=np.float64)
     geo = segment_geometry(pts, viewpoint, support_plane=support_plane, config=cfg)

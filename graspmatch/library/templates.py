@@ -68,8 +68,12 @@ ARRAY_DIR = "arrays"
 DEMO_DIR = "demos"
 
 
+#: The part classifier's file in a library folder (graspmatch.learn.parts writes it).
+PART_CLASSIFIER = "part_classifier.json"
 #: The entries of a library folder: what :meth:`TemplateLibrary.save` writes.
-LIBRARY_ENTRIES = (MANIFEST, ARRAY_DIR, DEMO_DIR)
+LIBRARY_ENTRIES = (MANIFEST, ARRAY_DIR, DEMO_DIR, PART_CLASSIFIER)
+#: The entries that are files (the others are folders).
+LIBRARY_FILES = (MANIFEST, PART_CLASSIFIER)
 #: Weights of a template sum to 1 within this (they are normalised when made).
 WEIGHT_SUM_TOLERANCE = 1e-6
 
@@ -79,8 +83,8 @@ def is_library_folder(path) -> bool:
 
     True when its ``manifest.json`` is a regular file naming the library
     format (``"format": "graspmatch-templates"`` and an integer version) and
-    the folder holds nothing else than that manifest and the ``arrays`` and
-    ``demos`` folders. Only such a folder is replaced by
+    the folder holds nothing else than that manifest, the part classifier and
+    the ``arrays`` and ``demos`` folders. Only such a folder is replaced by
     :meth:`TemplateLibrary.save` without ``force``.
     """
     root = Path(path)
@@ -88,7 +92,7 @@ def is_library_folder(path) -> bool:
         return False
     for p in root.iterdir():
         if p.name not in LIBRARY_ENTRIES or p.is_symlink() \
-                or p.is_dir() != (p.name != MANIFEST):
+                or p.is_dir() != (p.name not in LIBRARY_FILES):
             return False
     try:
         d = read_manifest(root / MANIFEST, TemplateLibraryError)
@@ -952,8 +956,8 @@ class TemplateLibrary:
         force : bool
             Replace the contents of any other folder too.
         extra_files : dict of str to bytes, optional
-            Files written beside the manifest in the same swap (the part
-            classifier, ``part_classifier.json``): plain file names only.
+            Files written beside the manifest in the same swap: the part
+            classifier (:data:`PART_CLASSIFIER`).
 
         Returns
         -------
@@ -970,10 +974,10 @@ class TemplateLibrary:
                                      fix="pass force=True", error=TemplateLibraryError)
         extra = dict(extra_files or {})
         for name in extra:
-            if (not isinstance(name, str) or Path(name).name != name or name in (MANIFEST, ARRAY_DIR, DEMO_DIR)
-                    or name.startswith(".")):
-                raise TemplateLibraryError(f"Expected a plain file name for an extra library "
-                                           f"file, got {name!r}")
+            if not isinstance(name, str) or name not in LIBRARY_FILES or name == MANIFEST:
+                raise TemplateLibraryError(f"Expected an extra library file among "
+                                           f"{[f for f in LIBRARY_FILES if f != MANIFEST]}, "
+                                           f"got {name!r}")
         return replace_folder(target, lambda folder: self._write(folder, demonstrations, extra))
 
     def _write(self, folder: Path, demonstrations, extra=None):
