@@ -456,11 +456,13 @@ def segment_geometry(points, viewpoint, support_plane=None, config: SegmentConfi
     sv = _supervoxels(centres, normals, obj, cfg.supervoxel)
     patch = _lccp(sv, ai, aj, kept, cfg.convex_vote, cfg.min_border_edges)
     patch = _absorb_small(patch, obj, centres, cfg.min_part_voxels, cfg.min_part_fraction)
-    obj = split_touching(obj, patch, vh, centres, plane[:3], ai, aj, kept, cfg.support_contact,
+    obj = split_touching(obj, patch, vh, centres, normals, plane[:3], ai, aj, kept,
+                         cfg.support_contact,
                          cfg.object_vote, cfg.min_part_voxels)
     obj = attach_floating(obj, centres, vh, cfg.support_contact, cfg.attach_distance,
                           cfg.min_part_voxels)
-    obj = merge_overlapping(obj, centres, plane[:3], cfg.object_gap * 3, cfg.footprint_overlap)
+    obj = merge_overlapping(obj, centres, normals, plane[:3], cfg.object_gap * 3,
+                            cfg.footprint_overlap)
     patch = _absorb_small(patch, obj, centres, cfg.min_part_voxels, cfg.min_part_fraction)
     seconds["parts"] = time.perf_counter() - t
 
@@ -540,18 +542,45 @@ def _one_footprint(a, b, overlap) -> bool:
     return bool(smaller and (in_a & in_b).sum() > overlap * smaller)
 
 
-def split_touching(obj, patch, height, centres, normal, i, j, kept, contact, share,
-                   min_voxels, overlap=0.2, float_share=0.5) -> np.ndarray:
+def _facing(centres, normals, up, a, b) -> float:
+    """How squarely piece ``a`` faces piece ``b`` across the table, from -1 to 1.
+
+    The walls of a bowl seen from above face its middle, where its other
+    pieces are; the sides of two convex objects standing side by side face
+    away from each other. The mean, over ``a``'s voxels whose normals are at
+    least 30 degrees from vertical, of the cosine between the horizontal
+    normal and the horizontal direction to ``b``'s centre (-1 with too few
+    such voxels).
+    """
+    up = np.asarray(up, np.float64)
+    n = normals[a] - np.outer(normals[a] @ up, up)
+    strong = np.linalg.norm(n, axis=1) > 0.5
+    if strong.sum() < 3:
+        return -1.0
+    n = n[strong] / np.linalg.norm(n[strong], axis=1, keepdims=True)
+    d = centres[b].mean(axis=0) - centres[a][strong]
+    d -= np.outer(d @ up, up)
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    return float(np.einsum("ij,ij->i", n, d).mean())
+
+
+def split_touching(obj, patch, height, centres, normals, normal, i, j, kept, contact, share,
+                   min_voxels, overlap=0.2, float_share=0.5, strong_facing=0.8,
+                   border_edges=40) -> np.ndarray:
     """Cut objects that stand on the table side by side and meet at a concave edge.
 
     Within each object, neighbouring parts join into groups when more than
     ``share`` of the voxel edges across their border are convex or smooth. A
     group that comes within ``contact`` of the table (and has ``min_voxels``)
     stands on it: a footing (so does one of at least ``float_share`` of the
-    largest footing's size, whose contact the sensor may not have seen). Two footings are one object when, seen from
-    above, the centre of one lies inside the other's outline or their outlines
-    overlap by more than ``overlap`` (a pot's inner floor and its walls:
-    :func:`_one_footprint`); otherwise each footing is an object. Groups that
+    largest footing's size, whose contact the sensor may not have seen). Two
+    footings are one object when, seen from above, the centre of one lies
+    inside the other's outline or their outlines overlap by more than
+    ``overlap`` (a pot's inner floor and its walls: :func:`_one_footprint`),
+    when one faces the other squarely (more than ``strong_facing``: a bowl's
+    far inner wall and its near outer wall, :func:`_facing`), or faces it
+    (more than 0.5) across a border of at least ``border_edges`` voxel edges
+    (a floor and its wall); otherwise each footing is an object. Groups that
     stand nowhere (handles, lids) join the footing they share most edges with.
     """
     obj = obj.copy()
@@ -593,9 +622,24 @@ def split_touching(obj, patch, height, centres, normal, i, j, kept, contact, sha
         # one footing inside another's outline is the same object
         vox_of = {g: np.isin(patch, mine[group[mine] == g]) for g in feet}
         same = []
+        patch_group = dict(zip(mine.tolist(), group[mine].tolist()))
+        border = {}
+        for (pa, pb), c in zip(pairs.tolist(), count.tolist()):
+            ga, gb = patch_group.get(pa), patch_group.get(pb)
+            if ga is not None and gb is not None and ga != gb:
+                key = (min(ga, gb), max(ga, gb))
+                border[key] = border.get(key, 0) + c
         for x in feet:
             for y in feet:
-                if x < y and _one_footprint(flat[vox_of[x]], flat[vox_of[y]], overlap):
+                if x >= y:
+                    continue
+                # facing each other across a long shared border (a container's floor and wall),
+                # or squarely (its two walls, which may share no border at all)
+                facing = max(_facing(centres, normals, normal, vox_of[x], vox_of[y]),
+                             _facing(centres, normals, normal, vox_of[y], vox_of[x]))
+                if (_one_footprint(flat[vox_of[x]], flat[vox_of[y]], overlap)
+                        or facing > strong_facing
+                        or (facing > 0.5 and border.get((x, y), 0) >= border_edges)):
                     same.append((feet.index(x), feet.index(y)))
         foot_of = _components(len(feet), np.array([s[0] for s in same], np.int64),
                               np.array([s[1] for s in same], np.int64))
@@ -635,12 +679,13 @@ def split_touching(obj, patch, height, centres, normal, i, j, kept, contact, sha
     return obj
 
 
-def merge_overlapping(obj, centres, normal, distance, overlap) -> np.ndarray:
+def merge_overlapping(obj, centres, normals, normal, distance, overlap) -> np.ndarray:
     """Join objects within ``distance`` of each other whose outlines from above overlap.
 
-    Objects standing side by side have outlines apart; the inside and the
-    outside of one container, cut apart where its rim's points are sparse,
-    overlap (:func:`_one_footprint`).
+    Objects standing side by side have outlines apart and face away from each
+    other; the inside and the outside of one container, cut apart where its
+    rim's points are sparse, overlap (:func:`_one_footprint`) or one faces the
+    other squarely (:func:`_facing` above 0.8).
     """
     from scipy.spatial import cKDTree
 
@@ -654,8 +699,10 @@ def merge_overlapping(obj, centres, normal, distance, overlap) -> np.ndarray:
     for x in range(len(ids)):
         for y in range(x + 1, len(ids)):
             a, b = ids[x], ids[y]
-            if trees[a].count_neighbors(trees[b], distance) and _one_footprint(
-                    flat[obj == a], flat[obj == b], overlap):
+            if trees[a].count_neighbors(trees[b], distance) and (
+                    _one_footprint(flat[obj == a], flat[obj == b], overlap)
+                    or max(_facing(centres, normals, normal, obj == a, obj == b),
+                           _facing(centres, normals, normal, obj == b, obj == a)) > 0.8):
                 pairs.append((x, y))
     if not pairs:
         return obj

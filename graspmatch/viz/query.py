@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from graspmatch.viz.figures import save_png
 from graspmatch.viz.segment import draw_segmentation
 
 
@@ -146,9 +147,4 @@ def write_png(result, engine, points_world, path, part_points=None, max_points=1
                  "green: part, orange: part box"
                  + ("; right: the parts found, with cluster and probability" if seg is not None
                     else ""), fontsize=10)
-    fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return save_png(plt, fig, path)

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from graspmatch.viz.figures import save_png
+
 __all__ = ["draw_segmentation", "write_segmentation_png"]
 
 _GREY = (0.78, 0.78, 0.78)
@@ -82,13 +84,6 @@ def write_segmentation_png(points, segmentation, path, viewpoint=None) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(8, 6.5))
     draw_segmentation(ax, points, segmentation, viewpoint)
-    fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return save_png(plt, fig, path)
