@@ -33,16 +33,19 @@ from graspmatch.learn.parts import CLASSIFIER_FILE, UNKNOWN, PartClassifier, seg
 from graspmatch.library.templates import TemplateLibrary
 from graspmatch.obb import OrientedBox
 from graspmatch.pointio import read_points
-from graspmatch.poses import invert
+from graspmatch.poses import invert, matrix_to_quat_wxyz
 from graspmatch.robots.collision import (CollisionReport, Environment, check_arm, check_hand,
                                          fit_support_plane)
 from graspmatch.robots.grip import close_on_points, points_in_hand
 from graspmatch.robots.hands import load_hand
 
-__all__ = ["CANON_DECIMALS", "COMPLETIONS", "RANKINGS", "EngineConfig", "Grasp", "GraspEngine",
+__all__ = ["CANON_DECIMALS", "COMPLETIONS", "GRASPS_FORMAT", "GRASPS_VERSION", "RANKINGS", "EngineConfig", "Grasp", "GraspEngine",
            "PartRows", "PreparedScene", "QueryResult", "TemplateReport", "closing_key",
-           "part_rows", "rank_key"]
+           "moveit_grasp", "part_rows", "rank_key"]
 
+#: the name and version of the query's JSON (QueryResult.to_dict)
+GRASPS_FORMAT = "graspmatch.grasps"
+GRASPS_VERSION = 1
 #: the orders of EngineConfig.rank
 RANKINGS = ("score", "quality", "combined")
 #: the choices of EngineConfig.completion
@@ -277,11 +280,54 @@ class Grasp:
     #: the object and part ids of the segmentation, when the query segmented the scene
     object: int | None = None
     part: int | None = None
+    #: the hand's URDF root link (the link a robot commands, e.g. ``panda_hand``)
+    link: str = ""
+    #: the wrist in the root link's frame, and the TCP in the wrist's (hand description)
+    T_link_wrist: np.ndarray | None = None
+    T_wrist_tcp: np.ndarray | None = None
+    #: the joints ``q_preshape``/``q_grasp`` and ``q_arm*`` are in, in order
+    hand_joint_names: tuple = ()
+    arm_joint_names: tuple = ()
+
+    @property
+    def T_world_link(self) -> np.ndarray:
+        """The hand's root link at the grasp (world frame)."""
+        T = np.eye(4) if self.T_link_wrist is None else self.T_link_wrist
+        return self.T_world_wrist @ invert(T)
+
+    @property
+    def T_world_tcp(self) -> np.ndarray:
+        """The tool centre point at the grasp (world frame): the wrist moved along +z."""
+        T = np.eye(4) if self.T_wrist_tcp is None else self.T_wrist_tcp
+        return self.T_world_wrist @ T
+
+    @property
+    def approach(self) -> np.ndarray:
+        """The approach direction (world unit vector): the wrist's +z."""
+        return self.T_world_wrist[:3, 2].copy()
 
     def to_dict(self) -> dict:
+        """The grasp's JSON: every field, and the frames a robot takes (docs/integration.md).
+
+        Beside ``T_world_wrist`` (graspmatch's wrist frame: +z approach, +x
+        closing), ``T_world_tcp``, ``T_world_link`` with ``link``, ``pose``
+        (the TCP as ``{"position": [x, y, z], "quat_xyzw": [x, y, z, w]}``, ROS
+        order, ``w >= 0``), ``approach``, ``hand_joint_names`` and
+        ``arm_joint_names``.
+        """
         out = {}
         for k, v in asdict(self).items():
-            out[k] = v.tolist() if isinstance(v, np.ndarray) else v
+            if k in ("T_link_wrist", "T_wrist_tcp"):
+                continue
+            out[k] = v.tolist() if isinstance(v, np.ndarray) else (
+                list(v) if isinstance(v, tuple) else v)
+        tcp = self.T_world_tcp
+        q = matrix_to_quat_wxyz(tcp[:3, :3])
+        out["T_world_tcp"] = tcp.tolist()
+        out["T_world_link"] = self.T_world_link.tolist()
+        out["pose"] = {"position": tcp[:3, 3].tolist(),
+                       "quat_xyzw": [float(q[1]), float(q[2]), float(q[3]), float(q[0])]}
+        out["approach"] = self.approach.tolist()
         return out
 
 
@@ -400,8 +446,21 @@ class QueryResult:
                 tot["closing_reasons"][why] = tot["closing_reasons"].get(why, 0) + n
         return tot
 
-    def to_dict(self) -> dict:
+    def to_moveit(self, frame_id: str = "world") -> list:
+        """The grasps, best first, as a JSON list shaped like ``moveit_msgs/Grasp``
+        (:func:`moveit_grasp`; ``graspmatch query --format moveit``)."""
+        return [moveit_grasp(g, k, frame_id) for k, g in enumerate(self.grasps)]
+
+    def to_dict(self, frame_id: str = "world") -> dict:
+        """The query's JSON (format ``graspmatch.grasps``, docs/integration.md).
+
+        ``frame_id`` names the world frame the poses are in (``--frame-id``).
+        """
         return {
+            "format": GRASPS_FORMAT,
+            "version": GRASPS_VERSION,
+            "frame_id": str(frame_id),
+            "units": "m",
             "grasps": [g.to_dict() for g in self.grasps],
             "report": [r.to_dict() for r in self.report],
             "rejections": self.rejection_counts(),
@@ -413,6 +472,55 @@ class QueryResult:
                 self.segmentation),
             "note": self.note,
         }
+
+
+def _ros_pose(T) -> dict:
+    q = matrix_to_quat_wxyz(T[:3, :3])
+    return {"position": dict(zip("xyz", map(float, T[:3, 3]))),
+            "orientation": {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]),
+                            "w": float(q[0])}}
+
+
+def _ros_motion(frame_id, start, end, min_share=0.5) -> dict:
+    """A moveit_msgs/GripperTranslation from ``start`` to ``end`` (3,): its direction and length."""
+    v = np.asarray(end, float) - np.asarray(start, float)
+    length = float(np.linalg.norm(v))
+    unit = v / length if length > 0 else np.zeros(3)
+    return {"direction": {"header": {"frame_id": frame_id},
+                          "vector": dict(zip("xyz", map(float, unit)))},
+            "desired_distance": length, "min_distance": min_share * length}
+
+
+def _ros_posture(names, q) -> dict:
+    return {"joint_names": list(names),
+            "points": [{"positions": [float(v) for v in q],
+                        "time_from_start": {"sec": 0, "nanosec": 0}}]}
+
+
+def moveit_grasp(g: Grasp, rank: int, frame_id: str = "world") -> dict:
+    """One grasp shaped like ``moveit_msgs/Grasp`` (docs/integration.md).
+
+    ``grasp_pose`` is the hand's root link (``g.link``, e.g. ``panda_hand``),
+    the frame MoveIt's end-effector parent takes. The approach runs from the
+    pre-grasp to the grasp, the retreat from the grasp to the retreat pose;
+    ``min_distance`` is half of ``desired_distance``. ``grasp_quality`` is S*.
+    """
+    grasp_link = g.T_world_link
+    link_of = (lambda T: T @ invert(g.T_link_wrist)) if g.T_link_wrist is not None else (
+        lambda T: T)
+    return {
+        "id": f"{rank}-{g.template_id}",
+        "grasp_pose": {"header": {"frame_id": frame_id}, "pose": _ros_pose(grasp_link)},
+        "pre_grasp_approach": _ros_motion(frame_id, link_of(g.T_world_pregrasp)[:3, 3],
+                                          grasp_link[:3, 3]),
+        "post_grasp_retreat": _ros_motion(frame_id, grasp_link[:3, 3],
+                                          link_of(g.T_world_retreat)[:3, 3]),
+        "pre_grasp_posture": _ros_posture(g.hand_joint_names, g.q_preshape),
+        "grasp_posture": _ros_posture(g.hand_joint_names, g.q_grasp),
+        "grasp_quality": float(g.score),
+        "max_contact_force": 0.0,
+        "allowed_touch_objects": [],
+    }
 
 
 def _segmentation_summary(seg) -> dict:
@@ -1215,8 +1323,12 @@ class GraspEngine:
             closing = self._close(T_canon_wrist, template, ctx, epsilon=True)
             seconds["closing"] += time.perf_counter() - t
             quality = closing.quality()
+        hand = self.hand
         return Grasp(
             np.array(T_world_wrist), T_pre, T_ret, template.grasp_type,
             np.array(template.q_preshape), np.array(template.q_grasp), q_arm[0], q_arm[1],
             q_arm[2], template.id, template.cluster_name, float(score), rank, backoff,
-            quality, dict(ctx.completion_dict))
+            quality, dict(ctx.completion_dict), link=hand.root_link,
+            T_link_wrist=hand.T_root_wrist.copy(), T_wrist_tcp=hand.T_wrist_tcp.copy(),
+            hand_joint_names=tuple(hand.joint_names),
+            arm_joint_names=tuple(self.arm.joint_names) if self.arm is not None else ())

@@ -132,6 +132,12 @@ def add_query_arguments(parser, demo=False):
                         help="how the part's unseen side is completed before the collision and "
                              "closing checks (default symmetry, falling back to extrude)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+    parser.add_argument("--format", choices=("graspmatch", "moveit"), default="graspmatch",
+                        help="graspmatch: the table, or with --json format graspmatch.grasps; "
+                             "moveit: a JSON list shaped like moveit_msgs/Grasp (docs/integration.md)")
+    parser.add_argument("--frame-id", default="world", metavar="NAME",
+                        help="the name of the world frame the poses are in (JSON frame_id and "
+                             "header.frame_id; default world)")
     parser.add_argument("--html", metavar="OUT", default=None, help="write a 3D view (HTML)")
     parser.add_argument("--png", metavar="OUT", default=None, help="write a PNG snapshot")
 
@@ -263,8 +269,13 @@ def _run(args, scene_path, units, viewpoint, part_getter):
     if args.png:
         print(f"snapshot: {write_png(result, engine, all_points, args.png, part_points, viewpoint=viewpoint)}",
               file=sys.stderr)
-    if args.json:
-        json.dump(result.to_dict(), sys.stdout, indent=1, default=float)
+    fmt = getattr(args, "format", "graspmatch")
+    if fmt == "moveit":
+        json.dump(result.to_moveit(getattr(args, "frame_id", "world")), sys.stdout, indent=1)
+        print()
+    elif args.json:
+        json.dump(result.to_dict(getattr(args, "frame_id", "world")), sys.stdout, indent=1,
+                  default=float)
         print()
     else:
         _print_table(result)

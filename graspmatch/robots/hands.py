@@ -465,6 +465,10 @@ class Hand:
         The grasp types this hand offers, a subset of :data:`GRASP_TYPES`.
     T_wrist_tcp : ndarray, shape (4, 4)
         Tool centre point in the wrist frame (a translation along +z).
+    root_link : str
+        The URDF link at the hand's root (``panda_hand``): the link a robot commands.
+    T_root_wrist : ndarray, shape (4, 4)
+        The wrist frame in the root link's frame.
     T_flange_wrist : ndarray, shape (4, 4)
         Default pose of the wrist frame in an arm's flange frame (the mount).
     link_names : tuple of str
@@ -573,6 +577,8 @@ class Hand:
         T_root_wrist = (invert(self._data.oMf[self._root_fid].homogeneous)
                         @ self._data.oMf[self._wrist_fid].homogeneous @ self.T_link_wrist)
         self._check_rigid(q0, T_root_wrist)
+        #: the wrist in the root link's frame (the root link is what a robot commands)
+        self.T_root_wrist = T_root_wrist
         self.T_flange_wrist = _transform_from_spec(d.get("mount"), "mount") @ T_root_wrist
 
         tcp_z = float(d.get("tcp_z", 0.0))

@@ -1,0 +1,138 @@
+"""Robot-ready output: the frames agree, the quaternion order is ROS's, and every output has a schema."""
+
+import glob
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from graspmatch.cli import main
+from graspmatch.data import default_library, demo_scene
+from graspmatch.engine import GraspEngine
+from graspmatch.robots.hands import load_hand
+from graspmatch.sim.labelled import LabelledCloud
+
+SCHEMAS = Path(__file__).resolve().parent.parent / "docs" / "schemas"
+DESCRIPTIONS = Path(__file__).resolve().parent.parent / "graspmatch" / "robots" / "descriptions"
+
+
+def _validator(name):
+    jsonschema = pytest.importorskip("jsonschema")
+    from referencing import Registry, Resource
+
+    resources = []
+    for path in SCHEMAS.glob("*.schema.json"):
+        schema = json.loads(path.read_text())
+        resources.append((path.name, Resource.from_contents(schema)))
+    registry = Registry().with_resources(resources)
+    schema = json.loads((SCHEMAS / f"{name}.schema.json").read_text())
+    cls = jsonschema.validators.validator_for(schema)
+    cls.check_schema(schema)
+    return cls(schema, registry=registry)
+
+
+@pytest.fixture(scope="module")
+def result():
+    cloud = LabelledCloud.load(demo_scene())
+    engine = GraspEngine(default_library(), "franka")
+    return engine, engine.query(cloud.points, cloud.part_mask("body"), k=3, seed=0,
+                                viewpoint=cloud.viewpoint)
+
+
+def test_link_wrist_and_tcp_frames_agree(result):
+    engine, res = result
+    hand = engine.hand
+    assert res.grasps
+    for g in res.grasps:
+        np.testing.assert_allclose(g.T_world_link @ hand.T_root_wrist, g.T_world_wrist, atol=1e-12)
+        np.testing.assert_allclose(g.T_world_tcp, g.T_world_wrist @ hand.T_wrist_tcp, atol=1e-12)
+        d = g.to_dict()
+        assert d["link"] == "panda_hand" == hand.root_link
+        np.testing.assert_allclose(d["T_world_link"], g.T_world_link)
+        np.testing.assert_allclose(d["approach"], g.T_world_wrist[:3, 2])
+        assert d["hand_joint_names"] == list(hand.joint_names)
+        # the TCP lies 10.34 cm along the approach from the wrist
+        np.testing.assert_allclose(np.array(d["T_world_tcp"])[:3, 3],
+                                   g.T_world_wrist[:3, 3] + 0.1034 * g.T_world_wrist[:3, 2],
+                                   atol=1e-9)
+
+
+def test_pose_is_the_tcp_with_a_scalar_last_quaternion(result):
+    _, res = result
+    for g in res.grasps:
+        d = g.to_dict()
+        T = np.array(d["T_world_tcp"])
+        np.testing.assert_allclose(d["pose"]["position"], T[:3, 3])
+        q = np.array(d["pose"]["quat_xyzw"])
+        ref = Rotation.from_matrix(T[:3, :3]).as_quat()  # scipy: scalar-last (x, y, z, w)
+        assert abs(abs(q @ ref) - 1.0) < 1e-9
+        assert q[3] >= 0
+        np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), T[:3, :3], atol=1e-9)
+
+
+def test_query_json_validates_and_carries_format_and_frame(tmp_path, capsys):
+    assert main(["query", str(demo_scene()), "--part-label", "body", "--k", "2", "--json",
+                 "--frame-id", "table"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    _validator("grasps").validate(d)
+    assert (d["format"], d["version"], d["frame_id"], d["units"]) == ("graspmatch.grasps", 1,
+                                                                      "table", "m")
+    g = d["grasps"][0]
+    assert len(g["arm_joint_names"]) == 7 and len(g["q_arm"]) == 7
+    # the segmented path validates too
+    assert main(["query", str(demo_scene()), "--k", "1", "--json", "--arm", "none"]) == 0
+    _validator("grasps").validate(json.loads(capsys.readouterr().out))
+
+
+def test_moveit_format_validates_and_matches_the_grasp(result, capsys):
+    engine, res = result
+    assert main(["query", str(demo_scene()), "--part-label", "body", "--k", "2",
+                 "--format", "moveit", "--frame-id", "base"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    _validator("moveit_grasps").validate(out)
+    assert out and out[0]["grasp_pose"]["header"]["frame_id"] == "base"
+    m = res.to_moveit("world")[0]
+    g = res.grasps[0]
+    p = m["grasp_pose"]["pose"]
+    np.testing.assert_allclose([p["position"][k] for k in "xyz"], g.T_world_link[:3, 3])
+    q = [p["orientation"][k] for k in "xyzw"]
+    np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), g.T_world_link[:3, :3],
+                               atol=1e-9)
+    approach = m["pre_grasp_approach"]
+    v = np.array([approach["direction"]["vector"][k] for k in "xyz"])
+    np.testing.assert_allclose(v, g.T_world_wrist[:3, 2], atol=1e-6)  # along the approach axis
+    assert approach["desired_distance"] == pytest.approx(
+        np.linalg.norm(g.T_world_pregrasp[:3, 3] - g.T_world_wrist[:3, 3]))
+    assert m["pre_grasp_posture"]["joint_names"] == list(engine.hand.joint_names)
+    assert m["grasp_posture"]["points"][0]["positions"] == pytest.approx(list(g.q_grasp))
+
+
+@pytest.mark.parametrize("path", sorted(glob.glob(str(DESCRIPTIONS / "*.json"))))
+def test_hand_descriptions_validate(path):
+    _validator("hand").validate(json.loads(Path(path).read_text()))
+    load_hand(path)  # and the loader takes them
+
+
+def test_demonstrations_and_boxes_validate(capsys):
+    demos = sorted(glob.glob(str(default_library() / "demos" / "*.json")))
+    assert demos
+    v = _validator("demonstration")
+    for path in demos[:: max(1, len(demos) // 20)]:
+        v.validate(json.loads(Path(path).read_text()))
+    assert main(["segment", str(demo_scene()), "--json"]) == 0
+    seg = json.loads(capsys.readouterr().out)
+    box = _validator("obb")
+    for o in seg["objects"]:
+        for p in o["parts"]:
+            box.validate(p["obb"])
+
+
+def test_a_wrong_output_fails_its_schema(result):
+    jsonschema = pytest.importorskip("jsonschema")
+    _, res = result
+    d = res.to_dict()
+    d["grasps"][0]["pose"]["quat_xyzw"] = [0.0, 0.0, 1.0]  # three numbers: not a quaternion
+    with pytest.raises(jsonschema.ValidationError):
+        _validator("grasps").validate(d)
