@@ -136,3 +136,124 @@ def test_a_wrong_output_fails_its_schema(result):
     d["grasps"][0]["pose"]["quat_xyzw"] = [0.0, 0.0, 1.0]  # three numbers: not a quaternion
     with pytest.raises(jsonschema.ValidationError):
         _validator("grasps").validate(d)
+
+
+# --------------------------------------------------------------------------- depth images in
+
+
+@pytest.fixture(scope="module")
+def depth_files(tmp_path_factory):
+    import open3d as o3d
+
+    from graspmatch.sim.labelled import simulated_view
+
+    scene, view, cloud = simulated_view("box", seed=3)
+    folder = tmp_path_factory.mktemp("depth")
+    K = view.K
+    h, w = view.depth.shape
+    (folder / "intrinsics.json").write_text(json.dumps(
+        {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "width": w, "height": h}))
+    (folder / "o3d_intrinsics.json").write_text(json.dumps(
+        {"width": w, "height": h, "intrinsic_matrix": K.T.reshape(-1).tolist()}))
+    (folder / "pose.json").write_text(json.dumps(view.T_world_camera.tolist()))
+    np.save(folder / "depth.npy", np.nan_to_num(view.depth, nan=0.0))
+    mm = np.round(np.nan_to_num(view.depth, nan=0.0) * 1000).astype(np.uint16)
+    o3d.io.write_image(str(folder / "depth.png"), o3d.geometry.Image(mm))
+    body = cloud.labels == cloud.label_names.index("box/body")
+    # the labelled cloud holds the valid pixels in row-major order
+    pixel = np.flatnonzero(np.isfinite(view.depth).reshape(-1))
+    mask = np.zeros(h * w, np.uint8)
+    mask[pixel[body]] = 255
+    o3d.io.write_image(str(folder / "mask.png"), o3d.geometry.Image(mask.reshape(h, w)))
+    np.save(folder / "cloud.npy", cloud.points)
+    return folder, view, cloud
+
+
+def test_back_projection_gives_the_view_s_points(depth_files):
+    from graspmatch.depthio import read_depth_view
+
+    folder, view, cloud = depth_files
+    for intr in ("intrinsics.json", "o3d_intrinsics.json"):
+        d = read_depth_view(folder / "depth.npy", folder / intr, folder / "pose.json")
+        valid = np.isfinite(d.points).all(axis=1)
+        np.testing.assert_array_equal(valid, np.isfinite(view.depth).reshape(-1))
+        np.testing.assert_allclose(d.points[valid], cloud.points, atol=1e-6)
+        np.testing.assert_allclose(d.viewpoint, view.T_world_camera[:3, 3])
+    png = read_depth_view(folder / "depth.png", folder / "intrinsics.json", folder / "pose.json")
+    valid = np.isfinite(png.points).all(axis=1)
+    # millimetre depth: each point moves by at most half a millimetre along its ray (z/cos)
+    err = np.linalg.norm(png.points[valid] - cloud.points, axis=1)
+    assert err.max() < 0.0008
+
+
+def test_a_query_from_a_depth_image_gives_the_cloud_s_grasps(depth_files, tmp_path, capsys):
+    # Open3D back-projects through float32 depth: the points match the view's to 3e-8 m
+    # (test above), and the query of the depth image is the query of that cloud as a file
+    from graspmatch.depthio import read_depth_view
+
+    folder, view, cloud = depth_files
+    d = read_depth_view(folder / "depth.npy", folder / "intrinsics.json", folder / "pose.json")
+    np.save(tmp_path / "projected.npy", d.points)  # one row per pixel, NaN where no return
+    mask = np.asarray(__import__("open3d").io.read_image(str(folder / "mask.png"))).reshape(-1)
+    np.save(tmp_path / "part.npy", mask > 0)
+    common = ["--k", "2", "--json", "--arm", "none", "--seed", "1"]
+    vp = ",".join(map(str, view.T_world_camera[:3, 3]))
+    assert main(["query", str(tmp_path / "projected.npy"), "--part-indices",
+                 str(tmp_path / "part.npy"), f"--viewpoint={vp}"] + common) == 0
+    from_cloud = json.loads(capsys.readouterr().out)["grasps"]
+    assert main(["query", "--depth", str(folder / "depth.npy"), "--intrinsics",
+                 str(folder / "intrinsics.json"), "--camera-pose", str(folder / "pose.json"),
+                 "--part-mask", str(folder / "mask.png")] + common) == 0
+    from_depth = json.loads(capsys.readouterr().out)["grasps"]
+    assert from_cloud and len(from_cloud) == len(from_depth)
+    for a, b in zip(from_cloud, from_depth):
+        assert a["template_id"] == b["template_id"]
+        np.testing.assert_allclose(a["T_world_wrist"], b["T_world_wrist"], atol=1e-4)
+    # the PNG in millimetres segments and queries too
+    assert main(["segment", "--depth", str(folder / "depth.png"), "--intrinsics",
+                 str(folder / "intrinsics.json"), "--camera-pose", str(folder / "pose.json"),
+                 "--json"]) == 0
+    seg = json.loads(capsys.readouterr().out)
+    assert seg["objects"] and seg["objects"][0]["parts"][0]["cluster"] == "body"
+
+
+@pytest.mark.parametrize("change,message", [
+    ({"fx": 0}, "focal"),
+    ({"width": 100}, "intrinsics say 100"),
+    ({"height": "480"}, "whole number"),
+])
+def test_bad_intrinsics_are_one_line_errors(depth_files, tmp_path, capsys, change, message):
+    folder, view, _ = depth_files
+    d = json.loads((folder / "intrinsics.json").read_text())
+    d.update(change)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(d))
+    assert main(["segment", "--depth", str(folder / "depth.npy"), "--intrinsics", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_bad_depth_inputs_are_one_line_errors(depth_files, tmp_path, capsys):
+    import open3d as o3d
+
+    folder, view, _ = depth_files
+    h, w = view.depth.shape
+    zero = tmp_path / "zero.png"
+    o3d.io.write_image(str(zero), o3d.geometry.Image(np.zeros((h, w), np.uint16)))
+    small = tmp_path / "small.png"
+    o3d.io.write_image(str(small), o3d.geometry.Image(np.full((10, 10), 255, np.uint8)))
+    intr = str(folder / "intrinsics.json")
+    cases = [
+        (["segment", "--depth", str(zero), "--intrinsics", intr], "no return"),
+        (["query", "--depth", str(folder / "depth.npy"), "--intrinsics", intr, "--part-mask",
+          str(small)], "must match"),
+        (["segment", "--depth", str(folder / "depth.npy")], "needs --intrinsics"),
+        (["segment"], "Expected a SCENE file"),
+        (["segment", str(folder / "cloud.npy"), "--depth", str(folder / "depth.npy"),
+          "--intrinsics", intr], "not both"),
+        (["segment", str(folder / "cloud.npy"), "--intrinsics", intr], "goes with --depth"),
+    ]
+    for argv, message in cases:
+        assert main(argv) == 1, argv
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, (argv, err)

@@ -183,7 +183,8 @@ LAYERS = [
     "graspmatch.library",
     "graspmatch.robots",
     "graspmatch.core",
-    ("graspmatch.poses : graspmatch.pointio : graspmatch.obb : graspmatch.exceptions : "
+    ("graspmatch.poses : graspmatch.pointio : graspmatch.depthio : graspmatch.obb : "
+     "graspmatch.exceptions : "
      "graspmatch.files : graspmatch.data : graspmatch._runtime : "
      "graspmatch.lazy"),
     "(graspmatch.native)",

@@ -14,6 +14,7 @@ import numpy as np
 
 from graspmatch.cli.args import argument_type, non_negative_int, numbers, positive_int, seed_int
 from graspmatch.data import default_library, demo_scene
+from graspmatch.depthio import read_depth_view, read_pixel_mask
 from graspmatch.engine import EngineConfig, GraspEngine, part_rows
 from graspmatch.exceptions import FileFormatError, InputError, brief
 from graspmatch.files import load_npy
@@ -86,9 +87,10 @@ def read_part_indices(path) -> np.ndarray:
 def add_query_arguments(parser, demo=False):
     """Register the options ``query`` and ``demo`` share (``demo``: without scene and part)."""
     if not demo:
-        parser.add_argument("scene", metavar="SCENE",
+        parser.add_argument("scene", metavar="SCENE", nargs="?", default=None,
                             help="scene cloud, world frame: .npz labelled cloud, or a point file "
-                                 "(.xyz/.txt/.npy/.ply/.pcd)")
+                                 "(.xyz/.txt/.npy/.ply/.pcd); omitted with --depth")
+        add_depth_arguments(parser)
     parser.add_argument("--library", metavar="DIR", default=str(default_library()),
                         help="template library folder (default: the bundled library, "
                              "graspmatch/data/templates)")
@@ -99,6 +101,9 @@ def add_query_arguments(parser, demo=False):
                           help="the part's point indices (.npy or text, one per line)")
         part.add_argument("--part-label", metavar="NAME",
                           help="the part's label in a labelled cloud (e.g. body, mug-tall/handle)")
+        part.add_argument("--part-mask", metavar="PNG",
+                          help="with --depth: the part's pixels (non-zero) in a PNG of the depth "
+                               "image's size")
         part.add_argument("--object", metavar="ID", type=non_negative_int, default=None,
                           help="without a part: segment the scene and query only this object's "
                                "parts (ids as `graspmatch segment` prints them)")
@@ -142,7 +147,9 @@ def add_query_arguments(parser, demo=False):
     parser.add_argument("--png", metavar="OUT", default=None, help="write a PNG snapshot")
 
 
-def _load_part(args, points, labelled):
+def _load_part(args, points, labelled, depth=None):
+    if getattr(args, "part_mask", None):
+        return read_pixel_mask(args.part_mask, depth.shape)
     if args.part_obb:
         return OrientedBox.load(args.part_obb, units=args.units)
     if args.part_indices:
@@ -210,6 +217,42 @@ def _print_table(result, file=None):
           f"refinement {s.get('refine', 0.0):.3f}, IK {s['ik']:.3f})", file=file)
 
 
+def add_depth_arguments(parser):
+    """``--depth``, ``--intrinsics``, ``--depth-scale`` and ``--camera-pose`` (query, segment)."""
+    parser.add_argument("--depth", metavar="FILE", default=None,
+                        help="a depth image instead of SCENE: 16-bit PNG in millimetres, or float "
+                             ".npy in metres (needs --intrinsics)")
+    parser.add_argument("--intrinsics", metavar="FILE", default=None,
+                        help="pinhole intrinsics JSON: fx, fy, cx, cy, width, height (OpenCV "
+                             "convention), or Open3D's PinholeCameraIntrinsic JSON")
+    parser.add_argument("--depth-scale", type=float, default=None, metavar="S",
+                        help="PNG depth units per metre (default 1000: millimetres)")
+    parser.add_argument("--camera-pose", metavar="FILE", default=None,
+                        help="JSON 4x4 T_world_camera (OpenCV axes: x right, y down, z forward); "
+                             "default: the camera frame is the world")
+
+
+def depth_input(args):
+    """The DepthView that --depth asks for, or None; InputError for a wrong combination."""
+    depth = getattr(args, "depth", None)
+    scene = getattr(args, "scene", None)
+    if depth is None:
+        for flag in ("intrinsics", "camera_pose", "depth_scale", "part_mask"):
+            if getattr(args, flag, None) is not None:
+                raise InputError(f"--{flag.replace('_', '-')} goes with --depth")
+        if scene is None:
+            raise InputError("Expected a SCENE file, or --depth FILE with --intrinsics FILE")
+        return None
+    if scene is not None:
+        raise InputError("Give either SCENE or --depth, not both")
+    if args.intrinsics is None:
+        raise InputError("--depth needs --intrinsics FILE (fx, fy, cx, cy, width, height)")
+    if args.viewpoint is not None:
+        raise InputError("--viewpoint does not go with --depth: the camera is the viewpoint "
+                         "(--camera-pose places it)")
+    return read_depth_view(args.depth, args.intrinsics, args.camera_pose, args.depth_scale)
+
+
 def read_scene(scene_path, units, viewpoint):
     """(points (N, 3) in metres, viewpoint (3,) or None, LabelledCloud or None) of a scene file.
 
@@ -229,9 +272,13 @@ def read_scene(scene_path, units, viewpoint):
     return points, viewpoint, labelled
 
 
-def _run(args, scene_path, units, viewpoint, part_getter):
-    """Query ``scene_path``; ``viewpoint`` (3,) in ``units`` overrides the file's."""
-    points, viewpoint, labelled = read_scene(scene_path, units, viewpoint)
+def _run(args, scene_path, units, viewpoint, part_getter, depth=None):
+    """Query ``scene_path`` (or the back-projected ``depth`` view); ``viewpoint`` (3,) in
+    ``units`` overrides the file's."""
+    if depth is not None:
+        points, viewpoint, labelled = depth.points, depth.viewpoint, None
+    else:
+        points, viewpoint, labelled = read_scene(scene_path, units, viewpoint)
     part = part_getter(points, labelled)  # an OrientedBox, rows of the file as given, or None
     finite = np.isfinite(points).all(axis=1)
     arm = None
@@ -290,8 +337,9 @@ def add_arguments(parser):
 
 def run_query(args) -> int:
     """Handler of ``graspmatch query``: print the ranked grasps (JSON with ``--json``)."""
+    depth = depth_input(args)
     return _run(args, args.scene, args.units, args.viewpoint,
-                lambda points, labelled: _load_part(args, points, labelled))
+                lambda points, labelled: _load_part(args, points, labelled, depth), depth)
 
 
 def add_demo_arguments(parser):

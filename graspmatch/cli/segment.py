@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from graspmatch.cli.args import argument_type
-from graspmatch.cli.query import parse_probability, parse_viewpoint, read_scene
+from graspmatch.cli.query import (add_depth_arguments, depth_input, parse_probability,
+                                  parse_viewpoint, read_scene)
 from graspmatch.data import default_library
 from graspmatch.exceptions import InputError
 from graspmatch.learn.parts import CLASSIFIER_FILE, PartClassifier, segment
@@ -30,9 +31,10 @@ from graspmatch.viz.segment import write_segmentation_png
 
 def add_arguments(parser):
     """Register the options of ``segment``; returns the handler."""
-    parser.add_argument("scene", metavar="SCENE",
+    parser.add_argument("scene", metavar="SCENE", nargs="?", default=None,
                         help="the view: a point file (.xyz/.txt/.npy/.ply/.pcd) or a .npz "
-                             "labelled cloud (its labels are not used)")
+                             "labelled cloud (its labels are not used); omitted with --depth")
+    add_depth_arguments(parser)
     parser.add_argument("--viewpoint", metavar="X,Y,Z", default=None,
                         type=argument_type(parse_viewpoint, "--viewpoint"),
                         help="sensor position in --units (default the file's, else the origin)")
@@ -76,7 +78,11 @@ def labelled_cloud(points, seg, viewpoint) -> LabelledCloud:
 
 
 def run_segment(args) -> int:
-    points, viewpoint, _ = read_scene(args.scene, args.units, args.viewpoint)
+    depth = depth_input(args)
+    if depth is not None:
+        points, viewpoint = depth.points, depth.viewpoint
+    else:
+        points, viewpoint, _ = read_scene(args.scene, args.units, args.viewpoint)
     folder = Path(args.library)
     library = TemplateLibrary.load(folder)
     if not (folder / CLASSIFIER_FILE).is_file():
