@@ -166,7 +166,8 @@ class EngineConfig:
     plane_tolerance : points this close to the support plane are the plane, not
         obstacles (5 mm: the sensor's depth noise at a metre is about 4 mm).
     retreat_lift : retreat pose height above the grasp, along world +z (0.15).
-    check_arm_collision : also check the arm's links at each IK solution.
+    check_arm_collision : also check the arm's links at each IK solution, against the
+        scene and against each other (``Arm.self_collision``).
     ik_restarts : random restarts of an IK solve after the warm start (6).
     align : an :class:`graspmatch.core.alignment.AlignConfig`, or None for
         ``AlignConfig.for_parts()``: a query always has a part box, which
@@ -1301,11 +1302,12 @@ class GraspEngine:
                 for s in sols:
                     arm_col = check_arm(prepared.environment, self.arm, s.q,
                                         T_env_world=invert(prepared.T_world_canon))
-                    if arm_col:
+                    own = () if arm_col else self.arm.self_collision(s.q)
+                    if arm_col or own:
                         ok = False
-                        rep.ik_failures.append({"pose": "arm",
-                                                "reason": f"arm collides: {arm_col.link}",
-                                                "residual": 0.0})
+                        why = (f"arm collides: {arm_col.link}" if arm_col else
+                               f"arm collides with itself: {own[0][0]}-{own[0][1]}")
+                        rep.ik_failures.append({"pose": "arm", "reason": why, "residual": 0.0})
                         break
             seconds["ik"] += time.perf_counter() - t
             if not ok:

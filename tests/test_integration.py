@@ -115,6 +115,31 @@ def test_hand_descriptions_validate(path):
     load_hand(path)  # and the loader takes them
 
 
+@pytest.mark.parametrize("path", sorted(glob.glob(str(DESCRIPTIONS / "arms" / "*.json"))))
+def test_arm_descriptions_validate(path):
+    from graspmatch.robots.arm import load_arm
+
+    _validator("arm").validate(json.loads(Path(path).read_text()))
+    assert load_arm(path, hand="franka").joint_names
+
+
+def test_query_with_another_arm_by_name_and_by_file(tmp_path, capsys):
+    from graspmatch.robots.arm import read_arm_description
+
+    base = ["query", str(demo_scene()), "--part-label", "body", "--k", "1", "--json"]
+    assert main(base + ["--arm", "ur5"]) == 0
+    g = json.loads(capsys.readouterr().out)["grasps"]
+    if g:  # the UR5 may not reach every pose the Panda does
+        assert g[0]["arm_joint_names"][0] == "shoulder_pan_joint" and len(g[0]["q_arm"]) == 6
+    d, _ = read_arm_description("ur5")
+    path = tmp_path / "my_ur5.json"
+    path.write_text(json.dumps(dict(d, name="my-ur5")))
+    assert main(base + ["--arm", str(path)]) == 0
+    assert json.loads(capsys.readouterr().out)["grasps"] == g
+    assert main(base + ["--arm", "kuka"]) == 1
+    assert "arm name among" in capsys.readouterr().err
+
+
 def test_demonstrations_and_boxes_validate(capsys):
     demos = sorted(glob.glob(str(default_library() / "demos" / "*.json")))
     assert demos

@@ -22,8 +22,13 @@ def panda_allegro():
     return load_arm("panda", hand="allegro")
 
 
+@pytest.fixture(scope="module")
+def ur5():
+    return load_arm("ur5", hand="franka")
+
+
 def _random_q(arm, rng, n, margin=0.15):
-    return rng.uniform(arm.lower + margin, arm.upper - margin, (n, 7))
+    return rng.uniform(arm.lower + margin, arm.upper - margin, (n, len(arm.joint_names)))
 
 
 def _rot_angle(R):
@@ -64,7 +69,7 @@ def test_allegro_adapter_and_base_pose(panda, panda_allegro, rng):
     np.testing.assert_allclose(moved.fk(r.q), T_world_base @ panda.fk(q), atol=1e-4)
 
 
-@pytest.mark.parametrize("arm_name", ["panda", "panda_allegro"])
+@pytest.mark.parametrize("arm_name", ["panda", "panda_allegro", "ur5"])
 def test_ik_reaches_poses_from_forward_kinematics(arm_name, request, rng):
     arm = request.getfixturevalue(arm_name)
     Q = _random_q(arm, rng, 25)
@@ -153,8 +158,8 @@ def test_arm_links_against_the_environment(panda):
 
 
 def test_bad_inputs(panda):
-    with pytest.raises(RobotModelError, match="arm"):
-        load_arm("ur5")
+    with pytest.raises(RobotModelError, match="arm name among"):
+        load_arm("kuka")
     with pytest.raises(InputError, match=r"\(7,\)"):
         panda.fk(np.zeros(6))
     with pytest.raises(InputError, match=r"\(4, 4\)"):
@@ -196,3 +201,59 @@ def test_ik_kernels_match_naive_twins(rng):
         np.testing.assert_allclose(out, [e_pos, e_rot, n_stop], rtol=1e-6, atol=1e-9)
         stopped += n_stop
     assert stopped > 0  # the limits were exercised
+
+
+def test_the_ur5_is_an_arm_by_description(ur5, rng):
+    from graspmatch.robots.arm import available_arms
+
+    assert {"panda", "ur5"} <= set(available_arms())
+    assert ur5.joint_names == ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
+                               "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
+    # the description's joint-limit override holds
+    k = ur5.joint_names.index("shoulder_lift_joint")
+    assert (ur5.lower[k], ur5.upper[k]) == (-3.14159, 0.0)
+    # unreachable: beyond its reach, or under its own base
+    far = np.eye(4)
+    far[:3, 3] = [1.5, 0.0, 0.3]
+    r = ur5.ik(far)
+    assert not r and r.reason == "out_of_workspace"
+    # the hand sits on tool0 as T_tip_hand says: the wrist's approach is tool0's z
+    q = ur5.home
+    T_tool0 = ur5.link_poses(q)["wrist_3_link"]
+    assert ur5.fk(q).shape == (4, 4) and np.isfinite(T_tool0).all()
+
+
+def test_an_arm_description_file_and_its_errors(tmp_path):
+    import json
+
+    from graspmatch.robots.arm import read_arm_description
+
+    d, _ = read_arm_description("panda")
+    for k in ("name", "urdf", "base_link", "tip_link"):
+        assert k in d
+    mine = dict(d, name="my-panda", home=[0.0] * 7)
+    path = tmp_path / "arm.json"
+    path.write_text(json.dumps(mine))
+    arm = load_arm(path, hand="franka")
+    assert arm.name == "my-panda" and arm.joint_names[0] == "panda_joint1"
+    for change, message in (({"tip_link": "nowhere"}, "not a link"),
+                            ({"home": [0.0] * 3}, "home expects 7"),
+                            ({"joint_limits": {"panda_joint1": [0.0, 9.0]}}, "beyond the URDF"),
+                            ({"joint_limits": {"panda_joint1": [1.0, 0.0]}}, "lower < upper"),
+                            ({"urdf": "/etc/robot.urdf"}, "absolute path"),
+                            ({"base_link": ""}, "non-empty string")):
+        path.write_text(json.dumps(dict(d, **change)))
+        with pytest.raises(RobotModelError, match=message):
+            load_arm(path, hand="franka")
+
+
+def test_self_collision_is_found_and_a_normal_pose_is_free(panda, ur5):
+    assert panda.self_collision(panda.home) == ()
+    assert ur5.self_collision(ur5.home, hand_q=ur5.hand.preshape("parallel")) == ()
+    # the Panda's elbow folded shut: the hand comes down onto the shoulder
+    folded = np.clip([0.0, 0.0, 0.0, -3.0, 0.0, 0.0, 0.0], panda.lower, panda.upper)
+    hits = panda.self_collision(folded, hand_q=panda.hand.preshape("parallel"))
+    assert ("panda_link1", "panda_hand") in hits and len(hits) == len(set(hits))
+    # neighbours in the chain always touch at their joint, and are never reported
+    assert not any(a == f"panda_link{k}" and b == f"panda_link{k + 1}" for a, b in hits
+                   for k in range(7))

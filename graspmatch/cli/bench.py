@@ -149,8 +149,9 @@ def add_arguments(parser):
                         "parts, e.g. body and rim)")
     t.add_argument("--scenes", type=positive_int, default=2,
                    help="random scenes per object (default 2)")
-    t.add_argument("--arm", choices=("panda", "none"), default="panda",
-                   help="arm whose reach is checked (default panda)")
+    t.add_argument("--arm", default="panda", metavar="ARM",
+                   help="arm whose reach is checked: panda (default), ur5, an arm description "
+                        "file, or none")
     t.add_argument("--parts", choices=("true", "predicted"), default="true", dest="part_source",
                    help="the part to grasp: from the sensor's labels (true, default), or "
                         "segmented and named by the library's part classifier (predicted: the "
@@ -184,7 +185,8 @@ def add_arguments(parser):
     s.add_argument("--library-sizes", nargs="+", type=positive_int, default=[1, 3, 10, 30, 100],
                    help="library sizes in templates (default 1 3 10 30 100)")
     s.add_argument("--repeats", type=positive_int, default=2, help="queries per size (default 2)")
-    s.add_argument("--arm", choices=("panda", "none"), default="panda")
+    s.add_argument("--arm", default="panda", metavar="ARM",
+                   help="panda (default), ur5, an arm description file, or none")
 
     g = sub.add_parser("segment", help="object and part segmentation and cluster naming against "
                                        "the sensor's labels",
@@ -219,7 +221,7 @@ def run_bench(args) -> int:
     plots = args.plots if args.plots and args.plots.lower() != "none" else None
     check_outputs(json_out, plots, args.experiment, args.force)
     progress = not args.no_progress
-    arm = None if getattr(args, "arm", "panda") == "none" else "panda"
+    arm = None if getattr(args, "arm", "panda") == "none" else getattr(args, "arm", "panda")
     if args.experiment == "segment":
         result = run_segment(args.library, args.objects, args.sets, args.views, args.seed,
                              not args.no_distractors, args.min_probability, progress=progress)

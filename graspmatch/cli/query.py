@@ -120,8 +120,9 @@ def add_query_arguments(parser, demo=False):
                                  "scores the free space it saw; default the file's, else none)")
     parser.add_argument("--hand", default="franka", help="franka, allegro or a hand description file")
     parser.add_argument("--cluster", default=None, help="part cluster name or id (default: all)")
-    parser.add_argument("--arm", default="panda", choices=("panda", "none"),
-                        help="arm whose reach is checked (none: reach is not checked)")
+    parser.add_argument("--arm", default="panda", metavar="ARM",
+                        help="arm whose reach is checked: panda (default), ur5, an arm "
+                             "description file (docs/integration.md), or none")
     parser.add_argument("--base", default=None, metavar="X,Y,Z[,YAW]",
                         type=argument_type(parse_base, "--base"),
                         help="arm base pose in the world: metres, and a yaw about z in degrees "

@@ -24,24 +24,73 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from graspmatch.exceptions import InputError, RobotModelError
+from pathlib import Path
+
+from graspmatch.exceptions import InputError, RobotModelError, brief
+from graspmatch.files import read_manifest
 from graspmatch.native import ik as _ik
 from graspmatch.poses import as_transform, invert
 from graspmatch.robots.collision import Links, check_arm
-from graspmatch.robots.hands import (Hand, convex_hull, example_robot_data_dir, joint_vector,
-                                     link_geometry, load_hand)
+from graspmatch.robots.hands import (Hand, convex_hull, joint_vector, link_geometry, load_hand,
+                                     package_dirs, resolve_urdf, transform_from_spec)
 
-__all__ = ["Arm", "IKResult", "grasp_waypoints", "load_arm"]
+__all__ = ["Arm", "IKResult", "available_arms", "grasp_waypoints", "load_arm",
+           "read_arm_description"]
 
-_ARMS = {
-    "panda": {
-        "urdf": ("panda_description", "urdf", "panda.urdf"),
-        "joints": tuple(f"panda_joint{i}" for i in range(1, 8)),
-        "flange": "panda_link8",
-        "links": tuple(f"panda_link{i}" for i in range(8)),
-        "home": (0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398),
-    },
-}
+_ARMS_DIR = Path(__file__).resolve().parent / "descriptions" / "arms"
+
+
+def available_arms() -> tuple[str, ...]:
+    """Names of the arm descriptions shipped in ``graspmatch/robots/descriptions/arms/``."""
+    return tuple(sorted(p.stem for p in _ARMS_DIR.glob("*.json")))
+
+
+def read_arm_description(name_or_path) -> tuple[dict, Path]:
+    """(description, its folder) of a shipped arm's name or an arm description file.
+
+    The format (docs/integration.md, ``docs/schemas/arm.schema.json``):
+    ``name``; ``urdf`` (``package://`` or a path relative to the file);
+    ``base_link`` and ``tip_link`` (the chain's ends: its revolute and
+    prismatic joints are the arm's); optional ``T_tip_hand`` (the hand's root
+    link in the tip link's frame: ``xyz`` and ``rpy`` or axes; default the
+    hand description's ``mount``); optional ``home`` (the first IK seed, one
+    value per joint); optional ``joint_limits`` (``{joint: [lower, upper]}``,
+    radians or metres, within the URDF's); optional ``skip_self_collision``
+    (link pairs never checked against each other); optional
+    ``collision_links`` (default every link of the chain with geometry).
+    """
+    s = str(name_or_path)
+    path = _ARMS_DIR / f"{s}.json"
+    if not path.is_file():
+        path = Path(s).expanduser()
+        if path.suffix != ".json" or not path.is_file():
+            raise RobotModelError(f"Expected an arm name among {available_arms()} or a path to a "
+                                  f".json arm description, got {brief(s)}; see docs/integration.md")
+    d = read_manifest(path, RobotModelError, "arm description", allow_symlink=True)
+    where = f"arm description {path}"
+    if not isinstance(d, dict):
+        raise RobotModelError(f"{where}: expected a JSON object, got {type(d).__name__}")
+    for k in ("name", "urdf", "base_link", "tip_link"):
+        if not isinstance(d.get(k), str) or not d[k]:
+            raise RobotModelError(f"{where}: expected {k!r} as a non-empty string, got "
+                                  f"{brief(d.get(k))}")
+    for k, kind in (("home", list), ("joint_limits", dict), ("skip_self_collision", list),
+                    ("collision_links", list), ("T_tip_hand", dict), ("package_dirs", list)):
+        if k in d and not isinstance(d[k], kind):
+            raise RobotModelError(f"{where}: expected {k!r} as a JSON {kind.__name__}, got "
+                                  f"{brief(d[k])}")
+    for pair in d.get("skip_self_collision", []):
+        if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(x, str) for x in pair)):
+            raise RobotModelError(f"{where}: skip_self_collision expects pairs of link names, "
+                                  f"got {brief(pair)}")
+    for j, lim in d.get("joint_limits", {}).items():
+        if not (isinstance(lim, list) and len(lim) == 2 and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                for x in lim) and lim[0] < lim[1]):
+            raise RobotModelError(f"{where}: joint_limits[{j!r}] expects [lower, upper] with "
+                                  f"lower < upper, got {brief(lim)}")
+    return d, path.parent
+
 
 REASONS = ("ok", "out_of_workspace", "residual", "joint_limits", "collision")
 
@@ -113,51 +162,96 @@ class Arm:
         the last joint's origin; targets beyond it are refused at once.
     """
 
-    def __init__(self, name: str, hand: Hand, T_world_base, T_flange_wrist=None):
-        self.T_world_base = as_transform(T_world_base, "T_world_base")
-        mount = hand.T_flange_wrist if T_flange_wrist is None else T_flange_wrist
-        self.T_flange_wrist = as_transform(mount, "T_flange_wrist")
+    def __init__(self, description, hand: Hand, T_world_base, T_flange_wrist=None,
+                 base_dir: Path | None = None):
         import pinocchio as pin
 
-        spec = _ARMS[name]
+        if not isinstance(description, dict):
+            description, base_dir = read_arm_description(description)
+        d = description
+        where = f"arm {d['name']!r}"
+        self.T_world_base = as_transform(T_world_base, "T_world_base")
+        if T_flange_wrist is None:
+            T_flange_wrist = (hand.T_flange_wrist if "T_tip_hand" not in d else
+                              transform_from_spec(d["T_tip_hand"], "T_tip_hand") @ hand.T_root_wrist)
+        self.T_flange_wrist = as_transform(T_flange_wrist, "T_flange_wrist")
         self._pin = pin
-        self.name = name
+        self.name = d["name"]
         self.hand = hand
-        urdf = example_robot_data_dir().joinpath(*spec["urdf"])
+        self.description = d
+        base_dir = Path(base_dir) if base_dir is not None else _ARMS_DIR
+        dirs = package_dirs(base_dir, d.get("package_dirs", []), where)
+        urdf = resolve_urdf(d["urdf"], base_dir, dirs, where)
         full = pin.buildModelFromUrdf(str(urdf))
         geom = pin.buildGeomFromUrdf(full, str(urdf), pin.GeometryType.COLLISION,
-                                     package_dirs=[str(example_robot_data_dir().parent.parent)])
-        lock = [i for i in range(1, full.njoints) if full.names[i] not in spec["joints"]]
+                                     package_dirs=dirs)
+        for k in ("base_link", "tip_link"):
+            if not full.existFrame(d[k]):
+                raise RobotModelError(f"{where}: {k} {d[k]!r} is not a link of {urdf.name}")
+        self.base_link, self.tip_link = d["base_link"], d["tip_link"]
+        # the chain: joints from the tip up to (not above) the base link's joint
+        base_joint = full.frames[full.getFrameId(self.base_link)].parentJoint
+        j = full.frames[full.getFrameId(self.tip_link)].parentJoint
+        chain = []
+        while j > base_joint:
+            if full.joints[j].nq == 1:
+                chain.append(j)
+            j = full.parents[j]
+        if j != base_joint or not chain:
+            raise RobotModelError(f"{where}: {self.tip_link!r} is not below {self.base_link!r} "
+                                  f"with moving joints between them in {urdf.name}")
+        chain = chain[::-1]
+        names = tuple(full.names[i] for i in chain)
+        lock = [i for i in range(1, full.njoints) if i not in chain]
         model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
-        if model.nq != len(spec["joints"]):
-            raise RobotModelError(
-                f"Expected {len(spec['joints'])} arm joints in {urdf.name}, got {model.nq}"
-            )
         self._model = model
         self._data = model.createData()
-        self.joint_names = tuple(spec["joints"])
+        self.joint_names = names
         self._jid = model.getJointId(self.joint_names[-1])
         self.lower = model.lowerPositionLimit.copy()
         self.upper = model.upperPositionLimit.copy()
-        self.home = np.clip(np.array(spec["home"], dtype=np.float64), self.lower, self.upper)
-        self._T_base_world = invert(self.T_world_base)
-        flange = model.frames[model.getFrameId(spec["flange"])]
+        for jn, (lo, hi) in d.get("joint_limits", {}).items():
+            if jn not in names:
+                raise RobotModelError(f"{where}: joint_limits names {jn!r}, not a joint of the "
+                                      f"chain {list(names)}")
+            k = names.index(jn)
+            if lo < self.lower[k] - 1e-9 or hi > self.upper[k] + 1e-9:
+                raise RobotModelError(f"{where}: joint_limits[{jn!r}] = [{lo}, {hi}] goes beyond "
+                                      f"the URDF's [{self.lower[k]:.4f}, {self.upper[k]:.4f}]")
+            self.lower[k], self.upper[k] = lo, hi
+        home = d.get("home", 0.5 * (self.lower + self.upper))
+        if len(home) != len(names):
+            raise RobotModelError(f"{where}: home expects {len(names)} values (joints "
+                                  f"{list(names)}), got {len(home)}")
+        self.home = np.clip(np.array(home, dtype=np.float64), self.lower, self.upper)
+        flange = model.frames[model.getFrameId(self.tip_link)]
         if flange.parentJoint != self._jid:
-            raise RobotModelError(f"Expected the flange {spec['flange']!r} on the last arm joint")
+            raise RobotModelError(f"{where}: the tip link {self.tip_link!r} is not on the last "
+                                  "arm joint")
+        # the base frame is the base link's: poses are given from it
+        T_root_base = model.frames[model.getFrameId(self.base_link)].placement.homogeneous
+        # the model's own root in the world (the base link is where T_world_base puts it)
+        self._T_world_root = self.T_world_base @ invert(T_root_base)
+        self._T_root_world = invert(self._T_world_root)
         T_joint_wrist = flange.placement.homogeneous @ self.T_flange_wrist
         self._R_jw = np.ascontiguousarray(T_joint_wrist[:3, :3])
         self._t_jw = np.ascontiguousarray(T_joint_wrist[:3, 3])
         self._T_joint_wrist = T_joint_wrist
         # Reach: the chain's link offsets summed from the first joint to the last.
-        self._shoulder = model.jointPlacements[1].translation.copy()
+        self._shoulder = model.jointPlacements[1].translation.copy()  # the model root's frame
         self.reach = float(sum(np.linalg.norm(model.jointPlacements[j].translation)
                                for j in range(2, self._jid + 1)))
-        # Arm link hulls, in link frames (for collision checks).
-        per_link = link_geometry(full, geom, spec["links"])
+        # Arm link hulls, in link frames (for collision checks): the chain's links with geometry
+        chain_set = set(chain) | {base_joint}
+        wanted = d.get("collision_links") or [
+            f.name for f in full.frames if f.type == pin.FrameType.BODY
+            and f.parentJoint in chain_set]
+        per_link = link_geometry(full, geom, set(wanted))
         self._hulls = [(link, *convex_hull(np.vstack(per_link[link])))
-                       for link in spec["links"] if link in per_link]
+                       for link in wanted if link in per_link]
         self.link_names = tuple(h[0] for h in self._hulls)
         self._link_fids = [model.getFrameId(n) for n in self.link_names]
+        self._skip_self = {frozenset(p) for p in d.get("skip_self_collision", [])}
         self._links_cache: dict[bool, object] = {}
 
     def __repr__(self) -> str:
@@ -182,13 +276,13 @@ class Arm:
         """The mounted hand's wrist pose ``T_world_wrist`` (4, 4) at arm joints ``q`` (7,)."""
         q = self._check_q(q)
         self._pin.forwardKinematics(self._model, self._data, q)
-        return self.T_world_base @ self._data.oMi[self._jid].homogeneous @ self._T_joint_wrist
+        return self._T_world_root @ self._data.oMi[self._jid].homogeneous @ self._T_joint_wrist
 
     def link_poses(self, q) -> dict[str, np.ndarray]:
         """``T_world_link`` of the arm's links with collision geometry at ``q``."""
         q = self._check_q(q)
         self._pin.framesForwardKinematics(self._model, self._data, q)
-        return {n: self.T_world_base @ self._data.oMf[f].homogeneous
+        return {n: self._T_world_root @ self._data.oMf[f].homogeneous
                 for n, f in zip(self.link_names, self._link_fids)}
 
     def collision_meshes(self, q, hand_q=None) -> list[tuple[str, object]]:
@@ -234,7 +328,46 @@ class Arm:
         if with_hand:
             T_base_wrist = self._data.oMi[self._jid].homogeneous @ self._T_joint_wrist
             T.extend(T_base_wrist @ self.hand.collision_piece_poses(hand_q))
-        return links, self.T_world_base, np.ascontiguousarray(np.stack(T))
+        return links, self._T_world_root, np.ascontiguousarray(np.stack(T))
+
+    def self_collision(self, q, hand_q=None) -> tuple:
+        """Pairs of the arm's links (and the hand, with ``hand_q``) that touch at ``q``.
+
+        Links next to each other in the chain, the pairs of the description's
+        ``skip_self_collision``, the hand's pieces among themselves and the
+        hand against the last two arm links (its mount) are not checked.
+
+        Returns
+        -------
+        tuple of (str, str)
+            Colliding pairs; empty when the arm is free of itself.
+        """
+        import fcl
+
+        links, T_world_root, T_root_links = self.collision_links(q, hand_q)
+        n_arm = len(self.link_names)
+        out = []
+        request, placed = fcl.CollisionRequest(), []
+        for i in range(len(links.names)):
+            o = links.objects[i]
+            o.setRotation(T_root_links[i, :3, :3])
+            o.setTranslation(T_root_links[i, :3, 3])
+            placed.append(o)
+        for i in range(len(links.names)):
+            for j in range(i + 1, len(links.names)):
+                if i >= n_arm and j >= n_arm:
+                    continue  # the hand's own pieces
+                if j < n_arm and j - i <= 1:
+                    continue  # neighbours in the chain share a joint
+                if i < n_arm <= j and i >= n_arm - 2:
+                    continue  # the hand on its mount
+                a, b = links.names[i], links.names[j]
+                if frozenset((a, b)) in self._skip_self:
+                    continue
+                if (a, b) not in out and fcl.collide(placed[i], placed[j], request,
+                                                     fcl.CollisionResult()):
+                    out.append((a, b))
+        return tuple(out)
 
     # ------------------------------------------------------------------ inverse kinematics
 
@@ -280,7 +413,7 @@ class Arm:
                 "Expected max_iters >= 1, restarts >= 0, tol > 0, "
                 f"got {max_iters}, {restarts}, {tol}"
             )
-        T_base_wrist = self._T_base_world @ T
+        T_base_wrist = self._T_root_world @ T
         R_des = np.ascontiguousarray(T_base_wrist[:3, :3])
         p_des = np.ascontiguousarray(T_base_wrist[:3, 3])
         # Where the last joint's origin must be, and whether the chain reaches it.
@@ -396,8 +529,10 @@ def load_arm(name: str = "panda", hand: Hand | str = "franka", T_world_base=np.e
 
     Parameters
     ----------
-    name : str
-        ``"panda"`` (example-robot-data's Franka Emika Panda).
+    name : str or Path
+        A shipped arm (:func:`available_arms`: ``"panda"``, ``"ur5"``, from
+        example-robot-data) or the path to an arm description file
+        (:func:`read_arm_description`).
     hand : Hand or str
         The mounted hand, or a name/description path for :func:`~graspmatch.robots.hands.load_hand`.
     T_world_base : array-like, shape (4, 4)
@@ -416,7 +551,6 @@ def load_arm(name: str = "panda", hand: Hand | str = "franka", T_world_base=np.e
         When ``T_world_base`` or ``T_flange_wrist`` is not a rigid transform; the
         message says what is wrong with it.
     """
-    if name not in _ARMS:
-        raise RobotModelError(f"Expected an arm among {tuple(_ARMS)}, got {name!r}")
+    description, base_dir = read_arm_description(name)
     T_world_base = as_transform(T_world_base, "T_world_base")  # before the slow loads
-    return Arm(name, load_hand(hand), T_world_base, T_flange_wrist)
+    return Arm(description, load_hand(hand), T_world_base, T_flange_wrist, base_dir)

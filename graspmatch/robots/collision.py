@@ -618,7 +618,7 @@ def check_hand(env: Environment, hand, T_world_wrist, q, ignore_points_world=Non
 
 
 def check_arm(env: Environment, arm, q, hand_q=None, plane_clearance: float = 0.0,
-              skip_plane_links=("panda_link0",), T_env_world=None) -> CollisionReport:
+              skip_plane_links=None, T_env_world=None) -> CollisionReport:
     """Check an arm's links (and optionally its mounted hand) against the environment.
 
     Parameters
@@ -631,12 +631,15 @@ def check_arm(env: Environment, arm, q, hand_q=None, plane_clearance: float = 0.
         Finger configuration; when given, the hand's links are checked too.
     plane_clearance : float
         Minimum distance to the support plane (metres).
-    skip_plane_links : tuple of str
-        Links exempt from the support-plane test (the base stands on it).
+    skip_plane_links : tuple of str, optional
+        Links exempt from the support-plane test (default the arm's base link,
+        which stands on it).
     T_env_world : array-like, shape (4, 4), optional
         Where the environment was built in another frame than the arm's world:
         the arm's world in the environment's frame (default identity).
     """
+    if skip_plane_links is None:
+        skip_plane_links = (getattr(arm, "base_link", ""),)
     links, T_world_base, T_base_links = arm.collision_links(q, hand_q)
     if T_env_world is not None:
         T_world_base = _check_T(T_env_world, "T_env_world") @ T_world_base

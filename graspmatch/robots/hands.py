@@ -123,7 +123,9 @@ def available_hands() -> tuple[str, ...]:
     return tuple(sorted(p.stem for p in _HANDS_DIR.glob("*.json")))
 
 
-def _package_dirs(base: Path, extra, where="hand description") -> list[str]:
+def package_dirs(base: Path, extra, where="hand description") -> list[str]:
+    """The folders ``package://`` URLs are looked up in: ``extra`` (inside ``base``) and
+    example-robot-data's share folder."""
     dirs = [str(base.resolve() if p == "." else resolve_inside(
         base, p, f"{where}: package_dirs[{i}]", RobotModelError).resolve())
         for i, p in enumerate(extra)]
@@ -134,7 +136,7 @@ def _package_dirs(base: Path, extra, where="hand description") -> list[str]:
     return dirs
 
 
-def _resolve(path: str, base: Path, package_dirs: list[str], where="hand description") -> Path:
+def resolve_urdf(path: str, base: Path, package_dirs: list[str], where="hand description") -> Path:
     """Resolve ``package://pkg/rest`` in the package folders, or a path relative to ``base``.
 
     Neither may leave its folder: an absolute path, a ``..`` component or a
@@ -340,7 +342,8 @@ def _rotation_from_spec(spec: dict, what: str) -> np.ndarray:
     return np.eye(3)
 
 
-def _transform_from_spec(spec: dict | None, what: str) -> np.ndarray:
+def transform_from_spec(spec: dict | None, what: str) -> np.ndarray:
+    """A 4x4 transform from ``{"xyz", "rpy"}`` or axes (docs/hands.md); identity for none."""
     T = np.eye(4)
     if not spec:
         return T
@@ -497,8 +500,8 @@ class Hand:
                 f"Expected key {e.args[0]!r} in the hand description {description_path}, "
                 "found none; see docs/hands.md for the format"
             ) from None
-        pkg = _package_dirs(base_dir, d.get("package_dirs", ()), where)
-        urdf_path = _resolve(urdf, base_dir, pkg, where)
+        pkg = package_dirs(base_dir, d.get("package_dirs", ()), where)
+        urdf_path = resolve_urdf(urdf, base_dir, pkg, where)
         self.urdf_path = urdf_path
 
         full = pin.buildModelFromUrdf(str(urdf_path))
@@ -567,7 +570,7 @@ class Hand:
             )
         self.wrist_link = wrist_link
         self.root_link = root_link
-        self.T_link_wrist = _transform_from_spec(wrist_spec, "wrist")
+        self.T_link_wrist = transform_from_spec(wrist_spec, "wrist")
         self._frame_ids = {n: model.getFrameId(n) for n in subtree}
         self._wrist_fid = self._frame_ids[wrist_link]
         self._root_fid = self._frame_ids[root_link]
@@ -579,7 +582,7 @@ class Hand:
         self._check_rigid(q0, T_root_wrist)
         #: the wrist in the root link's frame (the root link is what a robot commands)
         self.T_root_wrist = T_root_wrist
-        self.T_flange_wrist = _transform_from_spec(d.get("mount"), "mount") @ T_root_wrist
+        self.T_flange_wrist = transform_from_spec(d.get("mount"), "mount") @ T_root_wrist
 
         tcp_z = float(d.get("tcp_z", 0.0))
         self.T_wrist_tcp = np.eye(4)
