@@ -282,3 +282,10 @@ def test_bad_depth_inputs_are_one_line_errors(depth_files, tmp_path, capsys):
         assert main(argv) == 1, argv
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1, (argv, err)
+
+
+def test_the_frames_picture_is_drawn(tmp_path):
+    from graspmatch.viz.hands import draw_hand_frames
+
+    path = draw_hand_frames(load_hand("franka"), tmp_path / "frames.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 20_000
