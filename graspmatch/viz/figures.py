@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["save_png"]
+__all__ = ["cube_view", "save_png"]
 
 
 def save_png(plt, fig, path, dpi=110) -> Path:
@@ -17,3 +17,14 @@ def save_png(plt, fig, path, dpi=110) -> Path:
     plt.close(fig)
     tmp.replace(path)
     return path
+
+
+def cube_view(ax, centre, half, elev, azim, label="") -> None:
+    """A 3-D axis as a cube of half-side ``half`` (metres) about ``centre``, seen from
+    (``elev``, ``azim``) degrees, its axes named ``<label>x (m)`` and so on."""
+    for i, a in enumerate("xyz"):
+        getattr(ax, f"set_{a}lim")(centre[i] - half, centre[i] + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.view_init(elev=elev, azim=azim)
+    for a in "xyz":
+        getattr(ax, f"set_{a}label")(f"{label}{a} (m)")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from graspmatch.poses import invert
-from graspmatch.viz.figures import save_png
+from graspmatch.viz.figures import cube_view, save_png
 
 __all__ = ["draw_hand_frames"]
 
@@ -42,13 +42,7 @@ def draw_hand_frames(hand, path, grasp_type=None):
                                                  facecolor="#888888", edgecolor="none"))
         for k, (name, T) in enumerate(frames):
             _axes(ax, T, name, 0.04, (-0.012, -0.026, 0.012)[k])
-        for i, a in enumerate("xyz"):
-            getattr(ax, f"set_{a}lim")(centre[i] - half, centre[i] + half)
-        ax.set_box_aspect((1, 1, 1))
-        ax.view_init(elev=elev, azim=azim)
-        ax.set_xlabel("wrist x (m)")
-        ax.set_ylabel("wrist y (m)")
-        ax.set_zlabel("wrist z (m)")
+        cube_view(ax, centre, half, elev, azim, "wrist ")
     fig.suptitle(f"{hand.name} hand in its {grasp_type} preshape: graspmatch's wrist (+z approach, "
                  f"+x closing), the URDF root link and the TCP; axes x red, y green, z blue",
                  fontsize=10)

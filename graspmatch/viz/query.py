@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graspmatch.viz.figures import save_png
+from graspmatch.viz.figures import cube_view, save_png
 from graspmatch.viz.segment import draw_segmentation
 
 
@@ -135,13 +135,7 @@ def write_png(result, engine, points_world, path, part_points=None, max_points=1
                 ax.add_collection3d(poly)
             g = result.grasps[rank]
             ax.text(*(g.T_world_wrist[:3, 3]), f"#{rank + 1} {g.score:.2f}", color=colour, fontsize=8)
-        for i, axis in enumerate("xyz"):
-            getattr(ax, f"set_{axis}lim")(centre[i] - radius, centre[i] + radius)
-        ax.set_box_aspect((1, 1, 1))
-        ax.view_init(elev=elev, azim=azim)
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.set_zlabel("z (m)")
+        cube_view(ax, centre, radius, elev, azim)
     n = len(result.grasps)
     fig.suptitle(title or f"{n} grasp(s): hand in preshape at each wrist pose, best in red; "
                  "green: part, orange: part box"
