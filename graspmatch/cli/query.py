@@ -169,8 +169,6 @@ def _load_part(args, points, labelled, depth=None):
 
 def _print_table(result, file=None):
     file = sys.stdout if file is None else file
-    print(f"{'rank':>4} {'score':>6} {'eps':>6} {'margin':>7} {'template':<40} {'type':<9} "
-          f"{'wrist position (m)':<26} cand", file=file)
     if result.segmentation is not None:
         seg = result.segmentation
         print("parts found: " + (", ".join(
@@ -178,6 +176,8 @@ def _print_table(result, file=None):
             for o, p in seg.parts()) or f"none ({seg.reason})"), file=file)
     if result.note:
         print(result.note, file=file)
+    print(f"{'rank':>4} {'score':>6} {'eps':>6} {'margin':>7} {'template':<40} {'type':<9} "
+          f"{'wrist position (m)':<26} cand", file=file)
     for i, g in enumerate(result.grasps):
         p = g.T_world_wrist[:3, 3]
         q = g.quality or {}
