@@ -167,7 +167,8 @@ class EngineConfig:
         obstacles (5 mm: the sensor's depth noise at a metre is about 4 mm).
     retreat_lift : retreat pose height above the grasp, along world +z (0.15).
     check_arm_collision : also check the arm's links at each IK solution, against the
-        scene and against each other (``Arm.self_collision``).
+        scene and against each other (``Arm.self_collision``); on by default (under 1% of
+        a query on the demo scene; the base link, mounted on the table, is exempt).
     ik_restarts : random restarts of an IK solve after the warm start (6).
     align : an :class:`graspmatch.core.alignment.AlignConfig`, or None for
         ``AlignConfig.for_parts()``: a query always has a part box, which
@@ -230,7 +231,7 @@ class EngineConfig:
     support_plane: str | None = "ransac"
     plane_tolerance: float = 0.005
     retreat_lift: float = 0.15
-    check_arm_collision: bool = False
+    check_arm_collision: bool = True
     ik_restarts: int = 6
     align: object = None
     orientation_kind: str = "s2"

@@ -499,7 +499,9 @@ def check_links(env: Environment, links: Links, T_world_wrist: np.ndarray,
     plane_clearance : float
         A link nearer than this to the support plane (metres) collides with it.
     skip_plane : ndarray of bool, shape (L,), optional
-        Links exempt from the support plane (an arm's base stands on it).
+        Links exempt from the support plane and from the scene's points (an
+        arm's base stands on the table, among the table's points, where it is
+        mounted: it cannot move out of them).
     voxels : _Voxels, optional
         The point obstacles to use (default all of the environment's).
     extra_keys : ndarray of int64, shape (R, 3), optional
@@ -528,8 +530,9 @@ def check_links(env: Environment, links: Links, T_world_wrist: np.ndarray,
     tests = 0
     request = env._request
     # 2. points: only links whose AABB touches an occupied voxel reach fcl
+    fixed = np.zeros(len(links.names), bool) if skip_plane is None else np.asarray(skip_plane)
     if vox.obj is not None and touching:
-        for i in np.flatnonzero(counts):
+        for i in np.flatnonzero((counts > 0) & ~fixed):
             if exact[i]:  # a box link meets an occupied voxel: no fcl call needed
                 return CollisionReport(True, links.names[i], "points", freed_voxels=freed_voxels,
                                        exact_tests=tests)
@@ -632,8 +635,8 @@ def check_arm(env: Environment, arm, q, hand_q=None, plane_clearance: float = 0.
     plane_clearance : float
         Minimum distance to the support plane (metres).
     skip_plane_links : tuple of str, optional
-        Links exempt from the support-plane test (default the arm's base link,
-        which stands on it).
+        Links exempt from the support-plane and the points tests (default the
+        arm's base link, which stands on the table where it is mounted).
     T_env_world : array-like, shape (4, 4), optional
         Where the environment was built in another frame than the arm's world:
         the arm's world in the environment's frame (default identity).
