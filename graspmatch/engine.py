@@ -470,8 +470,9 @@ class QueryResult:
             "part_obb": None if self.part_obb is None else self.part_obb.to_dict(),
             "part_nonfinite": int(self.part_nonfinite),
             "completion": self.completion,
-            "segmentation": None if self.segmentation is None else _segmentation_summary(
-                self.segmentation),
+            # the segmentation without its row lists (point counts instead)
+            "segmentation": None if self.segmentation is None else dict(
+                self.segmentation.to_dict(indices=False), reason=self.segmentation.reason),
             "note": self.note,
         }
 
@@ -523,17 +524,6 @@ def moveit_grasp(g: Grasp, rank: int, frame_id: str = "world") -> dict:
         "max_contact_force": 0.0,
         "allowed_touch_objects": [],
     }
-
-
-def _segmentation_summary(seg) -> dict:
-    """The segmentation of a query without a part, without the row lists."""
-    return {"support_plane": None if seg.support_plane is None else list(map(float, seg.support_plane)),
-            "objects": [{"id": o.id, "points": int(len(o.indices)),
-                         "parts": [{"id": p.id, "cluster": p.cluster,
-                                    "probability": round(float(p.probability), 4),
-                                    "points": int(len(p.indices)), "obb": p.obb.to_dict()}
-                                   for p in o.parts]} for o in seg.objects],
-            "reason": seg.reason}
 
 
 #: decimals (of metres) kept in the working frame: 1 um

@@ -129,8 +129,8 @@ def test_query_with_another_arm_by_name_and_by_file(tmp_path, capsys):
     base = ["query", str(demo_scene()), "--part-label", "body", "--k", "1", "--json"]
     assert main(base + ["--arm", "ur5"]) == 0
     g = json.loads(capsys.readouterr().out)["grasps"]
-    if g:  # the UR5 may not reach every pose the Panda does
-        assert g[0]["arm_joint_names"][0] == "shoulder_pan_joint" and len(g[0]["q_arm"]) == 6
+    assert g, "the UR5 reaches no grasp on the demo scene"
+    assert g[0]["arm_joint_names"][0] == "shoulder_pan_joint" and len(g[0]["q_arm"]) == 6
     d, _ = read_arm_description("ur5")
     path = tmp_path / "my_ur5.json"
     path.write_text(json.dumps(dict(d, name="my-ur5")))

@@ -211,7 +211,10 @@ def test_query_without_a_part_names_object_part_and_cluster(classifier):
         assert part.cluster == g.cluster
     d = result.to_dict()
     assert d["grasps"][0]["object"] == result.grasps[0].object
-    assert d["segmentation"]["objects"][0]["parts"][0]["cluster"] in ("body", "handle", UNKNOWN)
+    part0 = d["segmentation"]["objects"][0]["parts"][0]
+    assert part0["cluster"] in ("body", "handle", UNKNOWN)
+    assert part0["points"] == len(result.segmentation.objects[0].parts[0].indices)
+    assert "indices" not in part0  # the query's JSON keeps counts, not the row lists
     with pytest.raises(InputError, match=r"No object 9.*objects: \[0"):
         engine.query(cloud.points, None, k=1, seed=0, viewpoint=cloud.viewpoint, object_id=9)
     with pytest.raises(InputError, match="part=None"):
@@ -244,7 +247,9 @@ def test_cli_segment_json_npz_and_png(tmp_path, capsys):
     # the labelled cloud is what query --part-label reads
     assert main(["query", str(out), "--part-label", "object-0/body", "--k", "1", "--arm", "none",
                  "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["grasps"] is not None
+    q = json.loads(capsys.readouterr().out)
+    assert q["part_obb"] is not None and q["part_nonfinite"] == 0  # the part was found
+    assert q["report"] and all(r["cluster"] for r in q["report"])  # and its templates tried
     # millimetres: the plane's offset and the boxes are in the units asked for
     assert main(["segment", str(scene), "--json", "--units", "mm"]) == 0
     mm = json.loads(capsys.readouterr().out)

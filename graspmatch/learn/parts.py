@@ -218,9 +218,11 @@ class SegmentedPart:
     indices: np.ndarray
     obb: OrientedBox
 
-    def to_dict(self, units="m") -> dict:
+    def to_dict(self, units="m", indices=True) -> dict:
+        """The part's JSON; ``indices=False`` gives its point count (``points``) instead."""
+        rows = {"indices": self.indices.tolist()} if indices else {"points": len(self.indices)}
         return {"id": self.id, "cluster": self.cluster, "probability": round(self.probability, 4),
-                "indices": self.indices.tolist(), "obb": self.obb.to_dict(units)}
+                **rows, "obb": self.obb.to_dict(units)}
 
 
 @dataclass(frozen=True)
@@ -229,9 +231,9 @@ class SegmentedObject:
     indices: np.ndarray
     parts: tuple
 
-    def to_dict(self, units="m") -> dict:
-        return {"id": self.id, "indices": self.indices.tolist(),
-                "parts": [p.to_dict(units) for p in self.parts]}
+    def to_dict(self, units="m", indices=True) -> dict:
+        rows = {"indices": self.indices.tolist()} if indices else {"points": len(self.indices)}
+        return {"id": self.id, **rows, "parts": [p.to_dict(units, indices) for p in self.parts]}
 
 
 @dataclass(frozen=True)
@@ -272,13 +274,14 @@ class SceneSegmentation:
             out[p.indices] = k
         return out
 
-    def to_dict(self, units="m") -> dict:
-        """The JSON of ``graspmatch segment``: the plane's offset and the boxes in ``units``."""
+    def to_dict(self, units="m", indices=True) -> dict:
+        """The JSON of ``graspmatch segment``: the plane's offset and the boxes in ``units``;
+        ``indices=False`` gives point counts instead of the row lists."""
         plane = None
         if self.support_plane is not None:
             plane = [float(v) for v in self.support_plane]
             plane[3] /= unit_scale(units)
-        d = {"support_plane": plane, "objects": [o.to_dict(units) for o in self.objects]}
+        d = {"support_plane": plane, "objects": [o.to_dict(units, indices) for o in self.objects]}
         if self.reason:
             d["reason"] = self.reason
         return d
@@ -378,20 +381,35 @@ def segment(points, viewpoint, classifier=None, min_probability=0.5,
 
 
 def _merge_same(pts, geo, obj, parts, proba, classifier, distance):
-    """Merge touching parts whose best cluster is the same, and classify the merged part again."""
-    for _ in range(len(parts)):
-        best = np.argmax(proba, axis=1)
-        pairs = [(a, b) for a, b in sorted(_touching(pts, parts, distance)) if best[a] == best[b]]
+    """Merge touching parts whose best cluster is the same, and classify the merged part again.
+
+    Which parts touch is found once: a merged part touches what its two parts touched.
+    """
+    parts = dict(enumerate(parts))
+    rows = {k: proba[k] for k in parts}
+    touch = {k: set() for k in parts}
+    for a, b in _touching(pts, list(parts.values()), distance):
+        touch[a].add(b)
+        touch[b].add(a)
+    new = len(parts)
+    while True:
+        best = {k: int(np.argmax(r)) for k, r in rows.items()}
+        pairs = sorted((a, b) for a in touch for b in touch[a] if a < b and best[a] == best[b])
         if not pairs:
             break
         a, b = pairs[0]
-        merged = np.union1d(parts[a], parts[b])
-        parts = [p for k, p in enumerate(parts) if k not in (a, b)] + [merged]
+        merged = np.union1d(parts.pop(a), parts.pop(b))
         d = part_descriptors(pts[merged], geo.normals[merged], geo.curvature[merged],
                              geo.fpfh[merged], pts[obj.indices], geo.support_plane)
-        proba = np.vstack([np.delete(proba, [a, b], axis=0), classifier.predict_proba(d[None])])
-    order = np.argsort([-len(p) for p in parts], kind="stable")
-    return [parts[k] for k in order], proba[order]
+        del rows[a], rows[b]
+        parts[new], rows[new] = merged, classifier.predict_proba(d[None])[0]
+        touch[new] = (touch.pop(a) | touch.pop(b)) - {a, b}
+        for k in touch[new]:
+            touch[k] -= {a, b}
+            touch[k].add(new)
+        new += 1
+    keys = sorted(parts, key=lambda k: -len(parts[k]))  # stable: ties keep their order
+    return [parts[k] for k in keys], np.array([rows[k] for k in keys]).reshape(len(keys), -1)
 
 
 # --------------------------------------------------------------------------- training
