@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from graspmatch.exceptions import InputError
 from graspmatch.sim.judge import GraspJudge, JudgeConfig, antipodal_margin
 from graspmatch.sim.objects import make_object
 from graspmatch.sim.scene import make_scene
@@ -85,6 +86,30 @@ def test_judge_is_deterministic(box_scene, box_judge):
     a, b = box_judge.judge(T, "parallel"), box_judge.judge(T, "parallel")
     assert a.success == b.success and a.epsilon == b.epsilon
     np.testing.assert_array_equal(a.contact_points, b.contact_points)
+
+
+def test_postures_can_be_given(box_scene, box_judge):
+    h = box_scene.target.extents[2]
+    T = world(box_scene, top_down([1, 0, 0], [0, 0, h - 0.025]))
+    default = box_judge.judge(T, "parallel")
+    same = box_judge.judge(T, "parallel", q_preshape=[0.04, 0.04], q_closed=[0.0, 0.0])
+    assert same.success == default.success and same.epsilon == default.epsilon
+    assert default.displacement is None and default.rotation_deg is None
+    # jaws that stop 5 mm short of the box's faces close on nothing
+    short = box_judge.judge(T, "parallel", q_closed=[0.035, 0.035])
+    assert not short.success and short.reason.startswith("closed on nothing")
+    np.testing.assert_allclose(short.q_final, [0.035, 0.035])
+    # a preshape narrower than the box puts the jaws inside it
+    narrow = box_judge.judge(T, "parallel", q_preshape=[0.02, 0.02])
+    assert narrow.reason.startswith("preshape collides") and narrow.collided_with == "target"
+    assert box_judge.preshape_collision(T, [0.02, 0.02])[1] == "target"
+    assert box_judge.preshape_collision(T, [0.04, 0.04]) is None
+    with pytest.raises(InputError, match="joint limits"):
+        box_judge.judge(T, "parallel", q_preshape=[0.05, 0.04])
+    with pytest.raises(InputError, match="shape"):
+        box_judge.judge(T, "parallel", q_closed=[0.0, 0.0, 0.0])
+    with pytest.raises(InputError, match="grasp types"):
+        box_judge.judge(T, "spherical")
 
 
 def test_low_friction_loses_the_grasp(box_scene):

@@ -3,12 +3,13 @@
 Data flow: :func:`make_object` -> :func:`make_scene` -> :meth:`DepthCamera.capture`
 (a :class:`DepthView` with ground-truth labels); :func:`graspmatch.viz.sensor.save_view_png`
 draws what the sensor saw. On top of that world: labelled clouds on disk
-(``labelled``), the judge's verdicts (``judge``), simulated tactile readings of a
+(``labelled``), the judges' verdicts (``judge``, static; ``shake``, closing, shaking
+and holding in MuJoCo; :func:`make_judge` picks one), simulated tactile readings of a
 judged grasp (``tactile``), demonstrations by the geometric heuristic
 (``heuristic``), the sampler's training grasps (``grasp_data``) and synthetic
 alignment cases (``synthetic``).
 Names are loaded lazily, so importing the package pulls in neither trimesh, Open3D,
-manifold3d nor matplotlib.
+manifold3d, matplotlib, MuJoCo nor CoACD.
 """
 
 from graspmatch.lazy import lazy_exports
@@ -33,6 +34,15 @@ _LAZY = {
     "JudgeConfig": "graspmatch.sim.judge",
     "Verdict": "graspmatch.sim.judge",
     "judge_grasp": "graspmatch.sim.judge",
+    "ALLEGRO_JOINT": "graspmatch.sim.shake",
+    "ActuatorGains": "graspmatch.sim.shake",
+    "FRANKA_FINGER": "graspmatch.sim.shake",
+    "JUDGE_KINDS": "graspmatch.sim.shake",
+    "ShakeConfig": "graspmatch.sim.shake",
+    "ShakeJudge": "graspmatch.sim.shake",
+    "convex_decomposition": "graspmatch.sim.shake",
+    "make_judge": "graspmatch.sim.shake",
+    "shake_mjcf": "graspmatch.sim.shake",
     "LabelledCloud": "graspmatch.sim.labelled",
     "arm_base_for": "graspmatch.sim.labelled",
     "from_view": "graspmatch.sim.labelled",

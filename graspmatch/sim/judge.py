@@ -31,6 +31,8 @@ Rules, in order (each failure names its reason):
 
 Success needs 1-5. Steps 4-5 are repeated for every mu of ``mu_sweep``
 (GraspNet-1Billion's 0.2 to 1.2); ``success`` is the verdict at ``mu``.
+The preshape and closed configurations are the grasp type's
+(``hand.preshape``, ``hand.closed``) unless the caller passes its own.
 
 Beside success the judge gives a stricter verdict, ``antipodal``: the grasp
 type's two opposition links (``hand.opposition_links``) each touch the
@@ -52,7 +54,7 @@ import numpy as np
 from graspmatch.exceptions import InputError
 from graspmatch.poses import as_transform
 from graspmatch.robots.grip import hand_geometry
-from graspmatch.robots.hands import load_hand
+from graspmatch.robots.hands import joint_vector, load_hand
 from graspmatch.robots.quality import force_closure
 
 __all__ = ["GRAVITY", "GraspJudge", "JudgeConfig", "Verdict", "antipodal_margin", "judge_grasp"]
@@ -99,6 +101,15 @@ class Verdict:
     ``friction_margin_deg`` is its margin in degrees (atan(mu) less the larger
     of the two opposition contacts' angles; >= 0 when antipodal), None unless
     both opposition links touch.
+
+    The dynamic judge (:class:`graspmatch.sim.shake.ShakeJudge`) answers with
+    this class too: its ``epsilon`` is 0.0, the two mu maps hold its one mu,
+    the contacts are those at the end of closing (``contact_parts`` empty) and
+    ``q_final`` is the fingers' configuration at the end of the hold.
+    ``displacement`` (metres) and ``rotation_deg`` are the largest distance
+    the object's centre of mass moved and the largest angle it turned, both in
+    the hand's frame, from the end of closing to the end of the hold; None
+    from the static judge and wherever the simulation did not get that far.
     """
 
     success: bool
@@ -115,6 +126,8 @@ class Verdict:
     collided_with: str | None = None
     antipodal: bool = False
     friction_margin_deg: float | None = None
+    displacement: float | None = None
+    rotation_deg: float | None = None
 
     def __bool__(self):
         return bool(self.success)
@@ -220,22 +233,100 @@ class GraspJudge:
         return hits
 
     # ---------------------------------------------------------------- judge
-    def judge(self, T_world_wrist, grasp_type) -> Verdict:
-        """Judge the hand at ``T_world_wrist`` (4, 4) closing with ``grasp_type``."""
-        T_world_wrist = as_transform(T_world_wrist, "T_world_wrist")
-        hand, cfg = self.hand, self.config
+    def postures(self, grasp_type, q_preshape=None, q_closed=None) -> tuple:
+        """The preshape and closed configurations of a grasp, checked.
+
+        Parameters
+        ----------
+        grasp_type : str
+            One of the hand's grasp types.
+        q_preshape, q_closed : array-like, shape (n,), optional
+            Finger configurations in ``hand.joint_names`` order (radians or
+            metres) in place of the grasp type's; each inside the joint limits.
+
+        Returns
+        -------
+        q_preshape, q_closed : ndarray, shape (n,)
+            New float64 arrays.
+
+        Raises
+        ------
+        InputError
+            For an unknown grasp type, or a configuration of the wrong shape,
+            not finite or outside the joint limits.
+        """
+        hand = self.hand
         if grasp_type not in hand.grasp_types:
             raise InputError(f"{hand.name} offers grasp types {hand.grasp_types}, got {grasp_type!r}")
-        names = [n for n, _ in self._links]
-        q = hand.preshape(grasp_type).astype(np.float64)
-        q_end = hand.closed(grasp_type).astype(np.float64)
+        out = []
+        for q, default, what in ((q_preshape, hand.preshape, "q_preshape"),
+                                 (q_closed, hand.closed, "q_closed")):
+            if q is None:
+                out.append(default(grasp_type).astype(np.float64))
+                continue
+            q = joint_vector(q, hand.joint_names, what, copy=True)
+            outside = (q < hand.lower - 1e-9) | (q > hand.upper + 1e-9)
+            if outside.any():
+                i = int(np.flatnonzero(outside)[0])
+                raise InputError(
+                    f"Expected {what} inside the joint limits of {hand.name}, got "
+                    f"{hand.joint_names[i]} = {q[i]:.4g} outside [{hand.lower[i]:.4g}, "
+                    f"{hand.upper[i]:.4g}]; clip it to hand.lower and hand.upper")
+            out.append(q)
+        return out[0], out[1]
+
+    def preshape_collision(self, T_world_wrist, q) -> tuple | None:
+        """The first hand link that touches the scene at ``T_world_wrist`` with fingers at ``q``.
+
+        Parameters
+        ----------
+        T_world_wrist : array-like, shape (4, 4)
+            The wrist pose in the world frame.
+        q : array-like, shape (n,)
+            Finger configuration, ``hand.joint_names`` order.
+
+        Returns
+        -------
+        (str, str) or None
+            The link's name and what it touches (``"target"``, ``"table"`` or
+            ``"object:<name>"``), or None when the hand is free.
+        """
+        T_world_wrist = as_transform(T_world_wrist, "T_world_wrist")
+        q = joint_vector(q, self.hand.joint_names, "q")
         self._place_links(T_world_wrist, q)
         hits = self._colliding()
-        if hits:
-            li, what = hits[0]
-            return Verdict(False, f"preshape collides: {names[li]} with {what}", 0.0,
+        if not hits:
+            return None
+        li, what = hits[0]
+        return self._links[li][0], what
+
+    def judge(self, T_world_wrist, grasp_type, q_preshape=None, q_closed=None) -> Verdict:
+        """Judge the hand at ``T_world_wrist`` closing with ``grasp_type``.
+
+        Parameters
+        ----------
+        T_world_wrist : array-like, shape (4, 4)
+            The wrist pose in the world frame.
+        grasp_type : str
+            One of the hand's grasp types.
+        q_preshape, q_closed : array-like, shape (n,), optional
+            Finger configurations in place of the grasp type's preshape and
+            closed ones (:meth:`postures`).
+
+        Returns
+        -------
+        Verdict
+        """
+        T_world_wrist = as_transform(T_world_wrist, "T_world_wrist")
+        cfg = self.config
+        q, q_end = self.postures(grasp_type, q_preshape, q_closed)
+        names = [n for n, _ in self._links]
+        hit = self.preshape_collision(T_world_wrist, q)
+        if hit is not None:
+            link, what = hit
+            return Verdict(False, f"preshape collides: {link} with {what}", 0.0,
                            {m: False for m in cfg.mu_sweep}, {m: 0.0 for m in cfg.mu_sweep},
-                           q_final=q, collided_link=names[li], collided_with=what)
+                           q_final=q, collided_link=link, collided_with=what)
         step = (q_end - q) / cfg.close_steps
         active = np.abs(step) > 0
         for _ in range(cfg.close_steps):
