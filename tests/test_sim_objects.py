@@ -10,6 +10,7 @@ from graspmatch.sim.objects import (
     NOVEL_OBJECTS,
     NOVEL_WIDE_OBJECTS,
     OBJECT_SETS,
+    PROCEDURAL_SHAPES,
     TRAINING_OBJECTS,
     list_objects,
     make_object,
@@ -274,7 +275,8 @@ def _support_margin(vertices, com):
 
 
 def test_object_sets():
-    assert set(OBJECT_SETS) == {"training", "novel", "novel-wide"}
+    assert set(OBJECT_SETS) == {"training", "novel", "novel-wide", "shapes"}
+    assert OBJECT_SETS["shapes"] == PROCEDURAL_SHAPES
     assert OBJECT_SETS["training"] == TRAINING_OBJECTS
     assert OBJECT_SETS["novel"] == NOVEL_OBJECTS
     assert OBJECT_SETS["novel-wide"] == NOVEL_WIDE_OBJECTS

@@ -25,7 +25,7 @@ from graspmatch.exceptions import InputError
 from graspmatch.library.templates import TemplateLibrary
 from graspmatch.robots.hands import load_hand
 from graspmatch.sim.labelled import DISTRACTOR_GAP
-from graspmatch.sim.objects import OBJECT_SETS, list_objects
+from graspmatch.sim.objects import OBJECT_SETS, is_object_name, list_objects
 
 __all__ = [
     "DISTRACTOR_GAP",
@@ -149,9 +149,10 @@ def check_objects(objects, default) -> tuple:
     for o in objects:
         names.extend(s for s in str(o).split(",") if s)
     known = list_objects()
-    bad = [o for o in names if o not in known]
+    bad = [o for o in names if not is_object_name(o)]
     if bad:
-        raise InputError(f"Unknown object(s) {bad}; objects are {list(known)}")
+        raise InputError(f"Unknown object(s) {bad}; objects are {list(known)} and the "
+                         f"procedural shapes shape-0, shape-1, ...")
     if not names:
         raise InputError(f"No object given; objects are {list(known)}")
     return tuple(dict.fromkeys(names))

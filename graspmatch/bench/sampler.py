@@ -5,16 +5,21 @@ judge-accepted grasps of each object, cached under ``out/``), fits every
 variant of :data:`graspmatch.learn.sampler.VARIANTS`, draws ``n`` grasps per
 object and grasp type from each, and judges them in a scene with the object
 on a table (:func:`graspmatch.sim.scene.make_scene`, placed with a seed other
-than the training scene's). Two protocols:
+than the training scene's), by the static force-closure judge or the shake
+judge (``judge="shake"``, :class:`graspmatch.sim.shake.ShakeJudge`). Two
+protocols:
 
 * **seen**: every variant is fitted on all the objects and judged on each of
   them (how well it models the grasps it was shown);
-* **held out**: for each object, the variants are refitted without it and
-  judged on it (leave-one-object-out: how well the condition carries over).
+* **held out**: the objects are dealt into ``folds`` groups (seeded); each
+  group is judged with variants refitted without it (leave-objects-out
+  cross-validation: how well the condition carries over to shapes not
+  trained on). ``folds=None`` leaves one object out at a time.
 
-:func:`format_table` prints the result as markdown. The CLI verb
-``graspmatch bench sampler`` calls :func:`add_sampler_arguments` and
-:func:`run_sampler_cli`.
+The heuristic and the judging run per object in an executor
+(:mod:`graspmatch.bench.executors`). :func:`format_table` prints the result
+as markdown. The CLI verb ``graspmatch bench sampler`` calls
+:func:`add_sampler_arguments` and :func:`run_sampler_cli`.
 """
 
 from __future__ import annotations
@@ -25,12 +30,16 @@ import time
 
 import numpy as np
 
+from graspmatch.bench.executors import make_executor
 from graspmatch.bench.report import check_outputs, json_ready, write_json
 from graspmatch.exceptions import InputError
-from graspmatch.learn.sampler import VARIANTS, GraspSampler, SamplerConfig
+from graspmatch.learn.sampler import VARIANTS, GraspDataset, GraspSampler, SamplerConfig
 from graspmatch.robots.hands import load_hand
-from graspmatch.sim.grasp_data import heuristic_dataset
+from graspmatch.sim.grasp_data import heuristic_dataset, object_properties
+from graspmatch.sim.heuristic import HeuristicConfig
 from graspmatch.sim.judge import GraspJudge, JudgeConfig
+from graspmatch.sim.shake import JUDGE_KINDS, make_judge
+from graspmatch.sim.objects import OBJECT_SETS
 from graspmatch.sim.scene import make_scene
 
 __all__ = [
@@ -51,24 +60,59 @@ def _rate(k, n):
     return float(k) / n if n else float("nan")
 
 
-def _judge_variant(sampler, objects, grasp_types, n, seed, judges, counts_by):
-    """Judge ``n`` draws per object and grasp type; fill counts_by[obj][gt]."""
-    for oi, name in enumerate(objects):
+class _DataJob:
+    """Executor job: one object's heuristic grasps (cached on disk by heuristic_dataset)."""
+
+    def __init__(self, hand, seed, grasp_types, cache_dir, config):
+        self.hand, self.seed, self.grasp_types = hand, seed, grasp_types
+        self.cache_dir, self.config = cache_dir, config
+
+    def setup(self):
+        return None
+
+    def run(self, state, name):
+        return heuristic_dataset([name], self.hand, seed=self.seed, grasp_types=self.grasp_types,
+                                 cache_dir=self.cache_dir, config=self.config)
+
+
+class _JudgeJob:
+    """Executor job: judge one object's drawn grasps; a judge per object, built once."""
+
+    def __init__(self, hand, judge, scene_seed):
+        self.hand, self.judge, self.scene_seed = hand, judge, scene_seed
+
+    def setup(self):
+        return {}
+
+    def run(self, judges, task):
+        name, items = task  # items: [(grasp type, T_obj_wrist (n, 4, 4), seed)]
+        if name not in judges:
+            scene = make_scene(name, seed=self.scene_seed)
+            if self.judge == "static":
+                judge = GraspJudge(scene, self.hand, config=JudgeConfig(mu_sweep=(JudgeConfig().mu,)))
+            else:
+                judge = make_judge(self.judge, scene, self.hand)
+            judges.clear()  # one object at a time: judges hold meshes and models
+            judges[name] = (scene, judge)
         scene, judge = judges[name]
-        counts_by.setdefault(name, {})
-        for gi, gt in enumerate(grasp_types):
-            if gt not in sampler.grasp_types:
-                counts_by[name][gt] = dict(success=0, n=0, rate=float("nan"), reasons={})
-                continue
-            g = sampler.sample(scene.target, gt, n, seed=[seed, oi, gi])
-            ok, reasons = 0, {}
-            for T_obj_wrist in g.T_obj_wrist:
-                v = judge.judge(scene.T_world_target @ T_obj_wrist, gt)
-                ok += bool(v.success)
-                r = v.reason.split(":")[0]
-                reasons[r] = reasons.get(r, 0) + 1
-            counts_by[name][gt] = dict(success=ok, n=len(g), rate=_rate(ok, len(g)),
-                                       reasons=dict(sorted(reasons.items())))
+        out = []
+        for gt, T, seed in items:
+            verdicts = []
+            for k, T_obj_wrist in enumerate(T):
+                kw = {} if self.judge == "static" else {"seed": int(seed) + k}
+                v = judge.judge(scene.T_world_target @ T_obj_wrist, gt, **kw)
+                verdicts.append((bool(v.success), v.reason.split(":")[0]))
+            out.append(verdicts)
+        return out
+
+
+def _counts(verdicts):
+    ok = sum(v for v, _ in verdicts)
+    reasons = {}
+    for _, r in verdicts:
+        reasons[r] = reasons.get(r, 0) + 1
+    return dict(success=ok, n=len(verdicts), rate=_rate(ok, len(verdicts)),
+                reasons=dict(sorted(reasons.items())))
 
 
 def _summary(by_object, grasp_types):
@@ -83,55 +127,90 @@ def _summary(by_object, grasp_types):
                 by_object=by_object)
 
 
+def _folds(objects, folds, seed):
+    """Groups of held-out objects: one each (folds None) or ``folds`` seeded groups."""
+    if folds is None:
+        return [[o] for o in objects]
+    folds = int(folds)
+    if folds < 2 or folds > len(objects):
+        raise InputError(f"Expected 2 to {len(objects)} folds for {len(objects)} objects, "
+                         f"got {folds}")
+    order = np.random.default_rng(seed).permutation(len(objects))
+    return [[objects[i] for i in sorted(order[k::folds])] for k in range(folds)]
+
+
 def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=True, *,
                           holdout=True, variants=None, cache_dir="out/sampler_data",
-                          config=None) -> dict:
+                          config=None, folds=None, judge="static", data_judge="static",
+                          postures=1, max_candidates=None, workers=1) -> dict:
     """Fit every sampler variant on heuristic grasps and judge what each draws.
 
     Parameters
     ----------
     objects : sequence of str
-        Catalogue objects, both the training set and the objects judged on.
+        Catalogue objects or procedural shapes (``"shape-<n>"``), both the
+        training set and the objects judged on.
     hand : str
         A hand name (``"franka"``, ``"allegro"``).
     n : int
         Grasps drawn per variant, object and grasp type.
     seed : int
-        Seeds the heuristic (training scenes), the draws and the judging
-        scenes (placed with ``seed + 1000``).
+        Seeds the heuristic (training scenes), the folds, the draws and the
+        judging scenes (placed with ``seed + 1000``).
     grasp_types : sequence of str, optional
         Default: all of the hand's.
     progress : bool
         Progress lines on stderr.
     holdout : bool
-        Also run the leave-one-object-out protocol (True).
+        Also run the held-out protocol (True).
     variants : sequence of str, optional
         Default: :data:`graspmatch.learn.sampler.VARIANTS`.
     cache_dir : str or Path or None
         Where the heuristic's grasps are cached (None: not cached).
     config : SamplerConfig, optional
+    folds : int or None
+        Held-out protocol: ``folds`` seeded groups of objects (leave-objects-out
+        cross-validation), or None for one object at a time.
+    judge : {"static", "shake"}
+        The judge of the drawn grasps.
+    data_judge : {"static", "shake"}
+        The judge that accepts the heuristic's training grasps.
+    postures : int
+        Postures drawn per grasp type for the heuristic (:class:`HeuristicConfig`).
+    max_candidates : int or None
+        The heuristic's candidates per part and grasp type (None: all).
+    workers : int
+        Worker processes for the heuristic and the judging (1: this process).
 
     Returns
     -------
     dict
         JSON-able: the settings, the training set's size per object and grasp
-        type, and for ``"seen"`` (and ``"held_out"``) per variant the success
-        counts and rates overall, by grasp type and by object and grasp type
-        (with the judge's reasons), and the fitting and judging times.
+        type, the folds, and for ``"seen"`` (and ``"held_out"``) per variant the
+        success counts and rates overall, by grasp type and by object and grasp
+        type (with the judge's reasons), the fitting, sampling and judging
+        times, and the sampling time per grasp.
     """
-    objects = tuple(str(o) for o in objects)
+    objects = tuple(dict.fromkeys(str(o) for o in objects))
     if not objects:
         raise InputError("Expected at least one object for the sampler benchmark, got none")
     if int(n) < 1:
         raise InputError(f"Expected n >= 1 grasps per variant and grasp type, got {n}")
+    for j in (judge, data_judge):
+        if j not in JUDGE_KINDS:
+            raise InputError(f"Expected a judge among {JUDGE_KINDS}, got {j!r}")
     n = int(n)
     hand_obj = load_hand(hand)
     grasp_types = tuple(hand_obj.grasp_types if grasp_types is None else grasp_types)
+    for gt in grasp_types:
+        hand_obj.opposition_links(gt)  # raises on a type the hand lacks
     variants = tuple(VARIANTS if variants is None else variants)
     for v in variants:
         if v not in VARIANTS:
             raise InputError(f"Expected variants among {VARIANTS}, got {v!r}")
     config = SamplerConfig() if config is None else config
+    groups = _folds(objects, folds, seed) if holdout else []
+    executor = make_executor("serial" if int(workers) <= 1 else "process", int(workers))
 
     def log(msg):
         if progress:
@@ -139,58 +218,73 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
 
     t0 = time.perf_counter()
     log(f"training grasps of {len(objects)} objects with {hand_obj.name} "
-        "(the heuristic and the judge; cached)")
-    dataset = heuristic_dataset(objects, hand_obj, seed=seed, grasp_types=grasp_types,
-                                cache_dir=cache_dir, progress=progress)
+        f"(the heuristic and the {data_judge} judge; cached)")
+    hconfig = HeuristicConfig(judge_kind=data_judge, postures=int(postures),
+                              max_candidates=max_candidates)
+    parts = executor.map(_DataJob(hand_obj.name, seed, grasp_types, cache_dir, hconfig), objects)
+    dataset = GraspDataset.concatenate(parts)
     t_data = time.perf_counter() - t0
     train_counts = {o: {gt: int(((dataset.object_name == o) & (dataset.grasp_type == gt)).sum())
                         for gt in grasp_types} for o in objects}
-    judge_config = JudgeConfig(mu_sweep=(JudgeConfig().mu,))
-    judges = {}
-    for o in objects:
-        scene = make_scene(o, seed=seed + _EVAL_SEED_OFFSET)
-        judges[o] = (scene, GraspJudge(scene, hand_obj, config=judge_config))
+    props = {o: object_properties(o) for o in objects}
 
     def fit_types(ds):
         """Grasp types of ``ds`` with enough grasps to fit."""
         keep = [gt for gt in grasp_types if (ds.grasp_type == gt).sum() >= 2]
         return ds.subset(np.isin(ds.grasp_type, keep)), keep
 
+    scene_seed = seed + _EVAL_SEED_OFFSET
     result = dict(hand=hand_obj.name, objects=list(objects), n=n, seed=int(seed),
                   grasp_types=list(grasp_types), variants=list(variants),
-                  judge=dict(mu=judge_config.mu, scene_seed=seed + _EVAL_SEED_OFFSET),
+                  judge=dict(kind=judge, mu=JudgeConfig().mu, scene_seed=scene_seed),
+                  data_judge=data_judge, postures=int(postures), folds=groups,
                   train_grasps=train_counts, config=config.__dict__.copy(),
-                  dataset_seconds=t_data)
-    protocols = [("seen", None)] + ([("held_out", o) for o in objects] if holdout else [])
+                  dataset_seconds=t_data, executor=executor.describe())
+    protocols = [("seen", list(objects))] + [("held_out", g) for g in groups]
     out = {"seen": {v: {} for v in variants}}
     if holdout:
         out["held_out"] = {v: {} for v in variants}
-    timing = {v: dict(fit_s=0.0, judge_s=0.0) for v in variants}
-    for protocol, left_out in protocols:
-        if left_out is None:
-            train, evaluate = dataset, objects
-        else:
-            train, evaluate = dataset.without_objects([left_out]), (left_out,)
-        train, _ = fit_types(train)
+    timing = {v: dict(fit_s=0.0, sample_s=0.0, samples=0, judge_s=0.0) for v in variants}
+    job = _JudgeJob(hand_obj.name, judge, scene_seed)
+    for protocol, evaluate in protocols:
+        train = dataset if protocol == "seen" else dataset.without_objects(evaluate)
+        train, kept = fit_types(train)
+        what = "all objects" if protocol == "seen" else f"all but {', '.join(evaluate)}"
         for v in variants:
-            what = "all objects" if left_out is None else f"all but {left_out}"
             if not len(train):
                 log(f"{protocol}: no training grasps for {what}; {v} skipped")
                 for o in evaluate:
-                    out[protocol][v][o] = {gt: dict(success=0, n=0, rate=float("nan"),
-                                                    reasons={}) for gt in grasp_types}
+                    out[protocol][v][o] = {gt: _counts([]) for gt in grasp_types}
                 continue
             t = time.perf_counter()
             sampler = GraspSampler.fit(train, v, config)
             timing[v]["fit_s"] += time.perf_counter() - t
+            tasks = []
+            for o in evaluate:
+                items = []
+                for gi, gt in enumerate(grasp_types):
+                    if gt not in sampler.grasp_types:
+                        items.append((gt, np.zeros((0, 4, 4)), 0))
+                        continue
+                    t = time.perf_counter()
+                    g = sampler.sample(props[o], gt, n, seed=[seed, objects.index(o), gi])
+                    timing[v]["sample_s"] += time.perf_counter() - t
+                    timing[v]["samples"] += len(g)
+                    items.append((gt, g.T_obj_wrist, seed + 7919 * gi))
+                tasks.append((o, items))
             t = time.perf_counter()
-            _judge_variant(sampler, evaluate, grasp_types, n, seed, judges, out[protocol][v])
+            verdicts = executor.map(job, tasks)
             timing[v]["judge_s"] += time.perf_counter() - t
-            done = {o: {gt: out[protocol][v][o][gt]["success"] for gt in grasp_types}
-                    for o in evaluate}
-            log(f"{protocol} ({what}): {v}: successes of {n} {done}")
+            for (o, items), per_type in zip(tasks, verdicts):
+                out[protocol][v][o] = {gt: _counts(vs) for (gt, _, _), vs in zip(items, per_type)}
+            done = sum(out[protocol][v][o][gt]["success"] for o in evaluate for gt in grasp_types)
+            total = sum(out[protocol][v][o][gt]["n"] for o in evaluate for gt in grasp_types)
+            log(f"{protocol} ({what}): {v}: {done}/{total} held")
     for protocol in out:
         result[protocol] = {v: _summary(out[protocol][v], grasp_types) for v in variants}
+    for v in variants:
+        k = timing[v]["samples"]
+        timing[v]["ms_per_sample"] = 1000.0 * timing[v]["sample_s"] / k if k else float("nan")
     result["timing"] = timing
     result["total_seconds"] = time.perf_counter() - t0
     return result
@@ -209,8 +303,11 @@ def format_table(result) -> str:
     overall and per grasp type; then the same per object.
     """
     gts = result["grasp_types"]
+    judge = result["judge"]
+    folds = result.get("folds") or []
     lines = [f"Sampler success rates, {result['hand']}, n = {result['n']} per variant, object "
-             f"and grasp type, judged at mu = {result['judge']['mu']}",
+             f"and grasp type, {judge.get('kind', 'static')} judge at mu = {judge['mu']}"
+             + (f", held out by {len(folds)} folds" if folds else ""),
              "",
              "training grasps: " + ", ".join(
                  f"{o} " + "/".join(str(result["train_grasps"][o][g]) for g in gts)
@@ -237,6 +334,13 @@ def format_table(result) -> str:
                 m = sum(bo[o][g]["n"] for g in gts)
                 cells.append(_cell(dict(success=k, n=m, rate=_rate(k, m))))
             lines.append(f"| {v} | " + " | ".join(cells) + " |")
+    timing = result.get("timing") or {}
+    if timing:
+        lines += ["", "| variant | fit s | ms per sample | judge s |", "|---|---|---|---|"]
+        for v in result["variants"]:
+            t = timing[v]
+            lines.append(f"| {v} | {t['fit_s']:.1f} | {t.get('ms_per_sample', float('nan')):.2f}"
+                         f" | {t['judge_s']:.1f} |")
     return "\n".join(lines)
 
 
@@ -246,16 +350,35 @@ def add_sampler_arguments(parser, count=int, seed=int):
     ``count`` and ``seed`` are the argparse types of ``--n`` and ``--seed``.
     """
     parser.add_argument("--objects", nargs="+", default=list(DEFAULT_OBJECTS),
-                        help="catalogue objects to train on and judge "
+                        help="objects to train on and judge: catalogue names, shape-<n>, or "
+                             f"set names ({', '.join(OBJECT_SETS)}) "
                              f"(default: {' '.join(DEFAULT_OBJECTS)})")
     parser.add_argument("--hand", default="franka", help="hand name (default franka)")
     parser.add_argument("--n", type=count, default=30,
                         help="grasps drawn per variant, object and grasp type (default 30)")
     parser.add_argument("--seed", type=seed, default=0, help="seed (default 0)")
-    parser.add_argument("--grasp-types", nargs="+", default=None,
-                        help="grasp types (default: all of the hand's)")
+    parser.add_argument("--types", "--grasp-types", dest="grasp_types", nargs="+", default=None,
+                        metavar="TYPE", help="grasp types (default: all of the hand's)")
     parser.add_argument("--no-holdout", action="store_true",
-                        help="skip the leave-one-object-out protocol")
+                        help="skip the held-out protocol")
+    parser.add_argument("--folds", type=count, default=None,
+                        help="held-out protocol by K seeded folds of objects (leave-objects-out "
+                             "cross-validation; default: one object at a time)")
+    parser.add_argument("--judge", choices=JUDGE_KINDS, default="static",
+                        help="judge of the drawn grasps: static force closure (default) or "
+                             "shake (MuJoCo: shaken, then 5 s under gravity)")
+    parser.add_argument("--data-judge", choices=JUDGE_KINDS, default="static",
+                        help="judge of the heuristic's training grasps (default static)")
+    parser.add_argument("--postures", type=count, default=1,
+                        help="postures drawn per grasp type for the heuristic (default 1: the "
+                             "type's fixed preshape)")
+    parser.add_argument("--max-candidates", type=count, default=None,
+                        help="the heuristic's candidates per part and grasp type (default all)")
+    parser.add_argument("--workers", type=count, default=1,
+                        help="worker processes for the heuristic and the judging (default 1)")
+    parser.add_argument("--condition", choices=("auto", "shape", "size"), default="auto",
+                        help="what the sampler conditions on (default auto: the shape "
+                             "descriptor where known, see docs/sampler.md)")
     parser.add_argument("--cache-dir", default="out/sampler_data",
                         help="cache of the heuristic's grasps (default out/sampler_data)")
     parser.add_argument("--position-frame", choices=("object", "box"), default="object",
@@ -275,11 +398,17 @@ def run_sampler_cli(args) -> int:
     force = getattr(args, "force", False)
     if args.json_out:
         check_outputs(args.json_out, None, "sampler", force)
-    config = SamplerConfig(position_frame=getattr(args, "position_frame", "object"))
-    result = run_sampler_benchmark(args.objects, args.hand, args.n, args.seed,
+    config = SamplerConfig(position_frame=getattr(args, "position_frame", "object"),
+                           condition=getattr(args, "condition", "auto"))
+    objects = []
+    for o in args.objects:
+        objects.extend(OBJECT_SETS.get(o, (o,)))  # a set's name stands for its objects
+    result = run_sampler_benchmark(objects, args.hand, args.n, args.seed,
                                    grasp_types=args.grasp_types, progress=True,
                                    holdout=not args.no_holdout, cache_dir=args.cache_dir,
-                                   config=config)
+                                   config=config, folds=args.folds, judge=args.judge,
+                                   data_judge=args.data_judge, postures=args.postures,
+                                   max_candidates=args.max_candidates, workers=args.workers)
     ready = json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
         write_json(args.json_out, ready, force=force)

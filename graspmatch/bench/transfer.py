@@ -32,6 +32,7 @@ from graspmatch.exceptions import InputError
 from graspmatch.learn.parts import CLASSIFIER_FILE
 from graspmatch.robots.arm import load_arm
 from graspmatch.sim.judge import GraspJudge, JudgeConfig
+from graspmatch.sim.shake import JUDGE_KINDS, make_judge
 from graspmatch.sim.labelled import simulated_view
 from graspmatch.sim.objects import OBJECT_SETS
 
@@ -187,6 +188,7 @@ class _TransferJob:
     judge_config: object
     distractors: bool = True
     part_source: str = "true"
+    judge: str = "static"
 
     def setup(self):
         library = self.library.load()
@@ -250,7 +252,10 @@ class _TransferJob:
                                 if k != "total"})
         seconds["query"] = time.perf_counter() - t
         t = time.perf_counter()
-        judge = GraspJudge(scene, engine.hand, config=self.judge_config)
+        if self.judge == "static":
+            judge = GraspJudge(scene, engine.hand, config=self.judge_config)
+        else:
+            judge = make_judge(self.judge, scene, engine.hand, mu=self.judge_config.mu)
         by_id = {g.template_id: g for g in grasps}
         rep_by_id = {r.template_id: r for r in reports}
         verdicts, trials = {}, []
@@ -533,7 +538,8 @@ def format_transfer_table(summary, mu=0.6, also_mu=0.4, antipodal_mu=0.5) -> str
 
 def run_transfer(library=None, hand="franka", objects=None, cluster="body", scenes=2, seed=0,
                  parts=None, arm="panda", executor=None, progress=False, engine_config=None,
-                 judge_config=None, sets=None, distractors=True, part_source="true") -> BenchResult:
+                 judge_config=None, sets=None, distractors=True, part_source="true",
+                 judge="static") -> BenchResult:
     """The grasp-transfer experiment (the source's Table 1).
 
     For each object, ``scenes`` random scenes (a random pose on the table, one
@@ -571,6 +577,10 @@ def run_transfer(library=None, hand="franka", objects=None, cluster="body", scen
     progress : bool
         Show a progress bar on stderr.
     engine_config, judge_config : EngineConfig, JudgeConfig, optional
+        ``judge_config.mu`` is also the shake judge's friction.
+    judge : {"static", "shake"}
+        The static force-closure judge (:class:`graspmatch.sim.judge.GraspJudge`)
+        or the shake judge (:class:`graspmatch.sim.shake.ShakeJudge`).
     sets : sequence of str, optional
         Object sets of ``graspmatch.sim.objects.OBJECT_SETS`` (``"training"``,
         ``"novel"``, ``"novel-wide"``); with neither ``objects`` nor ``sets``,
@@ -610,8 +620,10 @@ def run_transfer(library=None, hand="franka", objects=None, cluster="body", scen
     executor = ProcessExecutor() if executor is None else executor
     if part_source not in ("true", "predicted"):
         raise InputError(f"Expected part_source 'true' or 'predicted', got {part_source!r}")
+    if judge not in JUDGE_KINDS:
+        raise InputError(f"Expected a judge among {JUDGE_KINDS}, got {judge!r}")
     job = _TransferJob(LibrarySource.of(lib, folder), hand, c.name, parts, arm, engine_config,
-                       judge_config, bool(distractors), part_source)
+                       judge_config, bool(distractors), part_source, judge)
     tasks = scene_tasks(objects, scenes, seed)
     with progress_bar(len(tasks), "transfer scenes", progress) as bar:
         trials = tuple(executor.map(job, tasks, bar))
@@ -628,7 +640,7 @@ def run_transfer(library=None, hand="franka", objects=None, cluster="body", scen
                 "engine_config": {k: v for k, v in asdict(engine_config).items() if k != "align"},
                 "free_space": engine_config.align_config().free_space,
                 "ablation": ablation,
-                "judge_config": asdict(judge_config)}
+                "judge": judge, "judge_config": asdict(judge_config)}
     return BenchResult("transfer", settings, summary, trials,
                        format_transfer_table(summary, judge_config.mu,
                                              antipodal_mu=judge_config.antipodal_mu),

@@ -1,4 +1,4 @@
-"""``graspmatch bench transfer|align|speed|segment|sampler``: the experiments.
+"""``graspmatch bench transfer|align|speed|segment|sampler|judges``: the experiments.
 
 Each prints a markdown table on stdout (the figures as JSON with ``--json``),
 writes every figure with the settings and machine that produced it to
@@ -16,7 +16,8 @@ from pathlib import Path
 
 from graspmatch.bench.accuracy import run_align
 from graspmatch.bench.executors import make_executor
-from graspmatch.bench.report import check_outputs, plot_result, write_json
+from graspmatch.bench.judges import DEFAULT_JUDGE_OBJECTS, format_agreement, run_judge_agreement
+from graspmatch.bench.report import check_outputs, json_ready, plot_result, write_json
 from graspmatch.bench.sampler import add_sampler_arguments, run_sampler_cli
 from graspmatch.bench.segment import run_segment
 from graspmatch.bench.speed import run_speed
@@ -156,6 +157,10 @@ def add_arguments(parser):
                    help="the part to grasp: from the sensor's labels (true, default), or "
                         "segmented and named by the library's part classifier (predicted: the "
                         "engine queries the parts of the object that holds the target)")
+    t.add_argument("--judge", choices=("static", "shake"), default="static",
+                   help="judge of the executed grasps: static force closure (default) or shake "
+                        "(MuJoCo: the hand closes, is shaken along three axes, then holds the "
+                        "object 5 s under gravity)")
     _engine_options(t)
     _transfer_engine_options(t)
 
@@ -210,13 +215,50 @@ def add_arguments(parser):
         description="Train the factorised sampler (posture, position, vMF rotation) and its "
                     "baselines on the heuristic's judged grasps, draw grasps from each and "
                     "judge them."), count=positive_int, seed=seed_int)
+
+    j = sub.add_parser("judges", help="agreement of the static judge and the shake judge",
+                       description="Judge the heuristic's candidate grasps with the static "
+                                   "force-closure judge and a seeded subset with the shake judge "
+                                   "(MuJoCo); count agreement and classify every disagreement.")
+    j.add_argument("--hands", nargs="+", default=["franka", "allegro"], metavar="HAND",
+                   help="hands (default franka allegro)")
+    j.add_argument("--objects", nargs="+", default=None, metavar="NAME",
+                   help="objects: catalogue names, shape-<n> or set names (default: "
+                        "16 small training objects and shapes)")
+    j.add_argument("--per-object", type=positive_int, default=12, metavar="N",
+                   help="shaken grasps per object and hand, half of them accepted by the static "
+                        "judge where there are enough (default 12)")
+    j.add_argument("--types", nargs="+", default=None, metavar="TYPE", dest="grasp_types",
+                   help="grasp types (default: each hand's)")
+    j.add_argument("--seed", type=seed_int, default=0, help="seed (default 0)")
+    j.add_argument("--workers", type=positive_int, default=1,
+                   help="worker processes (default 1)")
+    j.add_argument("--json-out", default="out/bench_judges.json",
+                   help="JSON result file (default out/bench_judges.json)")
+    j.add_argument("--force", action="store_true",
+                   help="replace --json-out even when graspmatch did not write it")
     return run_bench
+
+
+def _run_judges(args) -> int:
+    check_outputs(args.json_out, None, "judges", args.force)
+    objects = []
+    for o in args.objects or DEFAULT_JUDGE_OBJECTS:
+        objects.extend(OBJECT_SETS.get(o, (o,)))
+    result = run_judge_agreement(args.hands, objects, args.per_object, args.seed,
+                                 args.grasp_types, workers=args.workers)
+    path = write_json(args.json_out, json_ready(result), force=args.force)
+    print(format_agreement(result))
+    print(f"figures: {path}", file=sys.stderr)
+    return 0
 
 
 def run_bench(args) -> int:
     """Handler of ``graspmatch bench``: run the experiment, write its JSON and plot, print it."""
     if args.experiment == "sampler":
         return run_sampler_cli(args)
+    if args.experiment == "judges":
+        return _run_judges(args)
     json_out = args.json_out or os.path.join("out", f"bench_{args.experiment}.json")
     plots = args.plots if args.plots and args.plots.lower() != "none" else None
     check_outputs(json_out, plots, args.experiment, args.force)
@@ -236,7 +278,7 @@ def run_bench(args) -> int:
             result = run_transfer(args.library, args.hand, args.objects, args.cluster,
                                   args.scenes, args.seed, args.part, arm, executor, progress,
                                   engine_config=engine_config_from_args(args), sets=args.sets,
-                                  part_source=args.part_source)
+                                  part_source=args.part_source, judge=args.judge)
         else:
             symmetries = {}
             for item in args.symmetry:

@@ -29,7 +29,7 @@ from graspmatch.library.templates import (DEFAULT_CLUSTERS, SparseTemplateWarnin
 from graspmatch.robots.hands import load_hand
 from graspmatch.sim.heuristic import (HeuristicConfig, catalogue_observation,
                                       heuristic_demonstrations)
-from graspmatch.sim.objects import TRAINING_OBJECTS, list_objects, make_object
+from graspmatch.sim.objects import TRAINING_OBJECTS, is_object_name, make_object
 from graspmatch.sim.part_data import train_part_classifier
 from graspmatch.viz.templates import save_template_png
 
@@ -64,8 +64,15 @@ def add_arguments(parser: argparse.ArgumentParser):
                    help="catalogue objects (default: the training objects mug-tall container pot)")
     p.add_argument("--hand", nargs="+", default=["franka"], metavar="HAND",
                    help="hands to demonstrate with (default: franka)")
-    p.add_argument("--grasp-types", nargs="+", metavar="TYPE",
+    p.add_argument("--types", "--grasp-types", dest="grasp_types", nargs="+", metavar="TYPE",
                    help="grasp types to try (default: all of each hand's)")
+    p.add_argument("--judge", choices=("static", "shake"), default="static",
+                   help="judge that accepts a demonstration: static force closure (default) or "
+                        "shake (MuJoCo: shaken along three axes, then 5 s under gravity; about "
+                        "a second per grasp)")
+    p.add_argument("--postures", type=positive_int, default=1, metavar="N",
+                   help="postures drawn per grasp type from its posture distribution "
+                        "(default 1: the type's fixed preshape)")
     p.add_argument("--parts", nargs="+", metavar="PART",
                    help="object parts to try (default: all; parts an object lacks are skipped)")
     p.add_argument("--per-cluster", type=positive_int, default=48, metavar="N",
@@ -122,8 +129,7 @@ def _part_classifier(args, lib, objects) -> dict:
 
     if not args.part_views:
         return {}
-    known = set(list_objects())
-    objects = [o for o in objects if o in known] or list(TRAINING_OBJECTS)
+    objects = [o for o in objects if is_object_name(o)] or list(TRAINING_OBJECTS)
     bar = None if args.quiet else (lambda done, total: _note(
         f"part classifier: {done}/{total} views") if done == total or done % 10 == 0 else None)
     clf = train_part_classifier(objects, lib.clusters, views=args.part_views,
@@ -210,7 +216,7 @@ def _build(args):
 def _generate(args):
     _check_output(args)
     objects = list(args.objects or TRAINING_OBJECTS)
-    config = HeuristicConfig(n_spin=args.n_spin)
+    config = HeuristicConfig(n_spin=args.n_spin, judge_kind=args.judge, postures=args.postures)
     heuristic, demos = [], []
     for hand in args.hand:
         offered = load_hand(hand).grasp_types
@@ -226,9 +232,10 @@ def _generate(args):
             r = heuristic_demonstrations(obj, hand, grasp_types=types, parts=parts,
                                          seed=args.seed, config=config,
                                          progress=not args.quiet, observation=args.observation)
-            heuristic.append({"object": name, "hand": hand, "candidates": r.n_candidates,
+            heuristic.append({"object": name, "hand": hand, "judge": args.judge,
+                              "candidates": r.n_candidates,
                               "from_below": r.n_from_below, "judged": r.n_judged,
-                              "accepted": r.n_accepted})
+                              "accepted": r.n_accepted, "by_type": r.by_type})
             if not args.quiet:
                 _note(f"{name} / {hand}: {r.n_accepted} of {r.n_judged} judged candidates "
                       f"accepted ({r.n_candidates} generated, {r.n_from_below} from below)")

@@ -5,8 +5,9 @@ object are modelled as
 
     P(G | C) = P(G_c | C) P(G_pos | G_c, C) P(G_rot | G_c, G_pos, C)
 
-with ``C`` the grasp type and the object's properties (its sorted extents
-and its mass, :class:`ObjectProperties`), ``G_c`` the finger joints,
+with ``C`` the grasp type and the object's properties (:class:`ObjectProperties`:
+its extents and mass, and with ``condition="shape"`` a coarse shape descriptor
+of its view, :func:`shape_descriptor`; never its identity), ``G_c`` the finger joints,
 ``G_pos`` the grasp centre (the grasp type's preshape opposition-pad
 midpoint, where the heuristic puts the part it grasps) in the object frame,
 and ``G_rot`` the wrist rotation as a unit quaternion ``quat_wxyz``. Each
@@ -45,7 +46,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -74,14 +75,62 @@ __all__ = [
     "fit_gaussian_mixture",
     "npz_format",
     "sample_wrist_poses",
+    "shape_descriptor",
+    "SHAPE_FEATURES",
 ]
 
 VARIANTS = ("factorised", "joint", "two_model", "factorised_no_vmf")
-DATASET_VERSION = 2
+DATASET_VERSION = 3  # 3: the shape descriptor per grasp
 DATASET_FORMAT = "graspmatch-grasp-dataset"
 MODEL_FORMAT = "graspmatch-grasp-sampler"
 MODEL_VERSION = 1
-N_CONDITION = 4  # sorted extents (3) and mass
+SHAPE_FEATURES = ("pca_ratio_2", "pca_ratio_3", "d2_mean", "d2_spread")
+CONDITIONS = ("size", "shape")
+N_CONDITION = {"size": 4, "shape": 4 + len(SHAPE_FEATURES)}
+
+
+def shape_descriptor(points, seed=0, pairs=4000) -> np.ndarray:
+    """A coarse, continuous shape descriptor (4,) of an object's points (:data:`SHAPE_FEATURES`).
+
+    From the points an object shows (a depth view or a surface sample), in
+    any frame, with no identity in it:
+
+    - ``pca_ratio_2``, ``pca_ratio_3``: square roots of the second and third
+      principal variances over the first (1, 1 for a ball; near 0 for a rod's
+      third); the object's proportions whatever its orientation;
+    - ``d2_mean``, ``d2_spread``: the mean and the standard deviation of the
+      distances between ``pairs`` random point pairs (Osada et al.'s D2 shape
+      distribution), over the largest principal extent: how the material is
+      spread (a hollow rim and a solid block of one size differ).
+
+    Parameters
+    ----------
+    points : array_like, shape (n, 3)
+        At least 10 finite points, metres.
+    seed : int
+        Seeds the pair draw, so the same points give the same descriptor.
+    pairs : int
+
+    Returns
+    -------
+    ndarray, shape (4,)
+    """
+    x = np.asarray(points, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 3 or len(x) < 10 or not np.all(np.isfinite(x)):
+        raise InputError(f"Expected at least 10 finite points (n, 3) for a shape descriptor, "
+                         f"got shape {x.shape}")
+    c = x - x.mean(axis=0)
+    w, v = np.linalg.eigh(c.T @ c / len(c))
+    w = np.maximum(w[::-1], 0.0)
+    if w[0] <= 0:
+        raise InputError("Expected points that span a shape, got one point repeated")
+    along = c @ v[:, ::-1][:, 0]
+    length = float(along.max() - along.min())
+    rng = np.random.default_rng(seed)
+    i = rng.integers(0, len(x), pairs)
+    j = rng.integers(0, len(x), pairs)
+    d = np.linalg.norm(x[i] - x[j], axis=1) / length
+    return np.array([math.sqrt(w[1] / w[0]), math.sqrt(w[2] / w[0]), d.mean(), d.std()])
 
 
 # --------------------------------------------------------------------------- condition
@@ -102,13 +151,19 @@ class ObjectProperties:
     bounds : ndarray, shape (2, 3), or None
         Axis-aligned box in the object frame (min row, max row), metres;
         needed by samplers whose positions are box-relative
-        (``SamplerConfig.position_frame="box"``).
+        (``SamplerConfig.position_frame="box"``) and by the ``"shape"``
+        condition.
+    shape : ndarray, shape (4,), or None
+        :func:`shape_descriptor` of the object's view; needed by the
+        ``"shape"`` condition (:func:`graspmatch.sim.grasp_data.object_properties`
+        gives a simulated object's).
     """
 
     extents: np.ndarray
     mass: float
     name: str = ""
     bounds: np.ndarray | None = None
+    shape: np.ndarray | None = None
 
     def __post_init__(self):
         e = np.asarray(self.extents, dtype=np.float64)
@@ -127,6 +182,12 @@ class ObjectProperties:
                 raise InputError(f"Expected bounds (2, 3) as min and max corners in metres, "
                                  f"max > min, got {self.bounds!r}")
             object.__setattr__(self, "bounds", read_only(b))
+        if self.shape is not None:
+            d = np.asarray(self.shape, dtype=np.float64)
+            if d.shape != (len(SHAPE_FEATURES),) or not np.all(np.isfinite(d)):
+                raise InputError(f"Expected a shape descriptor of {len(SHAPE_FEATURES)} finite "
+                                 f"numbers {SHAPE_FEATURES}, got {self.shape!r}")
+            object.__setattr__(self, "shape", read_only(d))
 
     @classmethod
     def of(cls, obj) -> "ObjectProperties":
@@ -147,7 +208,7 @@ class ObjectProperties:
         if isinstance(obj, dict):
             try:
                 return cls(obj["extents"], obj["mass"], str(obj.get("name", "")),
-                           obj.get("bounds"))
+                           obj.get("bounds"), obj.get("shape"))
             except KeyError as e:
                 raise InputError(f"Expected object properties with 'extents' and 'mass', "
                                  f"missing {e.args[0]!r}") from None
@@ -160,8 +221,26 @@ class ObjectProperties:
 
     @property
     def condition(self) -> np.ndarray:
-        """The condition vector ``C`` (4,): sorted extents (m) and mass (kg)."""
+        """The ``"size"`` condition vector ``C`` (4,): sorted extents (m) and mass (kg)."""
         return np.concatenate([self.extents, [self.mass]])
+
+    def features(self, condition="size") -> np.ndarray:
+        """The condition vector ``C`` of ``condition`` (see :class:`SamplerConfig`).
+
+        ``"size"`` (4,): sorted extents and mass. ``"shape"`` (8,): the box's
+        extents along the object frame's x, y, z (from ``bounds``), the mass,
+        and the shape descriptor.
+        """
+        if condition == "size":
+            return self.condition
+        if condition != "shape":
+            raise InputError(f"Expected a condition among {CONDITIONS}, got {condition!r}")
+        if self.bounds is None or self.shape is None:
+            raise InputError(f"The 'shape' condition needs the bounds and the shape descriptor "
+                             f"of {self.name or 'the object'}; use "
+                             "graspmatch.sim.grasp_data.object_properties or give "
+                             "ObjectProperties(..., bounds=, shape=shape_descriptor(view))")
+        return np.concatenate([self.bounds[1] - self.bounds[0], [self.mass], self.shape])
 
 
 # --------------------------------------------------------------------------- dataset
@@ -193,6 +272,8 @@ class GraspDataset:
     bounds : ndarray, shape (N, 2, 3), optional
         The grasped object's axis-aligned box in its frame (min, max),
         metres; NaN where unknown (default).
+    shape : ndarray, shape (N, 4), optional
+        The grasped object's :func:`shape_descriptor`; NaN where unknown (default).
     """
 
     hand: str
@@ -207,6 +288,7 @@ class GraspDataset:
     q: np.ndarray
     T_obj_wrist: np.ndarray
     bounds: np.ndarray | None = None
+    shape: np.ndarray | None = None
 
     def __post_init__(self):
         j = len(self.joint_names)
@@ -232,7 +314,11 @@ class GraspDataset:
         b = (np.full((n, 2, 3), np.nan) if self.bounds is None
              else np.asarray(self.bounds, dtype=np.float64).reshape(-1, 2, 3))
         object.__setattr__(self, "bounds", read_only(b))
-        for name in ("object_name", "extents", "mass", "q", "T_obj_wrist", "bounds"):
+        nf = len(SHAPE_FEATURES)
+        d = (np.full((n, nf), np.nan) if self.shape is None
+             else np.asarray(self.shape, dtype=np.float64).reshape(-1, nf))
+        object.__setattr__(self, "shape", read_only(d))
+        for name in ("object_name", "extents", "mass", "q", "T_obj_wrist", "bounds", "shape"):
             if len(getattr(self, name)) != n:
                 raise InputError(f"Expected {n} rows in {name} (one per grasp), "
                                  f"got {len(getattr(self, name))}")
@@ -259,8 +345,25 @@ class GraspDataset:
 
     @property
     def condition(self) -> np.ndarray:
-        """Condition vectors ``C`` (N, 4): sorted extents (m) and mass (kg)."""
+        """``"size"`` condition vectors ``C`` (N, 4): sorted extents (m) and mass (kg)."""
         return np.column_stack([self.extents, self.mass])
+
+    def has_shape(self) -> bool:
+        """Whether every row has bounds and a shape descriptor (the ``"shape"`` condition)."""
+        return bool(np.all(np.isfinite(self.bounds)) and np.all(np.isfinite(self.shape)))
+
+    def features(self, condition="size") -> np.ndarray:
+        """Condition vectors (N, 4) or (N, 8) of ``condition``, as :meth:`ObjectProperties.features`."""
+        if condition == "size":
+            return self.condition
+        if condition != "shape":
+            raise InputError(f"Expected a condition among {CONDITIONS}, got {condition!r}")
+        if not self.has_shape():
+            raise InputError("The 'shape' condition needs every grasp's object bounds and shape "
+                             "descriptor; build the dataset with "
+                             "graspmatch.sim.grasp_data.heuristic_dataset or pass objects= "
+                             "properties with bounds and shape")
+        return np.column_stack([self.bounds[:, 1] - self.bounds[:, 0], self.mass, self.shape])
 
     def positions(self) -> np.ndarray:
         """Grasp centres (N, 3) in the object frame, metres."""
@@ -282,7 +385,7 @@ class GraspDataset:
         return GraspDataset(self.hand, self.joint_names, self.lower, self.upper,
                             self.centres_wrist, self.grasp_type[m], self.object_name[m],
                             self.extents[m], self.mass[m], self.q[m], self.T_obj_wrist[m],
-                            self.bounds[m])
+                            self.bounds[m], self.shape[m])
 
     def without_objects(self, names) -> "GraspDataset":
         """The dataset less every grasp of the named objects."""
@@ -309,7 +412,8 @@ class GraspDataset:
                    np.concatenate([d.mass for d in datasets]),
                    np.concatenate([d.q for d in datasets]),
                    np.concatenate([d.T_obj_wrist for d in datasets]),
-                   np.concatenate([d.bounds for d in datasets]))
+                   np.concatenate([d.bounds for d in datasets]),
+                   np.concatenate([d.shape for d in datasets]))
 
     @classmethod
     def from_demonstrations(cls, demonstrations, hand=None, objects=None) -> "GraspDataset":
@@ -354,7 +458,9 @@ class GraspDataset:
                    np.array([r[3] for r in rows]).reshape(-1, j),
                    np.array([r[4] for r in rows]).reshape(-1, 4, 4),
                    np.array([np.full((2, 3), np.nan) if r[2].bounds is None else r[2].bounds
-                             for r in rows]).reshape(-1, 2, 3))
+                             for r in rows]).reshape(-1, 2, 3),
+                   np.array([np.full(len(SHAPE_FEATURES), np.nan) if r[2].shape is None
+                             else r[2].shape for r in rows]).reshape(-1, len(SHAPE_FEATURES)))
 
     # ------------------------------------------------------------------ files
     def save(self, path, force=False) -> Path:
@@ -372,7 +478,7 @@ class GraspDataset:
             meta=np.array(json.dumps(meta)), lower=self.lower, upper=self.upper,
             grasp_type=self.grasp_type.astype(str), object_name=self.object_name.astype(str),
             extents=self.extents, mass=self.mass, q=self.q, T_obj_wrist=self.T_obj_wrist,
-            bounds=self.bounds))
+            bounds=self.bounds, shape=self.shape))
 
     @classmethod
     def load(cls, path) -> "GraspDataset":
@@ -384,7 +490,7 @@ class GraspDataset:
             return cls(meta["hand"], tuple(meta["joint_names"]), z["lower"], z["upper"],
                        {k: np.asarray(v) for k, v in meta["centres_wrist"].items()},
                        z["grasp_type"], z["object_name"], z["extents"], z["mass"], z["q"],
-                       z["T_obj_wrist"], z["bounds"])
+                       z["T_obj_wrist"], z["bounds"], z["shape"])
         except KeyError as e:
             raise FileFormatError(f"{path}: missing entry {brief(e.args[0])}; rebuild it") from None
         except InputError as e:
@@ -676,6 +782,15 @@ class SamplerConfig:
         BIC kept 2 to 4 components, whose grasp centres spread over the inside
         of a mug's rim, and the factorised sampler succeeded on 31 % of its
         draws; AIC keeps more and reached 72 % (all variants gained).
+    condition : {"auto", "shape", "size"}
+        What ``C`` holds besides the grasp type. ``"size"``: the sorted
+        extents and the mass (4 numbers). ``"shape"``: the extents along the
+        object frame's axes, the mass and :func:`shape_descriptor` of the
+        object's view (8 numbers), features that vary continuously across
+        shapes, so that a mixture's linear conditionals carry over to an
+        object between the training ones. ``"auto"`` (default): ``"shape"``
+        when every training grasp has them, else ``"size"``; the fitted
+        sampler's config holds the choice made.
     position_frame : {"object", "box"}
         How the grasp centre is modelled: in metres in the object frame
         ("object"), or relative to the object's axis-aligned box, centre 0
@@ -712,6 +827,7 @@ class SamplerConfig:
 
     max_components: int = 24
     criterion: str = "aic"
+    condition: str = "auto"
     position_frame: str = "object"
     reg_covar: float = 1e-3
     n_init: int = 2
@@ -956,6 +1072,11 @@ class GraspSampler:
         if not len(dataset):
             raise InputError("Expected a dataset with grasps, got an empty one; "
                              "build it from more objects or grasp types")
+        if config.condition not in CONDITIONS + ("auto",):
+            raise InputError(f"Expected condition among {CONDITIONS + ('auto',)}, "
+                             f"got {config.condition!r}")
+        if config.condition == "auto":
+            config = replace(config, condition="shape" if dataset.has_shape() else "size")
         j = len(dataset.joint_names)
         models, n_train = {}, {}
         for gt in dataset.grasp_types:
@@ -971,7 +1092,8 @@ class GraspSampler:
                     raise InputError("position_frame='box' needs every object's bounds; build the "
                                      "dataset from SimObjects or give bounds in the properties")
                 positions = _to_box(positions, sub.bounds)
-            feats = np.column_stack([sub.condition, sub.q, positions, quat_aligned])
+            feats = np.column_stack([sub.features(config.condition), sub.q, positions,
+                                     quat_aligned])
             mean = feats.mean(axis=0)
             scale = feats.std(axis=0)
             scale = np.where(scale > 1e-6, scale, 1.0)
@@ -980,7 +1102,7 @@ class GraspSampler:
             fitg = lambda cols: fit_gaussian_mixture(  # noqa: E731
                 z[:, cols], config.max_components, config.reg_covar, config.n_init, config.seed,
                 config.criterion)[0]
-            nc, nq = N_CONDITION, j
+            nc, nq = N_CONDITION[config.condition], j
             cq = list(range(nc + nq))
             cqp = list(range(nc + nq + 3))
             full = list(range(nc + nq + 7))
@@ -1033,8 +1155,8 @@ class GraspSampler:
         m = self._models[grasp_type]
         mean, scale = m["mean"], m["scale"]
         j = len(self.joint_names)
-        nc = N_CONDITION
-        c = np.tile((props.condition - mean[:nc]) / scale[:nc], (n, 1))
+        nc = N_CONDITION[self.config.condition]
+        c = np.tile((props.features(self.config.condition) - mean[:nc]) / scale[:nc], (n, 1))
         kappa = np.full(n, np.nan)
         cq = list(range(nc + j))
         cqp = list(range(nc + j + 3))
@@ -1134,7 +1256,10 @@ class GraspSampler:
                 models[gt] = m
             cfg = dict(meta["config"])
             cfg["bandwidth_grid"] = tuple(cfg.get("bandwidth_grid", ()))
+            cfg.setdefault("condition", "size")  # files written before the shape condition
             config = SamplerConfig(**cfg)
+            if config.condition not in CONDITIONS:
+                raise FileFormatError(f"{path}: unknown condition {config.condition!r}")
             if meta["variant"] not in VARIANTS:
                 raise FileFormatError(f"{path}: unknown variant {meta['variant']!r}")
             return cls(meta["variant"], meta["hand"], meta["joint_names"], z["lower"], z["upper"],

@@ -14,33 +14,68 @@ import hashlib
 import json
 from pathlib import Path
 
+import numpy as np
+
 from graspmatch.exceptions import FileFormatError
-from graspmatch.learn.sampler import DATASET_VERSION, GraspDataset, ObjectProperties
+from graspmatch.learn.sampler import (DATASET_VERSION, GraspDataset, ObjectProperties,
+                                      shape_descriptor)
 from graspmatch.robots.hands import load_hand
-from graspmatch.sim.heuristic import HeuristicConfig, heuristic_demonstrations
-from graspmatch.sim.objects import make_object, object_parameters
+from graspmatch.sim.heuristic import HeuristicConfig, heuristic_demonstrations, sensor_observation
+from graspmatch.sim.objects import SimObject, make_object, object_parameters
+from graspmatch.sim.scene import make_scene
 
-__all__ = ["heuristic_dataset", "object_properties"]
+__all__ = ["heuristic_dataset", "object_properties", "view_shape"]
 
 
-def object_properties(obj) -> ObjectProperties:
+def view_shape(obj, seed=0) -> np.ndarray:
+    """:func:`graspmatch.learn.sampler.shape_descriptor` of what a depth camera sees of ``obj``.
+
+    The object stands alone on a table (:func:`graspmatch.sim.scene.make_scene`
+    with ``seed``) and is seen from the heuristic's view pose
+    (:func:`graspmatch.sim.heuristic.object_view_pose`: 45 degrees about its z
+    axis, 40 degrees down, 0.7 m), 640 x 480 with the sensor's noise seeded by
+    ``seed``. Computed once per object name, shape parameters and seed.
+    """
+    if isinstance(obj, str):
+        obj = make_object(obj)
+    key = (obj.name, json.dumps(dict(obj.params), sort_keys=True, default=str), int(seed))
+    if key not in _SHAPES:
+        scene = make_scene(obj, seed=seed)
+        view = sensor_observation(scene, 0, seed=seed)
+        _SHAPES[key] = shape_descriptor(view.points, seed=seed)
+    return _SHAPES[key].copy()
+
+
+_SHAPES: dict = {}
+
+
+def object_properties(obj, shape=True) -> ObjectProperties:
     """What the samplers know of an object, also from a catalogue name.
 
     Parameters
     ----------
     obj : str, SimObject, ObjectProperties or mapping
-        A catalogue name (built with :func:`graspmatch.sim.objects.make_object`),
-        or anything :meth:`graspmatch.learn.sampler.ObjectProperties.of` takes.
+        A catalogue name or ``"shape-<n>"`` (built with
+        :func:`graspmatch.sim.objects.make_object`), or anything
+        :meth:`graspmatch.learn.sampler.ObjectProperties.of` takes.
+    shape : bool
+        For a simulated object, also the shape descriptor of its view
+        (:func:`view_shape`; about 0.3 s the first time), which the sampler's
+        ``"shape"`` condition needs.
 
     Returns
     -------
     ObjectProperties
         Sorted extents (metres), mass (kg), name and, for simulated objects,
-        the mesh's bounds.
+        the mesh's bounds and the view's shape descriptor.
     """
     if isinstance(obj, str):
         obj = make_object(obj)
-    return ObjectProperties.of(obj)
+    props = ObjectProperties.of(obj)
+    if shape and isinstance(obj, SimObject):
+        props = ObjectProperties(props.extents, props.mass, props.name, props.bounds,
+                                 view_shape(obj))
+    return props
 
 
 def _cache_key(obj, hand, seed, grasp_types, config) -> str:
@@ -101,7 +136,8 @@ def heuristic_dataset(objects, hand, seed=0, grasp_types=None, cache_dir="out/sa
         obj = make_object(name)
         res = heuristic_demonstrations(obj, hand, grasp_types=grasp_types, seed=seed,
                                        config=config, progress=progress)
-        ds = GraspDataset.from_demonstrations(res.demonstrations, hand=hand, objects={name: obj})
+        ds = GraspDataset.from_demonstrations(res.demonstrations, hand=hand,
+                                              objects={name: object_properties(obj)})
         if path is not None:
             ds.save(path, force=True)  # a file of the cache's own naming: rebuild it
         parts.append(ds)

@@ -32,6 +32,7 @@ from graspmatch.obb import OrientedBox
 from graspmatch.poses import invert, rotation_to_align, transform_points
 from graspmatch.robots.hands import load_hand
 from graspmatch.sim.judge import GraspJudge, JudgeConfig
+from graspmatch.sim.shake import make_judge
 from graspmatch.sim.objects import SimObject, make_object, part_mesh
 from graspmatch.sim.scene import make_scene
 from graspmatch.sim.sensor import DepthCamera, look_at
@@ -40,6 +41,7 @@ __all__ = [
     "HeuristicConfig",
     "HeuristicResult",
     "catalogue_observation",
+    "heuristic_candidates",
     "heuristic_demonstrations",
     "object_view_pose",
     "sensor_observation",
@@ -185,6 +187,20 @@ class HeuristicConfig:
         approach (metres; 0 and 10 mm): the Franka hand's pads sit 37 mm in
         front of its palm, about the radius of a mug, so a mug centred between
         them touches the palm.
+    judge_kind : {"static", "shake"}
+        Which judge accepts a grasp: the force-closure judge
+        (:class:`graspmatch.sim.judge.GraspJudge`) or the dynamic one that
+        shakes the hand and holds the object under gravity
+        (:class:`graspmatch.sim.shake.ShakeJudge`, about a second a grasp).
+    postures : int
+        Postures per grasp type (1: the type's fixed preshape). With more,
+        that many preshape and closed postures are drawn from the type's
+        posture distribution (:meth:`graspmatch.robots.hands.Hand.sample_postures`,
+        seeded) and the candidates take them in turn, so the opposition
+        midpoint and axis follow each drawn posture, as in the source.
+    max_candidates : int or None
+        At most this many candidates per part and grasp type, a seeded random
+        subset (None: all); bounds the time of the slower judge.
     """
 
     judge: object = None
@@ -196,6 +212,9 @@ class HeuristicConfig:
     max_approach_up: float = 0.1
     surface_points: int = 3000
     depths: tuple = (0.0, 0.01)
+    judge_kind: str = "static"
+    postures: int = 1
+    max_candidates: int | None = None
 
 
 @dataclass(frozen=True)
@@ -214,6 +233,8 @@ class HeuristicResult:
     reasons : dict
         Judge verdicts by reason (the text before any colon), e.g.
         ``{"ok": 12, "preshape collides": 80}``.
+    by_type : dict
+        Per grasp type: ``{"candidates", "judged", "accepted"}`` counts.
     """
 
     demonstrations: tuple
@@ -221,6 +242,7 @@ class HeuristicResult:
     n_from_below: int = 0
     n_judged: int = 0
     reasons: dict = field(default_factory=dict)
+    by_type: dict = field(default_factory=dict)
 
     def __len__(self):
         return len(self.demonstrations)
@@ -299,6 +321,86 @@ def _centres(obj, part, axes, reference, opening, config):
     return out
 
 
+def heuristic_candidates(obj, hand, grasp_types=None, parts=None, seed=0,
+                         config=HeuristicConfig()):
+    """The heuristic's candidate grasps of an object, not yet judged.
+
+    See :func:`heuristic_demonstrations` for the rule; this is its first half,
+    for experiments that judge the candidates themselves.
+
+    Returns
+    -------
+    scene : graspmatch.sim.scene.Scene
+        The object on a table, placed with ``seed``.
+    candidates : list of tuple
+        ``(part, grasp type, T_obj_wrist (4, 4), facts (dict), (q_preshape, q_closed))``.
+    """
+    import trimesh
+
+    if not isinstance(obj, SimObject):
+        obj = make_object(str(obj))
+    hand = load_hand(hand)
+    grasp_types = tuple(hand.grasp_types if grasp_types is None else grasp_types)
+    for gt in grasp_types:
+        hand.opposition_links(gt)  # raises on an unknown type
+    parts = tuple(obj.part_names if parts is None else parts)
+    for p in parts:
+        obj.part_index(p)
+    rng = np.random.default_rng(seed)
+    scene = make_scene(obj, seed=seed)
+    if int(config.postures) < 1:
+        raise InputError(f"Expected postures >= 1, got {config.postures}")
+    jitter = {(p, gt): rng.uniform(-config.spin_jitter, config.spin_jitter)
+              for p in parts for gt in grasp_types}
+
+    # candidates: (part, grasp type, T_obj_wrist, facts)
+    candidates = []
+    for p in parts:
+        pm = part_mesh(obj, p)
+        pts, _ = trimesh.sample.sample_surface(pm, config.surface_points, seed=seed)
+        axes = np.asarray(OrientedBox.from_points(pts, config.box_method).rotation)
+        if p == "body":
+            reference = obj.com_obj
+        else:  # the part's surface centroid
+            area = pm.area_faces
+            reference = (area @ pm.triangles_center) / area.sum()
+        for gt in grasp_types:
+            postures = _postures(hand, gt, int(config.postures), rng)
+            frames = []  # per posture: pads' midpoint, opposition axis, opening
+            for q_pre, _ in postures:
+                pads, _ = hand.contact_pads(q_pre, gt, links=hand.opposition_links(gt))
+                u = pads[1] - pads[0]
+                opening = float(np.linalg.norm(u))
+                frames.append((0.5 * (pads[0] + pads[1]), u / opening, opening))
+            mine = []
+            n_done = 0
+            for centre, k, how in _centres(obj, p, axes, reference, frames[0][2], config):
+                for sign in (1.0, -1.0):
+                    a = sign * axes[:, k]
+                    for i in range(config.n_spin):
+                        for depth in config.depths:
+                            pi = n_done % len(postures)
+                            n_done += 1
+                            m, u, _ = frames[pi]
+                            R0 = rotation_to_align(u, a)
+                            start = _downward_spin(R0[:, 2], a) + jitter[(p, gt)]
+                            angle = start + 2 * np.pi * i / config.n_spin
+                            R = _spin(a, angle) @ R0
+                            T = np.eye(4)
+                            T[:3, :3] = R
+                            T[:3, 3] = centre - R @ (m + [0.0, 0.0, depth])
+                            facts = dict(centre=how, axis=int(k), sign=int(sign),
+                                         spin=float(angle), depth=float(depth))
+                            if len(postures) > 1:
+                                facts["posture"] = int(pi)
+                            mine.append((p, gt, T, facts, postures[pi]))
+            if config.max_candidates is not None and len(mine) > int(config.max_candidates):
+                keep = np.sort(rng.choice(len(mine), int(config.max_candidates), replace=False))
+                mine = [mine[i] for i in keep]
+            candidates.extend(mine)
+    return scene, candidates
+
+
 def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
                              config=HeuristicConfig(), progress=False,
                              observation="mesh") -> HeuristicResult:
@@ -343,63 +445,23 @@ def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
         Demonstrations with ``T_obj_wrist`` in the object frame, ``q_grasp``
         where the judge's closing stopped, and the scene's ``T_world_obj``.
     """
-    import trimesh
-
     if not isinstance(obj, SimObject):
         obj = make_object(str(obj))
     hand = load_hand(hand)
+    scene, candidates = heuristic_candidates(obj, hand, grasp_types, parts, seed, config)
     grasp_types = tuple(hand.grasp_types if grasp_types is None else grasp_types)
-    for gt in grasp_types:
-        hand.opposition_links(gt)  # raises on an unknown type
-    parts = tuple(obj.part_names if parts is None else parts)
-    for p in parts:
-        obj.part_index(p)
-    rng = np.random.default_rng(seed)
-    scene = make_scene(obj, seed=seed)
     T_world_obj = scene.T_world_target
-    judge_config = config.judge or JudgeConfig(mu_sweep=(JudgeConfig().mu,))
-    judge = GraspJudge(scene, hand, config=judge_config)
+    if config.judge_kind == "static":
+        judge_config = config.judge or JudgeConfig(mu_sweep=(JudgeConfig().mu,))
+        judge = GraspJudge(scene, hand, config=judge_config)
+    else:
+        judge = make_judge(config.judge_kind, scene, hand)
     if observation == "mesh":
         observation = Observation.from_sim_object(obj)
     elif observation == "view":
         observation = sensor_observation(scene, 0, seed=seed)
     else:
         raise InputError(f"Expected observation 'mesh' or 'view', got {observation!r}")
-    jitter = {(p, gt): rng.uniform(-config.spin_jitter, config.spin_jitter)
-              for p in parts for gt in grasp_types}
-
-    # candidates: (part, grasp type, T_obj_wrist, facts)
-    candidates = []
-    for p in parts:
-        pm = part_mesh(obj, p)
-        pts, _ = trimesh.sample.sample_surface(pm, config.surface_points, seed=seed)
-        axes = np.asarray(OrientedBox.from_points(pts, config.box_method).rotation)
-        if p == "body":
-            reference = obj.com_obj
-        else:  # the part's surface centroid
-            area = pm.area_faces
-            reference = (area @ pm.triangles_center) / area.sum()
-        for gt in grasp_types:
-            pads, _ = hand.contact_pads(hand.preshape(gt), gt, links=hand.opposition_links(gt))
-            m = 0.5 * (pads[0] + pads[1])
-            u = pads[1] - pads[0]
-            opening = float(np.linalg.norm(u))
-            u /= opening
-            for centre, k, how in _centres(obj, p, axes, reference, opening, config):
-                for sign in (1.0, -1.0):
-                    a = sign * axes[:, k]
-                    R0 = rotation_to_align(u, a)
-                    start = _downward_spin(R0[:, 2], a) + jitter[(p, gt)]
-                    for i in range(config.n_spin):
-                        angle = start + 2 * np.pi * i / config.n_spin
-                        R = _spin(a, angle) @ R0
-                        for depth in config.depths:
-                            T = np.eye(4)
-                            T[:3, :3] = R
-                            T[:3, 3] = centre - R @ (m + [0.0, 0.0, depth])
-                            candidates.append((p, gt, T, dict(
-                                centre=how, axis=int(k), sign=int(sign), spin=float(angle),
-                                depth=float(depth))))
 
     demos, reasons = [], Counter()
     n_below = 0
@@ -411,15 +473,19 @@ def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
                         disable=None,
                         leave=False)
     counters = Counter()
-    for p, gt, T_obj_wrist, facts in iterator:
+    by_type = {gt: dict(candidates=0, judged=0, accepted=0) for gt in grasp_types}
+    for p, gt, T_obj_wrist, facts, (q_pre, q_closed) in iterator:
         T_world_wrist = T_world_obj @ T_obj_wrist
+        by_type[gt]["candidates"] += 1
         if T_world_wrist[2, 2] > config.max_approach_up:
             n_below += 1
             continue
-        v = judge.judge(T_world_wrist, gt)
+        by_type[gt]["judged"] += 1
+        v = judge.judge(T_world_wrist, gt, q_preshape=q_pre, q_closed=q_closed)
         reasons[v.reason.split(":")[0]] += 1
         if not v.success:
             continue
+        by_type[gt]["accepted"] += 1
         k = counters[(p, gt)]
         counters[(p, gt)] += 1
         demo_id = f"{obj.name}-{p}-{hand.name}-{gt}-{k:03d}"
@@ -429,4 +495,12 @@ def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
                                    np.asarray(v.q_final, dtype=np.float64), p, T_world_obj,
                                    meta=meta))
     return HeuristicResult(tuple(demos), len(candidates), n_below,
-                           len(candidates) - n_below, dict(sorted(reasons.items())))
+                           len(candidates) - n_below, dict(sorted(reasons.items())), by_type)
+
+
+def _postures(hand, grasp_type, n, rng):
+    """``n`` (preshape, closed) pairs of ``grasp_type``: the fixed pair when n is 1, else drawn."""
+    if n == 1:
+        return [(hand.preshape(grasp_type), hand.closed(grasp_type))]
+    q_pre, q_closed = hand.sample_postures(grasp_type, n, rng)
+    return list(zip(q_pre, q_closed))

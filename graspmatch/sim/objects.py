@@ -27,6 +27,13 @@ Three sets (:data:`OBJECT_SETS`):
   organic shapes bent by smooth seeded noise (see
   :mod:`graspmatch.sim.procedural`).
 
+Beside the catalogue, :data:`PROCEDURAL_SHAPES` names seeded shapes
+``"shape-<n>"`` (cans, blocks, balls, lumps, compounds and bottles of sizes a
+hand can pinch, drawn from ``n``), which :func:`make_object` builds like any
+catalogue name; they cover the space of sizes and proportions that a grasp
+sampler is conditioned on, and are kept out of :func:`list_objects` (and so
+out of the scenes' distractors).
+
 Objects of the same kind ("mug", "pan") differ by their shape parameters
 only, so a tall mug and a squat mug share parts but not proportions; a seeded
 kind ("compound", "lump") gives the same shape for the same seed every time.
@@ -57,8 +64,10 @@ __all__ = [
     "NOVEL_OBJECTS",
     "NOVEL_WIDE_OBJECTS",
     "OBJECT_SETS",
+    "PROCEDURAL_SHAPES",
     "TRAINING_OBJECTS",
     "SimObject",
+    "is_object_name",
     "list_objects",
     "make_object",
     "object_parameters",
@@ -77,10 +86,12 @@ NOVEL_WIDE_OBJECTS = (
     "compound-1", "compound-2", "compound-3", "compound-4", "compound-5", "compound-6",
     "stone", "pebble", "potato", "pear", "gourd",
 )
+PROCEDURAL_SHAPES = tuple(f"shape-{n}" for n in range(24))
 OBJECT_SETS = MappingProxyType({
     "training": TRAINING_OBJECTS,
     "novel": NOVEL_OBJECTS,
     "novel-wide": NOVEL_WIDE_OBJECTS,
+    "shapes": PROCEDURAL_SHAPES,
 })
 
 # A small overlap so that pieces meant to touch overlap instead, and cutting
@@ -1393,7 +1404,61 @@ def object_parameters(name: str) -> dict:
     return {**_KINDS[kind].defaults, **overrides}
 
 
+_SHAPE_FAMILIES = ("can", "block", "ball", "lump", "compound", "bottle")
+
+
+def _shape_spec(n: int) -> tuple[str, dict]:
+    """(kind, parameters) of ``"shape-<n>"``: family ``n`` mod 6, sizes drawn from seed ``n``.
+
+    Sizes stay in a precision grasp's range (2 to 9 cm across the narrow side);
+    a draw the kind's check refuses is drawn again from the same stream.
+    """
+    rng = np.random.default_rng(7919 + n)
+    kind = _SHAPE_FAMILIES[n % len(_SHAPE_FAMILIES)]
+    for _ in range(50):
+        u = rng.uniform
+        if kind == "can":
+            r = u(0.014, 0.038)
+            p = dict(radius=r, height=u(0.04, 0.15), rim_radius=0.85 * r, rim_height=0.006)
+        elif kind == "block":
+            p = dict(width=u(0.03, 0.11), depth=u(0.02, 0.07), height=u(0.02, 0.11),
+                     corner_radius=u(0.001, 0.006), density=u(400.0, 1000.0))
+        elif kind == "ball":
+            p = dict(radius=u(0.018, 0.042), density=u(200.0, 900.0))
+        elif kind == "lump":
+            p = dict(radius_x=u(0.02, 0.05), radius_y=u(0.015, 0.04), radius_z=u(0.012, 0.035),
+                     noise=u(0.05, 0.2), frequency=u(2.0, 4.0), seed=int(rng.integers(1000)),
+                     density=u(800.0, 2000.0))
+        elif kind == "compound":
+            p = dict(seed=int(rng.integers(1000, 2000)), pieces=int(rng.integers(2, 5)),
+                     size=u(0.03, 0.05), max_extent=0.12)
+        else:  # bottle
+            r = u(0.018, 0.035)
+            h = u(0.09, 0.2)
+            p = dict(radius=r, height=h, body_height=u(0.5, 0.65) * h,
+                     shoulder_height=u(0.12, 0.2) * h, neck_radius=u(0.35, 0.5) * r,
+                     cap_height=u(0.01, 0.018))
+        params = {**_KINDS[kind].defaults, **p}
+        try:
+            _KINDS[kind].check(params)
+        except InputError:
+            continue
+        return kind, p
+    raise InputError(f"No valid parameters drawn for shape-{n}")  # pragma: no cover
+
+
+def is_object_name(name) -> bool:
+    """Whether :func:`make_object` knows ``name``: a catalogue name or ``"shape-<n>"``."""
+    try:
+        _lookup(name)
+    except InputError:
+        return False
+    return True
+
+
 def _lookup(name: str):
+    if isinstance(name, str) and name.startswith("shape-") and name[6:].isdigit():
+        return _shape_spec(int(name[6:]))
     try:
         return _CATALOGUE[name]
     except (KeyError, TypeError):
