@@ -8,13 +8,14 @@ from graspmatch.robots.arm import REASONS, Arm, IKResult, grasp_waypoints, load_
 from graspmatch.robots.collision import (CollisionReport, Environment, Links, check_arm,
                                          check_hand, check_links, encode_octomap,
                                          fit_support_plane, hand_links)
-from graspmatch.robots.hands import (GRASP_TYPES, Hand, Pad, available_hands, convex_hull,
-                                     example_robot_data_dir, geometry_mesh, joint_vector,
-                                     link_geometry, load_hand)
+from graspmatch.robots.hands import (GRASP_TYPES, PRECISION_GRASP_TYPES, Hand, Pad,
+                                     available_hands, convex_hull, example_robot_data_dir,
+                                     geometry_mesh, joint_vector, link_geometry, load_hand)
 from graspmatch.robots.quality import contact_wrenches, force_closure
 
 __all__ = [
     "GRASP_TYPES",
+    "PRECISION_GRASP_TYPES",
     "REASONS",
     "Arm",
     "CollisionReport",

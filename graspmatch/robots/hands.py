@@ -2,7 +2,10 @@
 
 A :class:`Hand` is built from a URDF (parsed by Pinocchio) and a small JSON
 description file that names the finger joints, the wrist frame, the tool centre
-point, the finger pads and one preset per grasp type. Two descriptions ship in
+point, the finger pads and one preset per grasp type (a fixed preshape and
+closed posture, and optionally a distribution to draw postures from,
+:meth:`Hand.sample_postures`); :meth:`Hand.self_collisions` tests a posture
+against the hand's own collision pieces. Two descriptions ship in
 ``graspmatch/robots/descriptions/``: ``franka.json`` (the Franka hand of example-robot-data's
 Panda) and ``allegro.json`` (the right Allegro hand). Any other hand needs only
 its URDF and such a file; the format is documented in ``docs/hands.md``.
@@ -46,6 +49,7 @@ from graspmatch.poses import invert
 
 __all__ = [
     "GRASP_TYPES",
+    "PRECISION_GRASP_TYPES",
     "Hand",
     "OrientedBox",
     "Pad",
@@ -59,7 +63,15 @@ __all__ = [
     "load_hand",
 ]
 
-GRASP_TYPES = ("pinch", "spherical", "parallel")
+#: The precision grasp types of Dimou et al. (after Feix et al.'s GRASP taxonomy): tripod
+#: (thumb against index and middle), palmar pinch (thumb pad against index pad), parallel
+#: extension (thumb against the pads of straight fingers), writing tripod (thumb and index
+#: with the middle finger's side, a pen hold), lateral tripod (thumb pad against the side
+#: of the index, the middle beside) and tip pinch (thumb tip against index tip).
+PRECISION_GRASP_TYPES = ("tripod", "palmar_pinch", "parallel_extension", "writing_tripod",
+                         "lateral_tripod", "tip_pinch")
+#: Every grasp type a hand description may offer, in the order :attr:`Hand.grasp_types` lists them.
+GRASP_TYPES = ("pinch", "spherical", "parallel") + PRECISION_GRASP_TYPES
 
 _HANDS_DIR = Path(__file__).resolve().parent / "descriptions"
 _ERD_TAIL = ("cmeel.prefix", "share", "example-robot-data", "robots")
@@ -285,6 +297,27 @@ def check_description(d, where="hand description") -> None:
                 c.vector(m, f"{key}.region_margin", 2)
             else:
                 c.number(m, f"{key}.region_margin")
+        if "posture" in spec:
+            _check_posture(c, spec["posture"], f"{key}.posture", n)
+
+
+def _check_posture(c: _Checker, v, key: str, n: int) -> None:
+    """``posture``: {"spread": n half-ranges >= 0 (radians or metres), "min_opening": >= 0}."""
+    form = ('{"spread": [one half-range >= 0 per joint], "min_opening": metres >= 0 '
+            '(optional)}')
+    if not isinstance(v, dict):
+        c.fail(key, form, v)
+    extra = sorted(set(v) - {"spread", "min_opening"})
+    if "spread" not in v or extra:
+        c.fail(key, form, sorted(v))
+    c.vector(v["spread"], f"{key}.spread", n, "half-ranges (one per joint)")
+    for i, x in enumerate(v["spread"]):
+        if x < 0:
+            c.fail(f"{key}.spread[{i}]", "a half-range >= 0", x)
+    if "min_opening" in v:
+        c.number(v["min_opening"], f"{key}.min_opening")
+        if v["min_opening"] < 0:
+            c.fail(f"{key}.min_opening", "a distance >= 0 (metres)", v["min_opening"])
 
 
 # --------------------------------------------------------------------------- small types
@@ -316,6 +349,8 @@ class _Preset:
     opposition: tuple[str, str]
     contact_links: tuple[str, ...]
     region_margin: np.ndarray  # (2,) half sizes added across the closing axis (y, z)
+    spread: np.ndarray | None = None  # (n,) half-ranges of the sampled preshape, or none
+    min_opening: float = 0.0  # least opposition-pad distance of a sampled preshape (m)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -533,6 +568,17 @@ class Hand:
         subtree = [f.name for i, f in enumerate(full.frames)
                    if f.type == pin.FrameType.BODY and in_subtree(i)]
 
+        # Each link's parent link (the next body towards the root; none for the root).
+        def parent_link(fid: int) -> str | None:
+            while fid != root_fid:
+                fid = full.frames[fid].parentFrame
+                if full.frames[fid].type == pin.FrameType.BODY:
+                    return full.frames[fid].name
+            return None
+
+        self._link_parent = {f.name: parent_link(i) for i, f in enumerate(full.frames)
+                             if f.type == pin.FrameType.BODY and in_subtree(i)}
+
         # Finger joints: 1-dof, inside the subtree; all other joints are locked.
         for j in joint_names:
             if not full.existJointName(j):
@@ -610,6 +656,8 @@ class Hand:
         self._piece_link = np.array([self.link_names.index(p[0]) for p in self._pieces])
         self._pose_cache: dict[bytes, np.ndarray] = {}
         self._piece_cache: dict[bytes, np.ndarray] = {}
+        self._self_pairs = self._self_collision_pairs()
+        self._fcl_pieces = None  # built on the first self-collision check
 
         # Pads.
         self._pads: dict[str, Pad] = {}
@@ -641,6 +689,8 @@ class Hand:
             margin = np.asarray(spec.get("region_margin", 0.01), dtype=np.float64)
             margin = np.broadcast_to(margin, (2,))
             self._presets[gt] = _Preset(pre, clo, opp, contacts, margin.copy())
+            if "posture" in spec:
+                self._presets[gt] = self._posture_preset(gt, self._presets[gt], spec["posture"])
         if not self._presets:
             raise RobotModelError(f"Expected at least one grasp type in {self.name}, found none")
         self.grasp_types = tuple(g for g in GRASP_TYPES if g in self._presets)
@@ -682,6 +732,23 @@ class Hand:
                 f"Expected the wrist link {self.wrist_link!r} to be rigidly attached to the "
                 "root link, but finger joints move it; put the wrist on the palm link"
             )
+
+    def _posture_preset(self, gt: str, p: _Preset, posture: dict) -> _Preset:
+        """The preset with its posture distribution (checked against the fixed postures)."""
+        spread = np.array(posture["spread"], dtype=np.float64)
+        open_pre = self.opening(p.preshape, links=p.opposition)
+        open_closed = self.opening(p.closed, links=p.opposition)
+        if "min_opening" in posture:
+            min_opening = float(posture["min_opening"])
+        else:
+            min_opening = 0.5 * (open_pre + open_closed)
+        if min_opening > open_pre:
+            raise RobotModelError(
+                f"Expected grasp_types.{gt}.posture.min_opening of {self.name} at most the "
+                f"preshape's opening {open_pre:.4f} m, got {min_opening:g}; lower it"
+            )
+        return _Preset(p.preshape, p.closed, p.opposition, p.contact_links, p.region_margin,
+                       spread, min_opening)
 
     def _check_q(self, q) -> np.ndarray:
         return joint_vector(q, self.joint_names, f"q of {self.name}")
@@ -842,6 +909,113 @@ class Hand:
         """Pad centres of the contact links at ``q``, shape (k, 3), wrist frame, metres."""
         return self.contact_pads(q, grasp_type)[0]
 
+    def opening(self, q, grasp_type: str | None = None, links=None) -> float:
+        """Distance between the two opposition pads at ``q`` (metres).
+
+        Parameters
+        ----------
+        q : array-like, shape (n,)
+            Finger configuration.
+        grasp_type : str, optional
+            Whose :meth:`opposition_links` to measure.
+        links : pair of str, optional
+            Two pad links to measure instead.
+
+        Returns
+        -------
+        float
+            The distance between the two pad centres: the aperture of a grasp type.
+        """
+        if links is None:
+            links = self._check_type(grasp_type).opposition
+        if len(links) != 2 or any(link not in self._pads for link in links):
+            raise InputError(f"Expected two pad links of {self.name} among {sorted(self._pads)}, "
+                             f"got {list(links)}")
+        T_inv = invert(self._fk(q))
+        pts = []
+        for link in links:
+            T = T_inv @ self._data.oMf[self._frame_ids[link]].homogeneous
+            pts.append(T[:3, :3] @ self._pads[link].point_link + T[:3, 3])
+        return float(np.linalg.norm(pts[1] - pts[0]))
+
+    def posture_spread(self, grasp_type: str) -> np.ndarray | None:
+        """The per-joint half-ranges of the grasp type's posture distribution, shape (n,),
+        or None where the description gives none (docs/hands.md, ``posture``)."""
+        spread = self._check_type(grasp_type).spread
+        return None if spread is None else spread.copy()
+
+    def sample_postures(self, grasp_type: str, n: int, rng_or_seed=None,
+                        max_draws: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Draw ``n`` preshapes of a grasp type and the closed postures that go with them.
+
+        A preshape is drawn uniformly in the box ``preshape +- spread`` of the
+        grasp type's ``posture`` (docs/hands.md), cut to the joint limits; its
+        closed posture moves by the same joint offsets as the fixed pair
+        (``closed - preshape``), cut to the limits. A draw is kept when neither
+        posture touches itself (:meth:`self_collisions`), its opposition pads
+        are at least ``min_opening`` apart and they close (the closed opening is
+        smaller); otherwise it is drawn again. A grasp type without ``posture``
+        gives its fixed preshape and closed posture ``n`` times.
+
+        Parameters
+        ----------
+        grasp_type : str
+            One of :attr:`grasp_types`.
+        n : int
+            How many pairs (>= 0).
+        rng_or_seed : numpy.random.Generator or int or None
+            The generator, or a seed for ``numpy.random.default_rng``; a seed
+            gives the same postures every time.
+        max_draws : int, optional
+            Draws allowed before giving up (default ``100 * n + 100``).
+
+        Returns
+        -------
+        q_preshape : ndarray, shape (n, J)
+            Preshapes, inside the joint limits.
+        q_closed : ndarray, shape (n, J)
+            The closed posture of each preshape, inside the joint limits.
+
+        Raises
+        ------
+        InputError
+            For an unknown grasp type or a negative ``n``.
+        RobotModelError
+            When ``max_draws`` draws give fewer than ``n`` postures (the spread
+            leaves too little room free of self-collision).
+        """
+        p = self._check_type(grasp_type)
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise InputError(f"Expected n as an integer >= 0, got {n!r}")
+        n = int(n)
+        if p.spread is None:
+            return np.tile(p.preshape, (n, 1)), np.tile(p.closed, (n, 1))
+        rng = np.random.default_rng(rng_or_seed)
+        lo = np.maximum(p.preshape - p.spread, self.lower)
+        hi = np.minimum(p.preshape + p.spread, self.upper)
+        delta = p.closed - p.preshape
+        limit = 100 * n + 100 if max_draws is None else int(max_draws)
+        pre, closed, draws = [], [], 0
+        while len(pre) < n:
+            if draws >= limit:
+                raise RobotModelError(
+                    f"Expected {n} postures of {grasp_type} on {self.name} in {limit} draws, "
+                    f"got {len(pre)}; the posture spread leaves too little room free of "
+                    "self-collision, narrow it"
+                )
+            draws += 1
+            q = rng.uniform(lo, hi)
+            qc = np.clip(q + delta, self.lower, self.upper)
+            wide = self.opening(q, links=p.opposition)
+            if wide < p.min_opening or self.opening(qc, links=p.opposition) >= wide:
+                continue
+            if self.self_collisions(q) or self.self_collisions(qc):
+                continue
+            pre.append(q)
+            closed.append(qc)
+        J = len(self.joint_names)
+        return np.array(pre).reshape(n, J), np.array(closed).reshape(n, J)
+
     # ------------------------------------------------------------------ geometry
 
     def collision_hulls(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
@@ -852,6 +1026,78 @@ class Hand:
         """One convex piece per URDF collision element: (link, vertices (V, 3) in the link
         frame, faces (F, 3)); a link may have several. The collision checks use these."""
         return [(n, v.copy(), f.copy()) for n, v, f in self._pieces]
+
+    def parent_link(self, link: str) -> str | None:
+        """The link a link hangs from (through one joint, fixed or moving); None for the root.
+
+        Raises
+        ------
+        InputError
+            For a name that is not a link of the hand.
+        """
+        try:
+            return self._link_parent[link]
+        except KeyError:
+            raise InputError(f"Expected a link of {self.name} among {sorted(self._link_parent)}, "
+                             f"got {link!r}") from None
+
+    def _self_collision_pairs(self) -> np.ndarray:
+        """Index pairs (i, j), i < j, of the collision pieces a self-collision check tests:
+        pieces of different links that are not parent and child (those meet at their joint)."""
+        names = [p[0] for p in self._pieces]
+        pairs = [(i, j) for i in range(len(names)) for j in range(i + 1, len(names))
+                 if names[i] != names[j] and self._link_parent.get(names[i]) != names[j]
+                 and self._link_parent.get(names[j]) != names[i]]
+        return np.array(pairs, dtype=np.int64).reshape(-1, 2)
+
+    def self_collisions(self, q) -> tuple[tuple[str, str], ...]:
+        """The pairs of links whose collision pieces overlap at ``q``.
+
+        Every pair of :meth:`collision_pieces` is tested with python-fcl (convex
+        against convex, after a bounding-box cull), except pieces of one link and
+        pieces of a link and its parent link, which meet at their joint.
+
+        Parameters
+        ----------
+        q : array-like, shape (n,)
+            Finger configuration, in :attr:`joint_names` order.
+
+        Returns
+        -------
+        tuple of (str, str)
+            The colliding link pairs, each once, in :attr:`link_names` order;
+            empty when the hand is free of itself.
+        """
+        import fcl
+
+        T = self.collision_piece_poses(q)
+        if self._fcl_pieces is None:
+            objects = []
+            for _, v, f in self._pieces:
+                faces = np.column_stack([np.full(len(f), 3), f]).ravel().tolist()
+                objects.append(fcl.CollisionObject(fcl.Convex(v, len(f), faces)))
+            self._fcl_pieces = objects
+        lo = np.empty((len(self._pieces), 3))
+        hi = np.empty((len(self._pieces), 3))
+        for k, (_, v, _) in enumerate(self._pieces):
+            w = v @ T[k, :3, :3].T + T[k, :3, 3]
+            lo[k], hi[k] = w.min(axis=0), w.max(axis=0)
+        i, j = self._self_pairs.T
+        near = np.all((lo[i] <= hi[j]) & (lo[j] <= hi[i]), axis=1)
+        request = fcl.CollisionRequest()
+        found = set()
+        for a, b in self._self_pairs[near]:
+            la, lb = self._piece_link[a], self._piece_link[b]
+            if (la, lb) in found:
+                continue
+            oa, ob = self._fcl_pieces[a], self._fcl_pieces[b]
+            oa.setRotation(T[a, :3, :3])
+            oa.setTranslation(T[a, :3, 3])
+            ob.setRotation(T[b, :3, :3])
+            ob.setTranslation(T[b, :3, 3])
+            if fcl.collide(oa, ob, request, fcl.CollisionResult()):
+                found.add((la, lb))
+        return tuple((self.link_names[a], self.link_names[b]) for a, b in sorted(found))
 
     def collision_meshes(self, q) -> list[tuple[str, object]]:
         """Per link, its convex collision hull (``trimesh.Trimesh``) in the wrist frame at ``q``."""
