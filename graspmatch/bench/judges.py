@@ -48,7 +48,16 @@ def disagreement_class(static, shake, mass) -> str:
 
     ``static`` accepted and ``shake`` dropped it:
 
+    - ``"pushed away while closing"``: the shake judge found no contact after
+      closing. The static judge holds the object still while the fingers
+      close on it; the simulated object is free (gravity off), so the first
+      finger to touch pushes it out of the others' reach;
     - ``"heavy: weight beyond the grip"``: the object weighs more than 0.3 kg;
+    - ``"light: squeezed out by the grip"``: it weighs under 0.1 kg. The
+      simulated fingers press with the hand's full force (70 N for the Franka
+      hand), the static judge assumes at most 20 N per contact; on a light,
+      curved object the soft contacts' slight tilt under that force pushes it
+      out (with 20 N servos the same grasps hold);
     - ``"weak closure: epsilon < 0.05"``: force closure holds, but only just, and
       the shaking's inertial loads (up to about 5 m/s^2) exceed it;
     - ``"one side only"``: every contact is on one opposition link's side, a
@@ -67,8 +76,12 @@ def disagreement_class(static, shake, mass) -> str:
     - ``"other"``.
     """
     if static.success and not shake.success:
+        if _reason(shake).startswith("closed on nothing"):
+            return "pushed away while closing"
         if mass > 0.3:
             return "heavy: weight beyond the grip"
+        if mass < 0.1:
+            return "light: squeezed out by the grip"
         if static.epsilon < 0.05:
             return "weak closure: epsilon < 0.05"
         if len(set(static.contact_links)) < 2:
@@ -89,9 +102,9 @@ def disagreement_class(static, shake, mass) -> str:
 class _AgreementJob:
     """Executor job: one (hand, object): static verdicts of all, shake verdicts of a subset."""
 
-    def __init__(self, per_object, seed, grasp_types, n_spin):
+    def __init__(self, per_object, seed, grasp_types, n_spin, in_hand=False):
         self.per_object, self.seed = per_object, seed
-        self.grasp_types, self.n_spin = grasp_types, n_spin
+        self.grasp_types, self.n_spin, self.in_hand = grasp_types, n_spin, in_hand
 
     def setup(self):
         return None
@@ -101,15 +114,17 @@ class _AgreementJob:
         hand = load_hand(hand_name)
         obj = make_object(name)
         types = [g for g in (self.grasp_types or hand.grasp_types) if g in hand.grasp_types]
-        config = HeuristicConfig(n_spin=self.n_spin)
+        config = HeuristicConfig(n_spin=self.n_spin, in_hand=self.in_hand)
         scene, candidates = heuristic_candidates(obj, hand, types, None, self.seed, config)
-        static = GraspJudge(scene, hand, config=JudgeConfig(mu_sweep=(JudgeConfig().mu,)))
+        table = not self.in_hand
+        static = GraspJudge(scene, hand, config=JudgeConfig(mu_sweep=(JudgeConfig().mu,),
+                                                            table=table))
         T_world_obj = scene.T_world_target
         judged = []
         t = time.perf_counter()
         for p, gt, T_obj_wrist, facts, (q_pre, q_closed) in candidates:
             T = T_world_obj @ T_obj_wrist
-            if T[2, 2] > config.max_approach_up:
+            if table and T[2, 2] > config.max_approach_up:
                 continue
             v = static.judge(T, gt, q_preshape=q_pre, q_closed=q_closed)
             if _reason(v).startswith("preshape collides"):
@@ -123,7 +138,7 @@ class _AgreementJob:
         take_ok = rng.permutation(ok)[:max(half, self.per_object - len(bad))]
         take_bad = rng.permutation(bad)[:self.per_object - len(take_ok)]
         chosen = sorted(int(i) for i in np.concatenate([take_ok, take_bad]))
-        shake = make_judge("shake", scene, hand)
+        shake = make_judge("shake", scene, hand, table=table)
         rows = []
         t = time.perf_counter()
         for k, i in enumerate(chosen):
@@ -163,7 +178,7 @@ def _summary(rows):
 
 def run_judge_agreement(hands=("franka", "allegro"), objects=DEFAULT_JUDGE_OBJECTS,
                         per_object=12, seed=0, grasp_types=None, n_spin=4, workers=1,
-                        progress=True) -> dict:
+                        progress=True, in_hand=False) -> dict:
     """Judge the heuristic's candidates with both judges and count where they agree.
 
     Parameters
@@ -183,6 +198,8 @@ def run_judge_agreement(hands=("franka", "allegro"), objects=DEFAULT_JUDGE_OBJEC
     workers : int
         Worker processes (1: this process).
     progress : bool
+    in_hand : bool
+        No table under the object (the heuristic's ``in_hand``).
 
     Returns
     -------
@@ -203,10 +220,12 @@ def run_judge_agreement(hands=("franka", "allegro"), objects=DEFAULT_JUDGE_OBJEC
     if progress:
         print(f"[bench judges] {len(tasks)} (hand, object) pairs, up to {per_object} shaken "
               "grasps each", file=sys.stderr, flush=True)
-    per = executor.map(_AgreementJob(int(per_object), int(seed), grasp_types, int(n_spin)), tasks)
+    per = executor.map(_AgreementJob(int(per_object), int(seed), grasp_types, int(n_spin),
+                                     bool(in_hand)), tasks)
     rows = [r for p in per for r in p["rows"]]
     result = dict(hands=list(hands), objects=list(objects), per_object=int(per_object),
-                  seed=int(seed), n_spin=int(n_spin), executor=executor.describe(),
+                  seed=int(seed), n_spin=int(n_spin), in_hand=bool(in_hand),
+                  executor=executor.describe(),
                   overall=_summary(rows),
                   by_hand={h: _summary([r for r in rows if r["hand"] == h]) for h in hands},
                   by_grasp_type={g: _summary([r for r in rows if r["grasp_type"] == g])

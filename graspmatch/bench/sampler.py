@@ -25,6 +25,7 @@ as markdown. The CLI verb ``graspmatch bench sampler`` calls
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 
@@ -78,8 +79,8 @@ class _DataJob:
 class _JudgeJob:
     """Executor job: judge one object's drawn grasps; a judge per object, built once."""
 
-    def __init__(self, hand, judge, scene_seed):
-        self.hand, self.judge, self.scene_seed = hand, judge, scene_seed
+    def __init__(self, hand, judge, scene_seed, table=True):
+        self.hand, self.judge, self.scene_seed, self.table = hand, judge, scene_seed, table
 
     def setup(self):
         return {}
@@ -89,9 +90,10 @@ class _JudgeJob:
         if name not in judges:
             scene = make_scene(name, seed=self.scene_seed)
             if self.judge == "static":
-                judge = GraspJudge(scene, self.hand, config=JudgeConfig(mu_sweep=(JudgeConfig().mu,)))
+                judge = GraspJudge(scene, self.hand, config=JudgeConfig(
+                    mu_sweep=(JudgeConfig().mu,), table=self.table))
             else:
-                judge = make_judge(self.judge, scene, self.hand)
+                judge = make_judge(self.judge, scene, self.hand, table=self.table)
             judges.clear()  # one object at a time: judges hold meshes and models
             judges[name] = (scene, judge)
         scene, judge = judges[name]
@@ -127,6 +129,25 @@ def _summary(by_object, grasp_types):
                 by_object=by_object)
 
 
+def sampling_time(sampler, props, grasp_types, batch=100, repeats=3) -> float:
+    """Milliseconds per grasp drawn in batches of ``batch`` (the best of ``repeats`` rounds).
+
+    One round draws a batch of every grasp type the sampler has for every
+    object in ``props`` (a mapping of name to properties).
+    """
+    types = [gt for gt in grasp_types if gt in sampler.grasp_types]
+    best = math.inf
+    for r in range(int(repeats)):
+        t = time.perf_counter()
+        k = 0
+        for i, p in enumerate(props.values()):
+            for gt in types:
+                k += len(sampler.sample(p, gt, batch, seed=[r, i]))
+        if k:
+            best = min(best, 1000.0 * (time.perf_counter() - t) / k)
+    return best if math.isfinite(best) else float("nan")
+
+
 def _folds(objects, folds, seed):
     """Groups of held-out objects: one each (folds None) or ``folds`` seeded groups."""
     if folds is None:
@@ -142,7 +163,7 @@ def _folds(objects, folds, seed):
 def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=True, *,
                           holdout=True, variants=None, cache_dir="out/sampler_data",
                           config=None, folds=None, judge="static", data_judge="static",
-                          postures=1, max_candidates=None, workers=1) -> dict:
+                          postures=1, max_candidates=None, workers=1, in_hand=False) -> dict:
     """Fit every sampler variant on heuristic grasps and judge what each draws.
 
     Parameters
@@ -173,20 +194,25 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         cross-validation), or None for one object at a time.
     judge : {"static", "shake"}
         The judge of the drawn grasps.
-    data_judge : {"static", "shake"}
-        The judge that accepts the heuristic's training grasps.
+    data_judge : {"static", "shake", "both"}
+        The judge that accepts the heuristic's training grasps (see
+        :class:`graspmatch.sim.heuristic.HeuristicConfig`).
     postures : int
         Postures drawn per grasp type for the heuristic (:class:`HeuristicConfig`).
     max_candidates : int or None
         The heuristic's candidates per part and grasp type (None: all).
     workers : int
         Worker processes for the heuristic and the judging (1: this process).
+    in_hand : bool
+        Generate and judge the grasps in the hand alone, no table under the
+        object (:class:`HeuristicConfig`), as the source does (False).
 
     Returns
     -------
     dict
         JSON-able: the settings, the training set's size per object and grasp
-        type, the folds, and for ``"seen"`` (and ``"held_out"``) per variant the
+        type, the objects judged (``objects``: those with a training grasp; the
+        others in ``not_judged``), the folds, and for ``"seen"`` (and ``"held_out"``) per variant the
         success counts and rates overall, by grasp type and by object and grasp
         type (with the judge's reasons), the fitting, sampling and judging
         times, and the sampling time per grasp.
@@ -196,9 +222,11 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         raise InputError("Expected at least one object for the sampler benchmark, got none")
     if int(n) < 1:
         raise InputError(f"Expected n >= 1 grasps per variant and grasp type, got {n}")
-    for j in (judge, data_judge):
-        if j not in JUDGE_KINDS:
-            raise InputError(f"Expected a judge among {JUDGE_KINDS}, got {j!r}")
+    if judge not in JUDGE_KINDS:
+        raise InputError(f"Expected a judge among {JUDGE_KINDS}, got {judge!r}")
+    if data_judge not in JUDGE_KINDS + ("both",):
+        raise InputError(f"Expected a data judge among {JUDGE_KINDS + ('both',)}, "
+                         f"got {data_judge!r}")
     n = int(n)
     hand_obj = load_hand(hand)
     grasp_types = tuple(hand_obj.grasp_types if grasp_types is None else grasp_types)
@@ -209,7 +237,6 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         if v not in VARIANTS:
             raise InputError(f"Expected variants among {VARIANTS}, got {v!r}")
     config = SamplerConfig() if config is None else config
-    groups = _folds(objects, folds, seed) if holdout else []
     executor = make_executor("serial" if int(workers) <= 1 else "process", int(workers))
 
     def log(msg):
@@ -220,13 +247,21 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     log(f"training grasps of {len(objects)} objects with {hand_obj.name} "
         f"(the heuristic and the {data_judge} judge; cached)")
     hconfig = HeuristicConfig(judge_kind=data_judge, postures=int(postures),
-                              max_candidates=max_candidates)
+                              max_candidates=max_candidates, in_hand=bool(in_hand))
     parts = executor.map(_DataJob(hand_obj.name, seed, grasp_types, cache_dir, hconfig), objects)
     dataset = GraspDataset.concatenate(parts)
     t_data = time.perf_counter() - t0
     train_counts = {o: {gt: int(((dataset.object_name == o) & (dataset.grasp_type == gt)).sum())
                         for gt in grasp_types} for o in objects}
     props = {o: object_properties(o) for o in objects}
+    # an object the heuristic finds no grasp on (too big for every type's opening) is
+    # reported with its zero counts and not judged
+    judged = tuple(o for o in objects if sum(train_counts[o].values()) > 0)
+    skipped = [o for o in objects if o not in judged]
+    if not judged:
+        raise InputError(f"The heuristic found no grasp of {list(grasp_types)} on any of "
+                         f"{list(objects)}")
+    groups = _folds(judged, folds, seed) if holdout else []
 
     def fit_types(ds):
         """Grasp types of ``ds`` with enough grasps to fit."""
@@ -234,18 +269,20 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         return ds.subset(np.isin(ds.grasp_type, keep)), keep
 
     scene_seed = seed + _EVAL_SEED_OFFSET
-    result = dict(hand=hand_obj.name, objects=list(objects), n=n, seed=int(seed),
+    result = dict(hand=hand_obj.name, objects=list(judged), not_judged=skipped, n=n,
+                  seed=int(seed),
                   grasp_types=list(grasp_types), variants=list(variants),
                   judge=dict(kind=judge, mu=JudgeConfig().mu, scene_seed=scene_seed),
                   data_judge=data_judge, postures=int(postures), folds=groups,
+                  in_hand=bool(in_hand),
                   train_grasps=train_counts, config=config.__dict__.copy(),
                   dataset_seconds=t_data, executor=executor.describe())
-    protocols = [("seen", list(objects))] + [("held_out", g) for g in groups]
+    protocols = [("seen", list(judged))] + [("held_out", g) for g in groups]
     out = {"seen": {v: {} for v in variants}}
     if holdout:
         out["held_out"] = {v: {} for v in variants}
     timing = {v: dict(fit_s=0.0, sample_s=0.0, samples=0, judge_s=0.0) for v in variants}
-    job = _JudgeJob(hand_obj.name, judge, scene_seed)
+    job = _JudgeJob(hand_obj.name, judge, scene_seed, table=not in_hand)
     for protocol, evaluate in protocols:
         train = dataset if protocol == "seen" else dataset.without_objects(evaluate)
         train, kept = fit_types(train)
@@ -267,11 +304,14 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                         items.append((gt, np.zeros((0, 4, 4)), 0))
                         continue
                     t = time.perf_counter()
-                    g = sampler.sample(props[o], gt, n, seed=[seed, objects.index(o), gi])
+                    g = sampler.sample(props[o], gt, n, seed=[seed, judged.index(o), gi])
                     timing[v]["sample_s"] += time.perf_counter() - t
                     timing[v]["samples"] += len(g)
                     items.append((gt, g.T_obj_wrist, seed + 7919 * gi))
                 tasks.append((o, items))
+            if protocol == "seen":
+                timing[v]["ms_per_sample_batch100"] = sampling_time(
+                    sampler, {o: props[o] for o in evaluate}, grasp_types)
             t = time.perf_counter()
             verdicts = executor.map(job, tasks)
             timing[v]["judge_s"] += time.perf_counter() - t
@@ -312,6 +352,9 @@ def format_table(result) -> str:
              "training grasps: " + ", ".join(
                  f"{o} " + "/".join(str(result["train_grasps"][o][g]) for g in gts)
                  for o in result["objects"]) + f" ({'/'.join(gts)})"]
+    if result.get("not_judged"):
+        lines.append("no training grasp found on (not judged): "
+                     + ", ".join(result["not_judged"]))
     for protocol, title in (("seen", "objects in training"),
                             ("held_out", "object held out of training")):
         if protocol not in result:
@@ -336,10 +379,12 @@ def format_table(result) -> str:
             lines.append(f"| {v} | " + " | ".join(cells) + " |")
     timing = result.get("timing") or {}
     if timing:
-        lines += ["", "| variant | fit s | ms per sample | judge s |", "|---|---|---|---|"]
+        lines += ["", "| variant | fit s | ms per sample (batches of n) | ms per sample "
+                      "(batches of 100) | judge s |", "|---|---|---|---|---|"]
         for v in result["variants"]:
             t = timing[v]
             lines.append(f"| {v} | {t['fit_s']:.1f} | {t.get('ms_per_sample', float('nan')):.2f}"
+                         f" | {t.get('ms_per_sample_batch100', float('nan')):.3f}"
                          f" | {t['judge_s']:.1f} |")
     return "\n".join(lines)
 
@@ -367,13 +412,17 @@ def add_sampler_arguments(parser, count=int, seed=int):
     parser.add_argument("--judge", choices=JUDGE_KINDS, default="static",
                         help="judge of the drawn grasps: static force closure (default) or "
                              "shake (MuJoCo: shaken, then 5 s under gravity)")
-    parser.add_argument("--data-judge", choices=JUDGE_KINDS, default="static",
-                        help="judge of the heuristic's training grasps (default static)")
+    parser.add_argument("--data-judge", choices=JUDGE_KINDS + ("both",), default="static",
+                        help="judge of the heuristic's training grasps: static (default), "
+                             "shake, or both (shaken only where the static judge accepts)")
     parser.add_argument("--postures", type=count, default=1,
                         help="postures drawn per grasp type for the heuristic (default 1: the "
                              "type's fixed preshape)")
     parser.add_argument("--max-candidates", type=count, default=None,
                         help="the heuristic's candidates per part and grasp type (default all)")
+    parser.add_argument("--in-hand", action="store_true",
+                        help="generate and judge grasps in the hand alone, no table under the "
+                             "object, as the source does")
     parser.add_argument("--workers", type=count, default=1,
                         help="worker processes for the heuristic and the judging (default 1)")
     parser.add_argument("--condition", choices=("auto", "shape", "size"), default="auto",
@@ -408,7 +457,8 @@ def run_sampler_cli(args) -> int:
                                    holdout=not args.no_holdout, cache_dir=args.cache_dir,
                                    config=config, folds=args.folds, judge=args.judge,
                                    data_judge=args.data_judge, postures=args.postures,
-                                   max_candidates=args.max_candidates, workers=args.workers)
+                                   max_candidates=args.max_candidates, workers=args.workers,
+                                   in_hand=args.in_hand)
     ready = json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
         write_json(args.json_out, ready, force=force)

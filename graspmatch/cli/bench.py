@@ -20,6 +20,7 @@ from graspmatch.bench.judges import DEFAULT_JUDGE_OBJECTS, format_agreement, run
 from graspmatch.bench.report import check_outputs, json_ready, plot_result, write_json
 from graspmatch.bench.sampler import add_sampler_arguments, run_sampler_cli
 from graspmatch.bench.segment import run_segment
+from graspmatch.bench.serve import run_serve_bench
 from graspmatch.bench.speed import run_speed
 from graspmatch.bench.transfer import run_transfer
 from graspmatch.cli.args import non_negative_int, positive_int, seed_int
@@ -216,6 +217,39 @@ def add_arguments(parser):
                     "baselines on the heuristic's judged grasps, draw grasps from each and "
                     "judge them."), count=positive_int, seed=seed_int)
 
+    v = sub.add_parser("serve", help="latency of graspmatch serve against a graspmatch query "
+                                     "process per request",
+                       description="Ask graspmatch serve (a subprocess, over HTTP) and "
+                                   "graspmatch query --json (a new process each) the same "
+                                   "full-library query on the bundled demo scene: p50 and p99 "
+                                   "latency, the ratio CLI/serve, throughput with concurrent "
+                                   "clients, and whether the answers agree.")
+    v.add_argument("--requests", type=positive_int, default=100,
+                   help="sequential requests to the server (default 100)")
+    v.add_argument("--cli-requests", type=positive_int, default=5,
+                   help="graspmatch query processes, fewer since each pays the process start "
+                        "(default 5)")
+    v.add_argument("--clients", type=positive_int, default=2,
+                   help="concurrent clients of the throughput run (default 2)")
+    v.add_argument("--concurrent-requests", type=positive_int, default=20, metavar="N",
+                   help="requests the concurrent clients send in all (default 20)")
+    v.add_argument("--k", type=positive_int, default=5, help="grasps per query (default 5)")
+    v.add_argument("--library", metavar="DIR", default=str(default_library()),
+                   help="template library folder (default: the bundled library)")
+    v.add_argument("--hand", default="franka", help="hand whose templates answer (default "
+                                                    "franka)")
+    v.add_argument("--seed", type=seed_int, default=0,
+                   help="seed of the first request; request i uses seed + i (default 0)")
+    v.add_argument("--json-out", metavar="FILE", default=None,
+                   help="where to write every figure and the settings (default "
+                        "out/bench_serve.json); an existing file is replaced only if "
+                        "graspmatch wrote it, unless --force")
+    v.add_argument("--force", action="store_true",
+                   help="replace --json-out even when graspmatch did not write it")
+    v.add_argument("--json", action="store_true", help="print the figures as JSON on stdout")
+    v.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    v.set_defaults(plots="none")  # no plot: the table and the JSON say it all
+
     j = sub.add_parser("judges", help="agreement of the static judge and the shake judge",
                        description="Judge the heuristic's candidate grasps with the static "
                                    "force-closure judge and a seeded subset with the shake judge "
@@ -231,6 +265,8 @@ def add_arguments(parser):
     j.add_argument("--types", nargs="+", default=None, metavar="TYPE", dest="grasp_types",
                    help="grasp types (default: each hand's)")
     j.add_argument("--seed", type=seed_int, default=0, help="seed (default 0)")
+    j.add_argument("--in-hand", action="store_true",
+                   help="no table under the object (grasps judged in the hand alone)")
     j.add_argument("--workers", type=positive_int, default=1,
                    help="worker processes (default 1)")
     j.add_argument("--json-out", default="out/bench_judges.json",
@@ -246,7 +282,8 @@ def _run_judges(args) -> int:
     for o in args.objects or DEFAULT_JUDGE_OBJECTS:
         objects.extend(OBJECT_SETS.get(o, (o,)))
     result = run_judge_agreement(args.hands, objects, args.per_object, args.seed,
-                                 args.grasp_types, workers=args.workers)
+                                 args.grasp_types, workers=args.workers,
+                                 in_hand=args.in_hand)
     path = write_json(args.json_out, json_ready(result), force=args.force)
     print(format_agreement(result))
     print(f"figures: {path}", file=sys.stderr)
@@ -270,6 +307,10 @@ def run_bench(args) -> int:
     elif args.experiment == "speed":
         result = run_speed(args.library, args.hand, args.cluster, args.object, args.seed,
                            args.sizes, args.library_sizes, args.repeats, arm, progress)
+    elif args.experiment == "serve":
+        result = run_serve_bench(args.requests, args.cli_requests, args.clients,
+                                 args.concurrent_requests, args.k, args.seed, args.library,
+                                 args.hand, progress)
     else:
         if args.workers is not None and args.workers < 1:
             raise InputError(f"--workers expects an integer >= 1, got {args.workers}")

@@ -187,11 +187,13 @@ class HeuristicConfig:
         approach (metres; 0 and 10 mm): the Franka hand's pads sit 37 mm in
         front of its palm, about the radius of a mug, so a mug centred between
         them touches the palm.
-    judge_kind : {"static", "shake"}
+    judge_kind : {"static", "shake", "both"}
         Which judge accepts a grasp: the force-closure judge
-        (:class:`graspmatch.sim.judge.GraspJudge`) or the dynamic one that
+        (:class:`graspmatch.sim.judge.GraspJudge`), the dynamic one that
         shakes the hand and holds the object under gravity
-        (:class:`graspmatch.sim.shake.ShakeJudge`, about a second a grasp).
+        (:class:`graspmatch.sim.shake.ShakeJudge`, a fraction of a second a
+        grasp), or both in turn (the shake test only for what the static
+        judge accepts: the cheap screen first).
     postures : int
         Postures per grasp type (1: the type's fixed preshape). With more,
         that many preshape and closed postures are drawn from the type's
@@ -201,6 +203,11 @@ class HeuristicConfig:
     max_candidates : int or None
         At most this many candidates per part and grasp type, a seeded random
         subset (None: all); bounds the time of the slower judge.
+    in_hand : bool
+        Judge the grasp in the hand alone, with no table under the object
+        (False). The source generates its precision grasps so: the object is
+        placed in the hand, then shaken and held. Approaches from below are
+        then kept too.
     """
 
     judge: object = None
@@ -215,6 +222,7 @@ class HeuristicConfig:
     judge_kind: str = "static"
     postures: int = 1
     max_candidates: int | None = None
+    in_hand: bool = False
 
 
 @dataclass(frozen=True)
@@ -451,11 +459,15 @@ def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
     scene, candidates = heuristic_candidates(obj, hand, grasp_types, parts, seed, config)
     grasp_types = tuple(hand.grasp_types if grasp_types is None else grasp_types)
     T_world_obj = scene.T_world_target
-    if config.judge_kind == "static":
-        judge_config = config.judge or JudgeConfig(mu_sweep=(JudgeConfig().mu,))
-        judge = GraspJudge(scene, hand, config=judge_config)
-    else:
-        judge = make_judge(config.judge_kind, scene, hand)
+    if config.judge_kind not in ("static", "shake", "both"):
+        raise InputError(f"Expected judge_kind 'static', 'shake' or 'both', got "
+                         f"{config.judge_kind!r}")
+    table = not config.in_hand
+    judge_config = config.judge or JudgeConfig(mu_sweep=(JudgeConfig().mu,), table=table)
+    judge = (make_judge("shake", scene, hand, table=table) if config.judge_kind == "shake"
+             else GraspJudge(scene, hand, config=judge_config))
+    shake = (make_judge("shake", scene, hand, table=table) if config.judge_kind == "both"
+             else None)
     if observation == "mesh":
         observation = Observation.from_sim_object(obj)
     elif observation == "view":
@@ -477,11 +489,16 @@ def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
     for p, gt, T_obj_wrist, facts, (q_pre, q_closed) in iterator:
         T_world_wrist = T_world_obj @ T_obj_wrist
         by_type[gt]["candidates"] += 1
-        if T_world_wrist[2, 2] > config.max_approach_up:
+        if table and T_world_wrist[2, 2] > config.max_approach_up:
             n_below += 1
             continue
         by_type[gt]["judged"] += 1
         v = judge.judge(T_world_wrist, gt, q_preshape=q_pre, q_closed=q_closed)
+        if v.success and shake is not None:
+            shaken = shake.judge(T_world_wrist, gt, q_preshape=q_pre, q_closed=q_closed,
+                                 seed=seed + len(demos))
+            if not shaken.success:
+                v = shaken
         reasons[v.reason.split(":")[0]] += 1
         if not v.success:
             continue

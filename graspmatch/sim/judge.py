@@ -76,6 +76,9 @@ class JudgeConfig:
     contacts_per_link : point contacts kept per touching link's patch (4).
     antipodal_mu : friction coefficient of the strict antipodal verdict (0.5, below the
         reported mu: the two opposition contacts alone must hold with margin).
+    table : whether the table is an obstacle (True). False judges the grasp in the hand
+        alone, the object held where it stands, as the source generates its precision
+        grasps (the object placed in the hand, no support under it).
     """
 
     mu: float = 0.6
@@ -87,6 +90,7 @@ class JudgeConfig:
     grip_force: float = 20.0
     contacts_per_link: int = 4
     antipodal_mu: float = 0.5
+    table: bool = True
 
 
 @dataclass(frozen=True)
@@ -182,8 +186,9 @@ class GraspJudge:
         self._target = fcl.CollisionObject(_bvh(self.target.mesh.vertices, self.target.mesh.faces),
                                            _fcl_transform(self.T_world_obj))
         self._obstacles.append(("target", self._target))
-        self._obstacles.append(("table", fcl.CollisionObject(
-            _bvh(scene.table.vertices, scene.table.faces), _fcl_transform(np.eye(4)))))
+        if config.table:
+            self._obstacles.append(("table", fcl.CollisionObject(
+                _bvh(scene.table.vertices, scene.table.faces), _fcl_transform(np.eye(4)))))
         for i, obj in enumerate(scene.objects):
             if i != self.object_index:
                 self._obstacles.append((f"object:{obj.name}", fcl.CollisionObject(

@@ -28,8 +28,8 @@ Three sets (:data:`OBJECT_SETS`):
   :mod:`graspmatch.sim.procedural`).
 
 Beside the catalogue, :data:`PROCEDURAL_SHAPES` names seeded shapes
-``"shape-<n>"`` (cans, blocks, balls, lumps, compounds and bottles of sizes a
-hand can pinch, drawn from ``n``), which :func:`make_object` builds like any
+``"shape-<n>"`` (cans, blocks, balls, lumps, compounds and bottles, 1 to 4.5
+cm across, sizes a hand can pinch, drawn from ``n``), which :func:`make_object` builds like any
 catalogue name; they cover the space of sizes and proportions that a grasp
 sampler is conditioned on, and are kept out of :func:`list_objects` (and so
 out of the scenes' distractors).
@@ -1410,7 +1410,8 @@ _SHAPE_FAMILIES = ("can", "block", "ball", "lump", "compound", "bottle")
 def _shape_spec(n: int) -> tuple[str, dict]:
     """(kind, parameters) of ``"shape-<n>"``: family ``n`` mod 6, sizes drawn from seed ``n``.
 
-    Sizes stay in a precision grasp's range (2 to 9 cm across the narrow side);
+    Sizes stay in a precision grasp's range (about 1 to 4.5 cm across the
+    narrow side, up to 12 cm long);
     a draw the kind's check refuses is drawn again from the same stream.
     """
     rng = np.random.default_rng(7919 + n)
@@ -1418,26 +1419,28 @@ def _shape_spec(n: int) -> tuple[str, dict]:
     for _ in range(50):
         u = rng.uniform
         if kind == "can":
-            r = u(0.014, 0.038)
-            p = dict(radius=r, height=u(0.04, 0.15), rim_radius=0.85 * r, rim_height=0.006)
+            r = u(0.006, 0.022)
+            p = dict(radius=r, height=u(0.03, 0.12), rim_radius=0.85 * r,
+                     rim_height=min(0.006, 0.3 * r))
         elif kind == "block":
-            p = dict(width=u(0.03, 0.11), depth=u(0.02, 0.07), height=u(0.02, 0.11),
-                     corner_radius=u(0.001, 0.006), density=u(400.0, 1000.0))
+            p = dict(width=u(0.015, 0.08), depth=u(0.01, 0.045), height=u(0.01, 0.08),
+                     corner_radius=u(0.0008, 0.003), density=u(400.0, 1000.0))
         elif kind == "ball":
-            p = dict(radius=u(0.018, 0.042), density=u(200.0, 900.0))
+            p = dict(radius=u(0.008, 0.025), flat=0.0015, density=u(200.0, 900.0))
         elif kind == "lump":
-            p = dict(radius_x=u(0.02, 0.05), radius_y=u(0.015, 0.04), radius_z=u(0.012, 0.035),
-                     noise=u(0.05, 0.2), frequency=u(2.0, 4.0), seed=int(rng.integers(1000)),
-                     density=u(800.0, 2000.0))
+            p = dict(radius_x=u(0.01, 0.035), radius_y=u(0.008, 0.025),
+                     radius_z=u(0.006, 0.02), noise=u(0.05, 0.2), frequency=u(2.0, 4.0),
+                     seed=int(rng.integers(1000)), flat=0.001, density=u(800.0, 2000.0))
         elif kind == "compound":
             p = dict(seed=int(rng.integers(1000, 2000)), pieces=int(rng.integers(2, 5)),
-                     size=u(0.03, 0.05), max_extent=0.12)
+                     size=u(0.012, 0.03), max_extent=0.08)
         else:  # bottle
-            r = u(0.018, 0.035)
-            h = u(0.09, 0.2)
+            r = u(0.008, 0.022)
+            h = u(0.05, 0.15)
             p = dict(radius=r, height=h, body_height=u(0.5, 0.65) * h,
                      shoulder_height=u(0.12, 0.2) * h, neck_radius=u(0.35, 0.5) * r,
-                     cap_height=u(0.01, 0.018))
+                     cap_height=u(0.006, 0.012), cap_lip=min(0.0015, 0.1 * r),
+                     bevel=min(0.004, 0.2 * r))
         params = {**_KINDS[kind].defaults, **p}
         try:
             _KINDS[kind].check(params)

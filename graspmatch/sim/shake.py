@@ -170,6 +170,8 @@ class ShakeConfig:
     cache_dir : folder of the decompositions on disk, relative to the working
         folder ("out/cache/coacd"); None keeps them in memory only.
     seed : the default seed of the shake's axis order and phases (0).
+    table : whether the preshape check counts the table (True; the static judge's
+        ``JudgeConfig.table``). The table never takes part in the simulation.
     """
 
     mu: float = 0.6
@@ -191,6 +193,7 @@ class ShakeConfig:
     max_hulls: int = 16
     cache_dir: str | None = "out/cache/coacd"
     seed: int = 0
+    table: bool = True
 
     def __post_init__(self):
         for name in ("mu", "timestep", "close_time", "tolerance"):
@@ -606,7 +609,8 @@ class ShakeJudge:
         self.hand = load_hand(hand)
         self.config = config
         self.static = GraspJudge(scene, self.hand, object_index,
-                                 JudgeConfig(mu=config.mu, mu_sweep=(config.mu,)))
+                                 JudgeConfig(mu=config.mu, mu_sweep=(config.mu,),
+                                             table=config.table))
         self.object_index = self.static.object_index
         self.target = scene.objects[self.object_index]
         self.T_world_obj = np.asarray(scene.T_world_obj[self.object_index], dtype=np.float64)
@@ -819,7 +823,7 @@ class ShakeJudge:
                        displacement=state["moved"], rotation_deg=math.degrees(state["turned"]))
 
 
-def make_judge(kind, scene, hand, object_index=None, mu=None):
+def make_judge(kind, scene, hand, object_index=None, mu=None, table=True):
     """A grasp judge of one scene by kind: ``"static"`` or ``"shake"``.
 
     Parameters
@@ -833,6 +837,8 @@ def make_judge(kind, scene, hand, object_index=None, mu=None):
         The object to grasp (default the scene's target).
     mu : float, optional
         Friction coefficient (default the judge's, 0.6).
+    table : bool
+        Whether the table is an obstacle of the preshape (``JudgeConfig.table``).
 
     Returns
     -------
@@ -856,7 +862,9 @@ def make_judge(kind, scene, hand, object_index=None, mu=None):
             raise InputError(f"Expected a friction coefficient mu > 0, got {mu!r}")
         mu = value
     if kind == "static":
-        config = JudgeConfig() if mu is None else JudgeConfig(mu=mu)
+        config = JudgeConfig(table=bool(table)) if mu is None else JudgeConfig(mu=mu,
+                                                                               table=bool(table))
         return GraspJudge(scene, hand, object_index, config)
-    config = ShakeConfig() if mu is None else ShakeConfig(mu=mu)
+    config = (ShakeConfig(table=bool(table)) if mu is None
+              else ShakeConfig(mu=mu, table=bool(table)))
     return ShakeJudge(scene, hand, object_index, config)

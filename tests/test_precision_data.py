@@ -1,0 +1,97 @@
+"""The heuristic's posture draws and judges, the judges' agreement, the sampler benchmark's folds."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from graspmatch.bench.judges import disagreement_class, run_judge_agreement
+from graspmatch.bench.sampler import run_sampler_benchmark
+from graspmatch.exceptions import InputError
+from graspmatch.sim.heuristic import (HeuristicConfig, heuristic_candidates,
+                                      heuristic_demonstrations)
+
+
+def test_heuristic_draws_postures_and_counts_per_type():
+    config = HeuristicConfig(n_spin=2, postures=3, max_candidates=12)
+    r = heuristic_demonstrations("can-slim", "allegro", grasp_types=["palmar_pinch", "tip_pinch"],
+                                 parts=["body"], seed=0, config=config)
+    assert set(r.by_type) == {"palmar_pinch", "tip_pinch"}
+    assert all(c["candidates"] == 12 for c in r.by_type.values())  # capped per part and type
+    assert sum(c["judged"] for c in r.by_type.values()) == r.n_judged == sum(r.reasons.values())
+    assert sum(c["accepted"] for c in r.by_type.values()) == r.n_accepted
+    scene, cands = heuristic_candidates("can-slim", "allegro", ["palmar_pinch"], ["body"], seed=0,
+                                        config=config)
+    postures = {f["posture"] for _, _, _, f, _ in cands}
+    assert len(postures) > 1  # the candidates take the drawn postures in turn
+    pre = np.array([q for _, _, _, _, (q, _) in cands])
+    assert len({tuple(np.round(q, 9)) for q in pre}) == len(postures)
+    with pytest.raises(InputError):
+        heuristic_demonstrations("can-slim", "allegro", grasp_types=["tip_pinch"],
+                                 config=HeuristicConfig(judge_kind="oracle", max_candidates=2))
+
+
+def _verdict(success, reason="ok", epsilon=0.2, links=("a", "b")):
+    return SimpleNamespace(success=success, reason=reason, epsilon=epsilon, contact_links=links)
+
+
+def test_disagreements_are_classified():
+    ok, drop = _verdict(True), _verdict(False, "dropped: object moved 3 cm")
+    assert disagreement_class(ok, ok, 0.2) == "agree"
+    assert disagreement_class(ok, drop, 0.5).startswith("heavy")
+    assert disagreement_class(ok, drop, 0.05).startswith("light")
+    assert disagreement_class(_verdict(True, epsilon=0.01), drop, 0.2).startswith("weak closure")
+    assert disagreement_class(_verdict(True, links=("a",)), drop, 0.2) == "one side only"
+    assert disagreement_class(ok, drop, 0.2) == "slips in simulation"
+    pushed = _verdict(False, "closed on nothing: no contact")
+    assert disagreement_class(ok, pushed, 0.05) == "pushed away while closing"
+    nfc = _verdict(False, "no force closure with 6 contact(s) at mu=0.6")
+    assert disagreement_class(nfc, ok, 0.2) == "held without closure"
+    assert disagreement_class(_verdict(False, "closed on nothing: x"), ok, 0.2).startswith("no contact")
+
+
+def test_judge_agreement_compares_the_same_grasps():
+    r = run_judge_agreement(["franka"], ["can-slim"], per_object=4, seed=0, n_spin=2,
+                            progress=False)
+    rows = r["rows"]
+    assert 0 < len(rows) <= 4
+    s = r["overall"]
+    assert s["n"] == len(rows) == s["both_hold"] + s["both_fail"] + s["static_only"] + s["shake_only"]
+    assert s["agree"] == sum(row["static"] == row["shake"] for row in rows)
+    assert sum(s["classes"].values()) == len(rows) - s["agree"]
+    assert all(row["hand"] == "franka" and row["object"] == "can-slim" for row in rows)
+
+
+def test_sampler_benchmark_holds_out_folds_of_objects(tmp_path):
+    objects = ["can-slim", "shape-12", "shape-18"]
+    r = run_sampler_benchmark(objects, "franka", 2, 0, grasp_types=["pinch"], progress=False,
+                              cache_dir=tmp_path, folds=3, variants=["factorised"],
+                              config=None)
+    assert sorted(o for g in r["folds"] for o in g) == sorted(objects)
+    assert all(len(g) == 1 for g in r["folds"])
+    held = r["held_out"]["factorised"]["by_object"]
+    assert set(held) == set(objects)
+    assert r["seen"]["factorised"]["overall"]["n"] == 2 * len(objects)
+    assert r["config"]["condition"] == "auto"
+    assert r["timing"]["factorised"]["samples"] == 4 * len(objects)
+    assert r["timing"]["factorised"]["ms_per_sample"] > 0
+    with pytest.raises(InputError):
+        run_sampler_benchmark(objects, "franka", 2, 0, grasp_types=["pinch"], progress=False,
+                              cache_dir=tmp_path, judge="oracle")
+
+
+def test_in_hand_judges_ignore_the_table():
+    from graspmatch.sim.judge import GraspJudge, JudgeConfig
+    from graspmatch.sim.scene import make_scene
+    from graspmatch.sim.shake import make_judge
+
+    scene = make_scene("can-slim", seed=0)
+    T = np.eye(4)  # approach straight up, the palm 8 cm under the table top, beside the can
+    T[:3, 3] = scene.T_world_target[:3, 3] + [0.15, 0.0, -0.08]
+    with_table = GraspJudge(scene, "franka").judge(T, "pinch")
+    assert with_table.reason.startswith("preshape collides") and "table" in with_table.reason
+    without = GraspJudge(scene, "franka", config=JudgeConfig(table=False)).judge(T, "pinch")
+    assert "table" not in without.reason
+    assert "table" not in make_judge("shake", scene, "franka", table=False).judge(T, "pinch").reason
