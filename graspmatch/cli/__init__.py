@@ -35,6 +35,8 @@ VERBS = (
              "bundled library", "graspmatch.cli.query", "add_demo_arguments"),
     ("prepare", "compile the kernels now (once per install) so the first query is fast",
      "graspmatch.cli.query", "add_prepare_arguments"),
+    ("serve", "a resident grasp server: HTTP POST /query answers as query --json does, "
+              "without a process start per request", "graspmatch.cli.serve", "add_arguments"),
     ("bench", "the grasp-template experiments: transfer (Table 1), align accuracy, speed",
      "graspmatch.cli.bench", "add_arguments"),
 )

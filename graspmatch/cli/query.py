@@ -273,6 +273,81 @@ def read_scene(scene_path, units, viewpoint):
     return points, viewpoint, labelled
 
 
+def build_engine(args, T_world_base, library=None, part_classifier=None) -> GraspEngine:
+    """The engine the query options ask for: ``--library``, ``--hand``, ``--arm`` (placed at
+    ``T_world_base``), ``--rank`` and ``--completion``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed ``query`` options (``graspmatch serve`` parses a request into the same).
+    T_world_base : array-like, shape (4, 4)
+        The arm's base in the world frame (unused with ``--arm none``).
+    library : TemplateLibrary, optional
+        A library loaded already, instead of ``args.library`` (``graspmatch serve``
+        shares one between its engines).
+    part_classifier : PartClassifier, optional
+        Default: the library folder's ``part_classifier.json``, if any.
+
+    Returns
+    -------
+    GraspEngine
+    """
+    arm = None
+    if args.arm != "none":
+        arm = load_arm(args.arm, hand=args.hand, T_world_base=T_world_base)
+    config = EngineConfig(rank=args.rank,
+                          completion=None if args.completion == "none" else args.completion)
+    return GraspEngine(args.library if library is None else library, args.hand, arm=arm,
+                       config=config, part_classifier=part_classifier)
+
+
+def query_engine(engine, args, points, part, viewpoint):
+    """``engine.query`` with the query options ``--cluster``, ``--object``, ``--k``, ``--seed``
+    and ``--min-probability``.
+
+    Parameters
+    ----------
+    engine : GraspEngine
+    args : argparse.Namespace
+        Parsed ``query`` options.
+    points : ndarray, shape (N, 3)
+        The scene, world frame, metres; NaN rows allowed.
+    part : OrientedBox, ndarray of int or bool, or None
+        The part (None: the scene is segmented).
+    viewpoint : ndarray, shape (3,), or None
+        The sensor position, world frame, metres.
+
+    Returns
+    -------
+    QueryResult
+
+    Raises
+    ------
+    InputError
+        ``--object`` with a part, and whatever the engine refuses.
+    """
+    cluster = args.cluster
+    if cluster is not None and cluster.isdigit():
+        cluster = int(cluster)
+    object_id = getattr(args, "object", None)
+    if object_id is not None and part is not None:
+        raise InputError("--object picks an object of the segmented scene: use it without "
+                         "--part-obb, --part-indices and --part-label")
+    return engine.query(points, part, cluster=cluster, k=args.k, seed=args.seed,
+                        viewpoint=viewpoint, object_id=object_id,
+                        min_probability=getattr(args, "min_probability", 0.5))
+
+
+def result_json(result, args) -> str:
+    """The JSON text ``query --json`` prints for ``result`` (``--format moveit``: the MoveIt
+    list), without the final new line; ``--frame-id`` names the world frame."""
+    frame_id = getattr(args, "frame_id", "world")
+    if getattr(args, "format", "graspmatch") == "moveit":
+        return json.dumps(result.to_moveit(frame_id), indent=1)
+    return json.dumps(result.to_dict(frame_id), indent=1, default=float)
+
+
 def _run(args, scene_path, units, viewpoint, part_getter, depth=None):
     """Query ``scene_path`` (or the back-projected ``depth`` view); ``viewpoint`` (3,) in
     ``units`` overrides the file's."""
@@ -282,28 +357,14 @@ def _run(args, scene_path, units, viewpoint, part_getter, depth=None):
         points, viewpoint, labelled = read_scene(scene_path, units, viewpoint)
     part = part_getter(points, labelled)  # an OrientedBox, rows of the file as given, or None
     finite = np.isfinite(points).all(axis=1)
-    arm = None
-    if args.arm != "none":
-        if args.base is not None:
-            T_base = args.base
-        elif labelled is not None and labelled.T_world_base is not None:
-            T_base = labelled.T_world_base
-        else:
-            T_base = np.eye(4)
-        arm = load_arm(args.arm, hand=args.hand, T_world_base=T_base)
-    config = EngineConfig(rank=args.rank,
-                          completion=None if args.completion == "none" else args.completion)
-    engine = GraspEngine(args.library, args.hand, arm=arm, config=config)
-    cluster = args.cluster
-    if cluster is not None and cluster.isdigit():
-        cluster = int(cluster)
-    object_id = getattr(args, "object", None)
-    if object_id is not None and part is not None:
-        raise InputError("--object picks an object of the segmented scene: use it without "
-                         "--part-obb, --part-indices and --part-label")
-    result = engine.query(points, part, cluster=cluster, k=args.k, seed=args.seed,
-                          viewpoint=viewpoint, object_id=object_id,
-                          min_probability=getattr(args, "min_probability", 0.5))
+    if args.base is not None:
+        T_base = args.base
+    elif labelled is not None and labelled.T_world_base is not None:
+        T_base = labelled.T_world_base
+    else:
+        T_base = np.eye(4)
+    engine = build_engine(args, T_base)
+    result = query_engine(engine, args, points, part, viewpoint)
     all_points = points
     points = points[finite]
     part_points = None
@@ -317,14 +378,8 @@ def _run(args, scene_path, units, viewpoint, part_getter, depth=None):
     if args.png:
         print(f"snapshot: {write_png(result, engine, all_points, args.png, part_points, viewpoint=viewpoint)}",
               file=sys.stderr)
-    fmt = getattr(args, "format", "graspmatch")
-    if fmt == "moveit":
-        json.dump(result.to_moveit(getattr(args, "frame_id", "world")), sys.stdout, indent=1)
-        print()
-    elif args.json:
-        json.dump(result.to_dict(getattr(args, "frame_id", "world")), sys.stdout, indent=1,
-                  default=float)
-        print()
+    if getattr(args, "format", "graspmatch") == "moveit" or args.json:
+        print(result_json(result, args))
     else:
         _print_table(result)
     return 0
