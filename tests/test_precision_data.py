@@ -75,6 +75,10 @@ def test_sampler_benchmark_holds_out_folds_of_objects(tmp_path):
     assert set(held) == set(objects)
     assert r["seen"]["factorised"]["overall"]["n"] == 2 * len(objects)
     assert r["config"]["condition"] == "auto"
+    assert set(r["heuristic"]) == set(objects)  # tried, judged and accepted, kept by the cache
+    for o in objects:
+        assert r["heuristic"][o]["pinch"]["accepted"] == r["train_grasps"][o]["pinch"]
+        assert r["heuristic"][o]["pinch"]["candidates"] >= r["heuristic"][o]["pinch"]["judged"]
     assert r["timing"]["factorised"]["samples"] == 4 * len(objects)
     assert r["timing"]["factorised"]["ms_per_sample"] > 0
     with pytest.raises(InputError):

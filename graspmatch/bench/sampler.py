@@ -72,8 +72,10 @@ class _DataJob:
         return None
 
     def run(self, state, name):
-        return heuristic_dataset([name], self.hand, seed=self.seed, grasp_types=self.grasp_types,
-                                 cache_dir=self.cache_dir, config=self.config)
+        counts = {}
+        ds = heuristic_dataset([name], self.hand, seed=self.seed, grasp_types=self.grasp_types,
+                               cache_dir=self.cache_dir, config=self.config, counts=counts)
+        return ds, counts.get(name)
 
 
 class _JudgeJob:
@@ -211,7 +213,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     -------
     dict
         JSON-able: the settings, the training set's size per object and grasp
-        type, the objects judged (``objects``: those with a training grasp; the
+        type (``train_grasps``; ``heuristic`` has the candidates tried, judged and
+        accepted where the cache kept them), the objects judged (``objects``: those with a training grasp; the
         others in ``not_judged``), the folds, and for ``"seen"`` (and ``"held_out"``) per variant the
         success counts and rates overall, by grasp type and by object and grasp
         type (with the judge's reasons), the fitting, sampling and judging
@@ -249,7 +252,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     hconfig = HeuristicConfig(judge_kind=data_judge, postures=int(postures),
                               max_candidates=max_candidates, in_hand=bool(in_hand))
     parts = executor.map(_DataJob(hand_obj.name, seed, grasp_types, cache_dir, hconfig), objects)
-    dataset = GraspDataset.concatenate(parts)
+    dataset = GraspDataset.concatenate([p[0] for p in parts])
+    heuristic_counts = {o: p[1] for o, p in zip(objects, parts) if p[1] is not None}
     t_data = time.perf_counter() - t0
     train_counts = {o: {gt: int(((dataset.object_name == o) & (dataset.grasp_type == gt)).sum())
                         for gt in grasp_types} for o in objects}
@@ -275,7 +279,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                   judge=dict(kind=judge, mu=JudgeConfig().mu, scene_seed=scene_seed),
                   data_judge=data_judge, postures=int(postures), folds=groups,
                   in_hand=bool(in_hand),
-                  train_grasps=train_counts, config=config.__dict__.copy(),
+                  train_grasps=train_counts, heuristic=heuristic_counts,
+                  config=config.__dict__.copy(),
                   dataset_seconds=t_data, executor=executor.describe())
     protocols = [("seen", list(judged))] + [("held_out", g) for g in groups]
     out = {"seen": {v: {} for v in variants}}

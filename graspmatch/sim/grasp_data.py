@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from graspmatch.exceptions import FileFormatError
+from graspmatch.files import write_file_atomic
 from graspmatch.learn.sampler import (DATASET_VERSION, GraspDataset, ObjectProperties,
                                       shape_descriptor)
 from graspmatch.robots.hands import load_hand
@@ -88,7 +89,7 @@ def _cache_key(obj, hand, seed, grasp_types, config) -> str:
 
 
 def heuristic_dataset(objects, hand, seed=0, grasp_types=None, cache_dir="out/sampler_data",
-                      config=None, progress=False) -> GraspDataset:
+                      config=None, progress=False, counts=None) -> GraspDataset:
     """Successful grasps of catalogue objects from the heuristic and the judge, cached.
 
     Runs :func:`graspmatch.sim.heuristic.heuristic_demonstrations` per object (10 to
@@ -112,6 +113,10 @@ def heuristic_dataset(objects, hand, seed=0, grasp_types=None, cache_dir="out/sa
     config : HeuristicConfig, optional
     progress : bool
         Progress bars on stderr.
+    counts : dict, optional
+        Filled with ``{object: {grasp type: {"candidates", "judged", "accepted"}}}``
+        (:attr:`HeuristicResult.by_type`), kept beside each cache file as
+        ``<name>.counts.json``; an object cached without it is left out.
 
     Returns
     -------
@@ -130,15 +135,26 @@ def heuristic_dataset(objects, hand, seed=0, grasp_types=None, cache_dir="out/sa
             if path.is_file():
                 try:
                     parts.append(GraspDataset.load(path))
-                    continue
                 except FileFormatError:
                     pass  # a stale or broken cache file: rebuild it
+                else:
+                    side = path.with_suffix(".counts.json")
+                    if counts is not None and side.is_file():
+                        try:
+                            counts[name] = json.loads(side.read_text())
+                        except (OSError, ValueError):
+                            pass
+                    continue
         obj = make_object(name)
         res = heuristic_demonstrations(obj, hand, grasp_types=grasp_types, seed=seed,
                                        config=config, progress=progress)
         ds = GraspDataset.from_demonstrations(res.demonstrations, hand=hand,
                                               objects={name: object_properties(obj)})
+        if counts is not None:
+            counts[name] = res.by_type
         if path is not None:
             ds.save(path, force=True)  # a file of the cache's own naming: rebuild it
+            write_file_atomic(path.with_suffix(".counts.json"),
+                              json.dumps(res.by_type, sort_keys=True).encode())
         parts.append(ds)
     return GraspDataset.concatenate(parts)
