@@ -6,13 +6,23 @@
   cache next to the source files; where the install folder is read-only (a
   system-wide or container install) graspmatch points ``NUMBA_CACHE_DIR`` at a
   writable per-user folder instead.
+- the process clock: :data:`IMPORT_STARTED`, when graspmatch's import began, so
+  that a command can say how long its imports took (``GRASPMATCH_TIMINGS=1``,
+  :func:`timings_requested`).
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
+import time
 from pathlib import Path
+
+#: ``time.perf_counter()`` when this module, the first of graspmatch's, was imported
+IMPORT_STARTED = time.perf_counter()
+
+#: the environment variable that asks a command for its stage times on stderr
+TIMINGS_ENV = "GRASPMATCH_TIMINGS"
 
 
 def _writable(folder: Path) -> bool:
@@ -63,3 +73,20 @@ def configure() -> None:
     chosen = choose_cache_dir(native_dir)
     if chosen is not None:
         os.environ["NUMBA_CACHE_DIR"] = chosen
+
+
+def timings_requested(environ: dict | None = None) -> bool:
+    """Whether the environment asks for stage times (``GRASPMATCH_TIMINGS`` set, not 0).
+
+    Parameters
+    ----------
+    environ : dict, optional
+        The environment to read (default ``os.environ``).
+
+    Returns
+    -------
+    bool
+        True unless :data:`TIMINGS_ENV` is unset, empty, ``0``, ``false`` or ``no``.
+    """
+    env = os.environ if environ is None else environ
+    return env.get(TIMINGS_ENV, "").strip().lower() not in ("", "0", "false", "no")

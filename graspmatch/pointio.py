@@ -10,6 +10,10 @@ it: a .ply or .pcd whose header claims more (or fewer) points than its data
 holds, a truncated file, an ascii value that is no number, a malformed
 VIEWPOINT, an .npy or .npz array whose header claims more than its bytes, and
 complex, object or structured arrays are FileFormatErrors naming the file.
+
+Open3D is imported only for the .ply and .pcd files not read here, and then
+without its plotting front end (:func:`open3d_without_plotting`), which
+graspmatch never uses.
 """
 
 from __future__ import annotations
@@ -531,6 +535,62 @@ def _native_output():
         os.close(read_end)
 
 
+#: The module of Open3D's plotting front end: ``import open3d`` imports it, and with it
+#: dash and plotly (about 0.3 s of a 0.7 s import), which graspmatch never uses
+OPEN3D_PLOTTING = "open3d.visualization"
+
+
+class _DeferOpen3dPlotting:
+    """An import finder that gives :data:`OPEN3D_PLOTTING` a lazy loader.
+
+    The module is then executed on its first attribute access instead of
+    during ``import open3d``: ``open3d.visualization.draw_geometries``,
+    ``from open3d.visualization import draw_plotly`` and ``import
+    open3d.visualization.rendering`` all still work, each loading it then.
+    Any other name, or a loader that cannot be made lazy, is left to the
+    finders after it.
+    """
+
+    def find_spec(self, name, path=None, target=None):
+        """The lazy spec of :data:`OPEN3D_PLOTTING`; None for any other module."""
+        if name != OPEN3D_PLOTTING:
+            return None
+        import importlib.machinery
+        import importlib.util
+
+        spec = importlib.machinery.PathFinder.find_spec(name, path)
+        if spec is None or not hasattr(spec.loader, "exec_module"):
+            return None
+        spec.loader = importlib.util.LazyLoader(spec.loader)
+        return spec
+
+
+@contextlib.contextmanager
+def open3d_without_plotting():
+    """Within the block, ``import open3d`` leaves its plotting front end for first use.
+
+    Open3D's own ``__init__`` imports ``open3d.visualization`` and with it
+    dash and plotly; graspmatch uses Open3D only for IO, normals and
+    registration. Inside this block that module gets a lazy loader
+    (:class:`importlib.util.LazyLoader`): it is executed on its first
+    attribute access, so nothing that uses it changes but the moment it is
+    imported. Outside the block, and where Open3D is already imported, imports
+    are as usual. Nothing is computed differently. (Before Python 3.12 a lazy
+    module's first load takes no lock: let one thread touch
+    ``open3d.visualization`` first.)
+    """
+    if "open3d" in sys.modules:
+        yield
+        return
+    finder = _DeferOpen3dPlotting()
+    sys.meta_path.insert(0, finder)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(ValueError):
+            sys.meta_path.remove(finder)
+
+
 def read_points(path) -> PointFile:
     """Read a point file. Raises FileFormatError on an unknown or unreadable file."""
     path = Path(path)
@@ -566,7 +626,8 @@ def read_points(path) -> PointFile:
             raise FileFormatError(f"{path}: no points (its header claims 0): an empty file")
         if columns is not None:  # read here: see _pcd_header and _ply_header
             return PointFile(np.ascontiguousarray(columns[0]), columns[1], None, vp)
-        import open3d as o3d
+        with open3d_without_plotting():
+            import open3d as o3d
 
         with _native_output() as said:
             pcd = o3d.io.read_point_cloud(str(path), remove_nan_points=False,
