@@ -245,6 +245,45 @@ def test_wrist_poses_move_with_the_object(samplers, rng):
     assert T_world_wrist.shape == (12, 4, 4)
 
 
+def test_sample_free_keeps_only_what_the_check_passes(samplers):
+    s = samplers["factorised"]
+    calls = []
+
+    def left_half_collides(T, q):  # a wall: grasp centres with x < 0 collide
+        calls.append(len(T))
+        centre = np.einsum("nij,j->ni", T[:, :3, :3], CENTRE) + T[:, :3, 3]
+        return centre[:, 0] < 0
+
+    g = s.sample_free(SMALL, "pinch", 20, left_half_collides, seed=5)
+    assert len(g) == 20 and np.all(g.positions_obj[:, 0] >= 0)
+    assert np.all(np.diff(g.draw_index) > 0) and g.draws == sum(calls) > 20
+    assert all(c == 20 for c in calls[:-1])  # batches of n
+    # the first batch is sample() with the same seed: its free draws come first, unchanged
+    first = s.sample(SMALL, "pinch", 20, seed=5)
+    free_first = np.flatnonzero(first.positions_obj[:, 0] >= 0)
+    np.testing.assert_array_equal(g.draw_index[:len(free_first)], free_first)
+    np.testing.assert_array_equal(g.T_obj_wrist[:len(free_first)],
+                                  first.T_obj_wrist[free_first])
+    np.testing.assert_array_equal(g.q[:len(free_first)], first.q[free_first])
+    again = s.sample_free(SMALL, "pinch", 20, left_half_collides, seed=5)
+    np.testing.assert_array_equal(again.T_obj_wrist, g.T_obj_wrist)
+    # a check nothing passes spends max_draws and returns nothing
+    none = s.sample_free(SMALL, "pinch", 5, lambda T, q: np.ones(len(T), bool), seed=1,
+                         max_draws=12)
+    assert len(none) == 0 and none.draws == 12
+    # a check that passes everything is sample()
+    everything = s.sample_free(SMALL, "pinch", 7, lambda T, q: np.zeros(len(T), bool), seed=2)
+    np.testing.assert_array_equal(everything.T_obj_wrist,
+                                  s.sample(SMALL, "pinch", 7, seed=2).T_obj_wrist)
+    assert everything.draws == 7 and list(everything.draw_index) == list(range(7))
+    with pytest.raises(InputError, match="max_draws"):
+        s.sample_free(SMALL, "pinch", 5, left_half_collides, max_draws=4)
+    with pytest.raises(InputError, match="callable"):
+        s.sample_free(SMALL, "pinch", 5, None)
+    with pytest.raises(InputError, match="booleans"):
+        s.sample_free(SMALL, "pinch", 5, lambda T, q: np.zeros(2, bool))
+
+
 def test_fit_and_sample_refuse_bad_input(toy, samplers):
     with pytest.raises(InputError, match="variant"):
         GraspSampler.fit(toy, "cvae")
@@ -335,6 +374,37 @@ def test_benchmark_runs_and_tabulates(can_cache):
     assert "held out" in table
 
 
+def _kept(r, v):
+    return r["timing"][v]["free_grasps"]
+
+
+def test_collision_free_benchmark_reports_free_and_raw_draws(can_cache):
+    from graspmatch.bench.sampler import NO_FREE_DRAW, format_table, run_sampler_benchmark
+
+    folder, ds = can_cache
+    kw = dict(grasp_types=["pinch"], progress=False, cache_dir=folder, holdout=False,
+              variants=["factorised", "joint"], config=SamplerConfig(max_components=4))
+    plain = run_sampler_benchmark(["watering-can"], "franka", 6, 0, **kw)
+    r = run_sampler_benchmark(["watering-can"], "franka", 6, 0, collision_free=True,
+                              max_draws=30, **kw)
+    assert r["collision_free"] and r["max_draws"] == 30
+    for v in ("factorised", "joint"):
+        cell = r["seen"][v]["by_object"]["watering-can"]["pinch"]
+        assert cell["n"] == 6 and "preshape collides" not in cell["reasons"]
+        assert sum(cell["reasons"].values()) == 6
+        assert cell["reasons"].get(NO_FREE_DRAW, 0) == 6 - _kept(r, v)
+        # the raw figures are exactly those of the same draws judged without the check
+        assert (r["raw"]["seen"][v]["by_object"]["watering-can"]["pinch"]
+                == plain["seen"][v]["by_object"]["watering-can"]["pinch"])
+        t = r["timing"][v]
+        assert t["free_grasps"] <= 6 and t["free_draws"] >= t["free_grasps"]
+    table = format_table(r)
+    assert "collision-free draws" in table and "raw draws" in table
+    with pytest.raises(InputError, match="max_draws"):
+        run_sampler_benchmark(["watering-can"], "franka", 6, 0, collision_free=True,
+                              max_draws=3, **kw)
+
+
 def test_cli_options():
     from graspmatch.bench.sampler import DEFAULT_OBJECTS, add_sampler_arguments
 
@@ -345,3 +415,6 @@ def test_cli_options():
     assert tuple(a.objects) == DEFAULT_OBJECTS
     a = p.parse_args(["--objects", "pot", "--n", "5", "--seed", "2", "--json"])
     assert a.objects == ["pot"] and a.n == 5 and a.seed == 2 and a.json
+    assert not a.collision_free and a.max_draws is None
+    a = p.parse_args(["--collision-free", "--max-draws", "50"])
+    assert a.collision_free and a.max_draws == 50

@@ -154,6 +154,10 @@ def test_a_colliding_preshape_gives_the_preshape_reason(box_scene, franka):
     T[2, 3] = box_scene.table_height + TCP - 0.03  # fingertips 3 cm under the table top
     v = franka.judge(T, "parallel")
     assert v.reason.startswith("preshape collides: ") and v.collided_with == "table"
+    # the collision check a sampler draws against is this same first test
+    check = franka.collision_check("parallel")
+    poses = np.stack([top_down([0, 1, 0], [0, 0, h - 0.025]), top_down([1, 0, 0], [0, 0, 0.4])])
+    np.testing.assert_array_equal(check(poses, np.full((2, 2), 0.04)), [True, False])
 
 
 def test_postures_can_be_given(box_scene, franka):

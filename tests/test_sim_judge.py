@@ -184,3 +184,23 @@ def test_antipodal_margin_on_hand_built_contacts():
     assert antipodal_margin([a], [out_a], ["left"], ("left", "right"), 0.5) is None
     assert antipodal_margin([a, b], [out_a, out_b], ["palm", "right"], ("left", "right"),
                             0.5) is None
+
+
+def test_collision_check_is_the_judges_first_test(box_scene, box_judge):
+    h = box_scene.target.extents[2]
+    across = top_down([1, 0, 0], [0, 0, h - 0.025])  # jaws across the narrow faces: free
+    along = top_down([0, 1, 0], [0, 0, h - 0.025])  # jaws across the wide faces: inside
+    T = np.stack([across, along, top_down([1, 0, 0], [0, 0, 0.4])])
+    q = np.array([[0.04, 0.04], [0.04, 0.04], [0.02, 0.02]])
+    fixed = box_judge.collision_check("parallel")(T, q)
+    np.testing.assert_array_equal(fixed, [False, True, False])
+    for Tk, hit in zip(T, fixed):  # the same answer as judging the grasp
+        assert box_judge.judge(world(box_scene, Tk), "parallel").reason.startswith(
+            "preshape collides") == hit
+    # the drawn fingers instead of the type's preshape: a narrow preshape enters the box
+    drawn = box_judge.collision_check("parallel", drawn_posture=True)
+    np.testing.assert_array_equal(drawn(T[:1], [[0.02, 0.02]]), [True])
+    # poses given in another frame: the world frame itself
+    in_world = box_judge.collision_check("parallel", T_world_obj=np.eye(4))
+    np.testing.assert_array_equal(in_world(np.stack([world(box_scene, Tk) for Tk in T]), q),
+                                  fixed)

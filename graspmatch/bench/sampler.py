@@ -28,6 +28,7 @@ import json
 import math
 import sys
 import time
+from typing import NamedTuple
 
 import numpy as np
 
@@ -55,6 +56,8 @@ __all__ = [
 # (it finds none on the box and the plate, six on the frying pan).
 DEFAULT_OBJECTS = ("mug-tall", "container", "pot", "mug-squat")
 _EVAL_SEED_OFFSET = 1000  # the judging scenes are placed with seed + this
+#: the reason of a collision-free cell's missing grasp: its draws ran out
+NO_FREE_DRAW = "no collision-free draw"
 
 
 def _rate(k, n):
@@ -78,8 +81,24 @@ class _DataJob:
         return ds, counts.get(name)
 
 
+class _Draw(NamedTuple):
+    """A draw left to the judging worker: ``sampler.sample_free`` with its collision check."""
+
+    sampler: GraspSampler
+    props: object
+    n: int
+    seed: list
+    max_draws: int
+
+
 class _JudgeJob:
-    """Executor job: judge one object's drawn grasps; a judge per object, built once."""
+    """Executor job: judge one object's grasps; a judge per object, built once.
+
+    A task's grasps come drawn (``T_obj_wrist`` (n, 4, 4)) or as a :class:`_Draw`,
+    drawn here collision-free against the judging scene. Per grasp type it
+    returns the verdicts ``(success, reason, draw index)``, the draws made and
+    the seconds the drawing took.
+    """
 
     def __init__(self, hand, judge, scene_seed, table=True):
         self.hand, self.judge, self.scene_seed, self.table = hand, judge, scene_seed, table
@@ -88,7 +107,7 @@ class _JudgeJob:
         return {}
 
     def run(self, judges, task):
-        name, items = task  # items: [(grasp type, T_obj_wrist (n, 4, 4), seed)]
+        name, items = task  # items: [(grasp type, T_obj_wrist (n, 4, 4) or _Draw, seed)]
         if name not in judges:
             scene = make_scene(name, seed=self.scene_seed)
             if self.judge == "static":
@@ -100,14 +119,39 @@ class _JudgeJob:
             judges[name] = (scene, judge)
         scene, judge = judges[name]
         out = []
-        for gt, T, seed in items:
+        for gt, what, seed in items:
+            draw_s = 0.0
+            if isinstance(what, _Draw):
+                t = time.perf_counter()
+                g = what.sampler.sample_free(what.props, gt, what.n, judge.collision_check(gt),
+                                             seed=what.seed, max_draws=what.max_draws)
+                draw_s = time.perf_counter() - t
+                T, index, draws = g.T_obj_wrist, g.draw_index, g.draws
+            else:
+                T, index, draws = what, np.arange(len(what)), len(what)
             verdicts = []
-            for k, T_obj_wrist in enumerate(T):
-                kw = {} if self.judge == "static" else {"seed": int(seed) + k}
+            for T_obj_wrist, k in zip(T, index):
+                # the shake's seed follows the draw, so a grasp is shaken alike either way
+                kw = {} if self.judge == "static" else {"seed": int(seed) + int(k)}
                 v = judge.judge(scene.T_world_target @ T_obj_wrist, gt, **kw)
-                verdicts.append((bool(v.success), v.reason.split(":")[0]))
-            out.append(verdicts)
+                verdicts.append((bool(v.success), v.reason.split(":")[0], int(k)))
+            out.append(dict(verdicts=verdicts, draws=int(draws), draw_s=draw_s))
         return out
+
+
+def _free_and_raw(verdicts, n):
+    """(collision-free verdicts, raw verdicts) of one cell of ``n`` grasps asked for.
+
+    Collision-free: the kept draws' verdicts, padded to ``n`` with failures
+    where the draws ran out. Raw: what the first ``n`` draws alone would have
+    got; the kept ones among them have their verdicts and the others collided
+    (the judge's first test is the same collision check).
+    """
+    free = [(ok, r) for ok, r, _ in verdicts]
+    free += [(False, NO_FREE_DRAW)] * (n - len(free))
+    raw = [(ok, r) for ok, r, k in verdicts if k < n]
+    raw += [(False, "preshape collides")] * (n - len(raw))
+    return free, raw
 
 
 def _counts(verdicts):
@@ -165,7 +209,8 @@ def _folds(objects, folds, seed):
 def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=True, *,
                           holdout=True, variants=None, cache_dir="out/sampler_data",
                           config=None, folds=None, judge="static", data_judge="static",
-                          postures=1, max_candidates=None, workers=1, in_hand=False) -> dict:
+                          postures=1, max_candidates=None, workers=1, in_hand=False,
+                          collision_free=False, max_draws=None) -> dict:
     """Fit every sampler variant on heuristic grasps and judge what each draws.
 
     Parameters
@@ -208,6 +253,14 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     in_hand : bool
         Generate and judge the grasps in the hand alone, no table under the
         object (:class:`HeuristicConfig`), as the source does (False).
+    collision_free : bool
+        Draw each cell's ``n`` grasps with
+        :meth:`graspmatch.learn.GraspSampler.sample_free` against the judging
+        scene's preshape collision check, as a robot filters proposals against
+        what it sees (False: the raw draws). The raw figures of the same draws
+        are reported beside (``raw``).
+    max_draws : int or None
+        Draws allowed per cell with ``collision_free`` (default ``10 * n``).
 
     Returns
     -------
@@ -218,7 +271,9 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         others in ``not_judged``), the folds, and for ``"seen"`` (and ``"held_out"``) per variant the
         success counts and rates overall, by grasp type and by object and grasp
         type (with the judge's reasons), the fitting, sampling and judging
-        times, and the sampling time per grasp.
+        times, and the sampling time per grasp. With ``collision_free``, ``raw``
+        holds the same summaries for the first ``n`` draws of each cell, and
+        ``timing`` the milliseconds per collision-free grasp (drawing and checking).
     """
     objects = tuple(dict.fromkeys(str(o) for o in objects))
     if not objects:
@@ -231,6 +286,9 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         raise InputError(f"Expected a data judge among {JUDGE_KINDS + ('both',)}, "
                          f"got {data_judge!r}")
     n = int(n)
+    max_draws = 10 * n if max_draws is None else int(max_draws)
+    if collision_free and max_draws < n:
+        raise InputError(f"Expected max_draws >= n = {n}, got {max_draws}")
     hand_obj = load_hand(hand)
     grasp_types = tuple(hand_obj.grasp_types if grasp_types is None else grasp_types)
     for gt in grasp_types:
@@ -278,7 +336,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                   grasp_types=list(grasp_types), variants=list(variants),
                   judge=dict(kind=judge, mu=JudgeConfig().mu, scene_seed=scene_seed),
                   data_judge=data_judge, postures=int(postures), folds=groups,
-                  in_hand=bool(in_hand),
+                  in_hand=bool(in_hand), collision_free=bool(collision_free),
+                  max_draws=max_draws if collision_free else None,
                   train_grasps=train_counts, heuristic=heuristic_counts,
                   config=config.__dict__.copy(),
                   dataset_seconds=t_data, executor=executor.describe())
@@ -286,7 +345,9 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     out = {"seen": {v: {} for v in variants}}
     if holdout:
         out["held_out"] = {v: {} for v in variants}
-    timing = {v: dict(fit_s=0.0, sample_s=0.0, samples=0, judge_s=0.0) for v in variants}
+    raw = {p: {v: {} for v in variants} for p in out}
+    timing = {v: dict(fit_s=0.0, sample_s=0.0, samples=0, judge_s=0.0, free_s=0.0,
+                      free_grasps=0, free_draws=0) for v in variants}
     job = _JudgeJob(hand_obj.name, judge, scene_seed, table=not in_hand)
     for protocol, evaluate in protocols:
         train = dataset if protocol == "seen" else dataset.without_objects(evaluate)
@@ -297,6 +358,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                 log(f"{protocol}: no training grasps for {what}; {v} skipped")
                 for o in evaluate:
                     out[protocol][v][o] = {gt: _counts([]) for gt in grasp_types}
+                    raw[protocol][v][o] = {gt: _counts([]) for gt in grasp_types}
                 continue
             t = time.perf_counter()
             sampler = GraspSampler.fit(train, v, config)
@@ -307,6 +369,10 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                 for gi, gt in enumerate(grasp_types):
                     if gt not in sampler.grasp_types:
                         items.append((gt, np.zeros((0, 4, 4)), 0))
+                        continue
+                    if collision_free:
+                        items.append((gt, _Draw(sampler, props[o], n, [seed, judged.index(o), gi],
+                                                max_draws), seed + 7919 * gi))
                         continue
                     t = time.perf_counter()
                     g = sampler.sample(props[o], gt, n, seed=[seed, judged.index(o), gi])
@@ -321,15 +387,29 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
             verdicts = executor.map(job, tasks)
             timing[v]["judge_s"] += time.perf_counter() - t
             for (o, items), per_type in zip(tasks, verdicts):
-                out[protocol][v][o] = {gt: _counts(vs) for (gt, _, _), vs in zip(items, per_type)}
+                out[protocol][v][o], raw[protocol][v][o] = {}, {}
+                for (gt, what, _), r in zip(items, per_type):
+                    cell_n = what.n if isinstance(what, _Draw) else len(what)
+                    free, first = _free_and_raw(r["verdicts"], cell_n)
+                    out[protocol][v][o][gt] = _counts(free)
+                    raw[protocol][v][o][gt] = _counts(first)
+                    if isinstance(what, _Draw):
+                        timing[v]["free_s"] += r["draw_s"]
+                        timing[v]["free_grasps"] += len(r["verdicts"])
+                        timing[v]["free_draws"] += r["draws"]
             done = sum(out[protocol][v][o][gt]["success"] for o in evaluate for gt in grasp_types)
             total = sum(out[protocol][v][o][gt]["n"] for o in evaluate for gt in grasp_types)
             log(f"{protocol} ({what}): {v}: {done}/{total} held")
     for protocol in out:
         result[protocol] = {v: _summary(out[protocol][v], grasp_types) for v in variants}
+    if collision_free:
+        result["raw"] = {p: {v: _summary(raw[p][v], grasp_types) for v in variants} for p in raw}
     for v in variants:
         k = timing[v]["samples"]
         timing[v]["ms_per_sample"] = 1000.0 * timing[v]["sample_s"] / k if k else float("nan")
+        k = timing[v]["free_grasps"]
+        timing[v]["ms_per_free_grasp"] = (1000.0 * timing[v]["free_s"] / k if k
+                                          else float("nan"))
     result["timing"] = timing
     result["total_seconds"] = time.perf_counter() - t0
     return result
@@ -360,11 +440,16 @@ def format_table(result) -> str:
     if result.get("not_judged"):
         lines.append("no training grasp found on (not judged): "
                      + ", ".join(result["not_judged"]))
-    for protocol, title in (("seen", "objects in training"),
-                            ("held_out", "object held out of training")):
-        if protocol not in result:
+    free = bool(result.get("collision_free"))
+    blocks = []
+    for source, how in ((result, "collision-free draws, " if free else ""),
+                        (result.get("raw") or {}, "raw draws, no collision check, ")):
+        blocks += [(source, p, how + t) for p, t in (("seen", "objects in training"),
+                                                     ("held_out", "object held out of training"))]
+    for source, protocol, title in blocks:
+        if protocol not in source:
             continue
-        block = result[protocol]
+        block = source[protocol]
         lines += ["", f"### {title} ({protocol})", "",
                   "| variant | overall | " + " | ".join(gts) + " |",
                   "|---|---|" + "---|" * len(gts)]
@@ -385,11 +470,16 @@ def format_table(result) -> str:
     timing = result.get("timing") or {}
     if timing:
         lines += ["", "| variant | fit s | ms per sample (batches of n) | ms per sample "
-                      "(batches of 100) | judge s |", "|---|---|---|---|---|"]
+                      "(batches of 100) | ms per collision-free grasp | draws per kept grasp "
+                      "| judge s |", "|---|---|---|---|---|---|---|"]
+        nan = float("nan")
         for v in result["variants"]:
             t = timing[v]
-            lines.append(f"| {v} | {t['fit_s']:.1f} | {t.get('ms_per_sample', float('nan')):.2f}"
-                         f" | {t.get('ms_per_sample_batch100', float('nan')):.3f}"
+            kept = t.get("free_grasps", 0)
+            lines.append(f"| {v} | {t['fit_s']:.1f} | {t.get('ms_per_sample', nan):.2f}"
+                         f" | {t.get('ms_per_sample_batch100', nan):.3f}"
+                         f" | {t.get('ms_per_free_grasp', nan):.2f}"
+                         f" | {(t.get('free_draws', 0) / kept if kept else nan):.2f}"
                          f" | {t['judge_s']:.1f} |")
     return "\n".join(lines)
 
@@ -428,6 +518,13 @@ def add_sampler_arguments(parser, count=int, seed=int):
     parser.add_argument("--in-hand", action="store_true",
                         help="generate and judge grasps in the hand alone, no table under the "
                              "object, as the source does")
+    parser.add_argument("--collision-free", action="store_true",
+                        help="draw until each grasp's preshape is free of the scene (the judge's "
+                             "collision check), as a robot filters proposals; the raw draws' "
+                             "figures are reported beside")
+    parser.add_argument("--max-draws", type=count, default=None,
+                        help="draws allowed per object and grasp type with --collision-free "
+                             "(default 10 n)")
     parser.add_argument("--workers", type=count, default=1,
                         help="worker processes for the heuristic and the judging (default 1)")
     parser.add_argument("--condition", choices=("auto", "shape", "size"), default="auto",
@@ -463,7 +560,9 @@ def run_sampler_cli(args) -> int:
                                    config=config, folds=args.folds, judge=args.judge,
                                    data_judge=args.data_judge, postures=args.postures,
                                    max_candidates=args.max_candidates, workers=args.workers,
-                                   in_hand=args.in_hand)
+                                   in_hand=args.in_hand,
+                                   collision_free=getattr(args, "collision_free", False),
+                                   max_draws=getattr(args, "max_draws", None))
     ready = json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
         write_json(args.json_out, ready, force=force)

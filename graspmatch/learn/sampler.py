@@ -858,6 +858,12 @@ class SampledGrasp:
         variant draws rotations from a Gaussian mixture).
     grasp_type : str
     variant : str
+    draw_index : ndarray, shape (n,), optional
+        Each grasp's place in the sequence of draws it was kept from
+        (:meth:`GraspSampler.sample_free`; ``0 .. n-1`` from
+        :meth:`GraspSampler.sample`).
+    draws : int, optional
+        How many grasps were drawn to keep these (``n`` from ``sample``).
     """
 
     T_obj_wrist: np.ndarray
@@ -867,9 +873,25 @@ class SampledGrasp:
     kappa: np.ndarray
     grasp_type: str
     variant: str
+    draw_index: np.ndarray | None = None
+    draws: int | None = None
+
+    def __post_init__(self):
+        if self.draw_index is None:
+            object.__setattr__(self, "draw_index", np.arange(len(self.T_obj_wrist)))
+        if self.draws is None:
+            object.__setattr__(self, "draws", len(self.T_obj_wrist))
 
     def __len__(self):
         return len(self.T_obj_wrist)
+
+    def subset(self, keep, draw_index=None, draws=None) -> SampledGrasp:
+        """The grasps selected by ``keep`` (a boolean mask or indices), in that order."""
+        return SampledGrasp(self.T_obj_wrist[keep], self.q[keep], self.quat_wxyz[keep],
+                            self.positions_obj[keep], self.kappa[keep], self.grasp_type,
+                            self.variant,
+                            self.draw_index[keep] if draw_index is None else draw_index,
+                            self.draws if draws is None else int(draws))
 
 
 def _local_vmf(K, anchors, Q, cos_half, kappa_min, kappa_max, exclude=None):
@@ -1191,6 +1213,72 @@ class GraspSampler:
         T[:, :3, :3] = R
         T[:, :3, 3] = pos - R @ self.centres_wrist[grasp_type]
         return SampledGrasp(T, q, quat, pos, kappa, grasp_type, self.variant)
+
+    def sample_free(self, obj, grasp_type, n, collides, seed=None,
+                    max_draws=None) -> SampledGrasp:
+        """Draw grasps until ``n`` of them pass a collision check (or ``max_draws`` are spent).
+
+        The sampler models where grasps succeed, not where the hand fits: a
+        draw whose preshape enters the object fails before it closes. A robot
+        checks each proposal against what it sees of the object and draws
+        again; this does that with the caller's check. Draws come in batches
+        of ``n`` from one generator, so the first batch is exactly
+        :meth:`sample` with the same seed.
+
+        Parameters
+        ----------
+        obj : SimObject, ObjectProperties or mapping
+            The object (see :meth:`ObjectProperties.of`).
+        grasp_type : str
+            One of :attr:`grasp_types`.
+        n : int
+            Grasps wanted.
+        collides : callable
+            ``collides(T_obj_wrist (k, 4, 4), q (k, J)) -> (k,) bool``: True
+            where the hand, placed there in the posture it will execute,
+            touches the object or its surroundings (for example
+            :meth:`graspmatch.sim.judge.GraspJudge.collision_check`).
+        seed : int or numpy.random.Generator, optional
+        max_draws : int, optional
+            Draws allowed (default ``10 * n``).
+
+        Returns
+        -------
+        SampledGrasp
+            At most ``n`` collision-free grasps in the order drawn;
+            ``draw_index`` is each one's place in the draws and ``draws`` how
+            many were drawn. Fewer than ``n`` when ``max_draws`` ran out.
+        """
+        n = int(n)
+        if n < 0:
+            raise InputError(f"Expected n >= 0 grasps, got {n}")
+        limit = 10 * n if max_draws is None else int(max_draws)
+        if limit < n:
+            raise InputError(f"Expected max_draws >= n = {n}, got {max_draws}")
+        if not callable(collides):
+            raise InputError(f"Expected a callable collision check, got {type(collides).__name__}")
+        rng = np.random.default_rng(seed)
+        kept, drawn = [], 0
+        found = 0
+        while found < n and drawn < limit:
+            g = self.sample(obj, grasp_type, min(n, limit - drawn), rng)
+            hit = np.asarray(collides(g.T_obj_wrist, g.q), dtype=bool).reshape(-1)
+            if hit.shape != (len(g),):
+                raise InputError(f"Expected the collision check to return {len(g)} booleans, "
+                                 f"got shape {hit.shape}")
+            free = np.flatnonzero(~hit)[:n - found]
+            kept.append((g.subset(free), drawn + free))
+            found += len(free)
+            drawn += len(g)
+        if not kept:
+            return self.sample(obj, grasp_type, 0, rng).subset(slice(None), draws=0)
+        parts = [g for g, _ in kept]
+        return SampledGrasp(
+            np.concatenate([g.T_obj_wrist for g in parts]), np.concatenate([g.q for g in parts]),
+            np.concatenate([g.quat_wxyz for g in parts]),
+            np.concatenate([g.positions_obj for g in parts]),
+            np.concatenate([g.kappa for g in parts]), grasp_type, self.variant,
+            np.concatenate([i for _, i in kept]).astype(np.int64), drawn)
 
     # ------------------------------------------------------------------ files
     def save(self, path, force=False) -> Path:

@@ -305,6 +305,39 @@ class GraspJudge:
         li, what = hits[0]
         return self._links[li][0], what
 
+    def collision_check(self, grasp_type, T_world_obj=None, drawn_posture=False):
+        """A preshape collision check for :meth:`graspmatch.learn.GraspSampler.sample_free`.
+
+        Parameters
+        ----------
+        grasp_type : str
+            The grasp type whose preshape is checked.
+        T_world_obj : array-like, shape (4, 4), optional
+            The object frame the poses are given in (default: the judged
+            object's pose in this scene).
+        drawn_posture : bool
+            Check the finger joints the sampler drew (True) or the grasp
+            type's fixed preshape, which :meth:`judge` executes by default (False).
+
+        Returns
+        -------
+        callable
+            ``collides(T_obj_wrist (k, 4, 4), q (k, J)) -> (k,) bool``: True
+            where :meth:`preshape_collision` finds a touching link.
+        """
+        T_world_obj = self.T_world_obj if T_world_obj is None else as_transform(
+            T_world_obj, "T_world_obj")
+        q_fixed, _ = self.postures(grasp_type)
+
+        def collides(T_obj_wrist, q):
+            T = np.asarray(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
+            q = np.asarray(q, dtype=np.float64).reshape(len(T), -1)
+            return np.array([self.preshape_collision(T_world_obj @ Tk,
+                                                     qk if drawn_posture else q_fixed) is not None
+                             for Tk, qk in zip(T, q)], dtype=bool)
+
+        return collides
+
     def judge(self, T_world_wrist, grasp_type, q_preshape=None, q_closed=None) -> Verdict:
         """Judge the hand at ``T_world_wrist`` closing with ``grasp_type``.
 

@@ -665,6 +665,11 @@ class ShakeJudge:
         R = R_h.T @ d.xmat[self._object_body].reshape(3, 3)
         return p, R
 
+    def collision_check(self, grasp_type, T_world_obj=None, drawn_posture=False):
+        """The static judge's preshape check (:meth:`GraspJudge.collision_check`): the
+        shake test starts from the same collision test."""
+        return self.static.collision_check(grasp_type, T_world_obj, drawn_posture)
+
     # -------------------------------------------------------------------- judge
     def judge(self, T_world_wrist, grasp_type, q_preshape=None, q_closed=None,
               seed=None) -> Verdict:
