@@ -24,7 +24,7 @@ import numpy as np
 
 from ._flags import JIT, JIT_PARALLEL, MODE_MAX, POSITION_TRIANGLE
 from .density import position_kernel_at
-from .fastexp import fast_exp
+from .fastexp import fast_exp, vexp
 from .obb import moved_box_intersects
 
 #: the range (metres) of a free-space image bin where the sensor saw nothing
@@ -444,40 +444,153 @@ def evaluate(si, positions, normals, mode, out):
 
 
 @numba.njit(**JIT)
-def cell_order(si, positions, order):
-    """Writes into order (Q,) the query indices sorted by their cell (a counting sort,
-    stable; queries outside the grid last), so that queries sharing a cell's list
-    are evaluated one after another."""
+def group_by_cell(si, positions):
+    """The queries grouped by cell: (order (Q,), cells (G,), first (G + 1,)).
+
+    ``order`` lists query indices cell by cell (a stable counting sort);
+    group g holds ``order[first[g]:first[g + 1]]``, all in cell ``cells[g]``.
+    Queries outside the grid are left out (``first[-1]`` <= Q).
+    """
     n = positions.shape[0]
     ncell = si.start.shape[0] - 1
-    cells = np.empty(n, dtype=np.int64)
-    counts = np.zeros(ncell + 2, dtype=np.int64)
+    cell = np.empty(n, dtype=np.int64)
+    counts = np.zeros(ncell + 1, dtype=np.int64)
     for i in range(n):
         c = cell_index(si, positions[i, 0], positions[i, 1], positions[i, 2])
-        c = ncell if c < 0 else c
-        cells[i] = c
-        counts[c + 1] += 1
-    for c in range(ncell + 1):
+        cell[i] = c
+        if c >= 0:
+            counts[c + 1] += 1
+    groups = 0
+    for c in range(ncell):
+        if counts[c + 1] > 0:
+            groups += 1
         counts[c + 1] += counts[c]
+    cells = np.empty(groups, dtype=np.int64)
+    first = np.empty(groups + 1, dtype=np.int64)
+    g = 0
+    for c in range(ncell):
+        if counts[c + 1] > counts[c]:
+            cells[g] = c
+            first[g] = counts[c]
+            g += 1
+    first[groups] = counts[ncell]
+    order = np.empty(counts[ncell], dtype=np.int64)
     for i in range(n):
-        c = cells[i]
-        order[counts[c]] = i
-        counts[c] += 1
+        c = cell[i]
+        if c >= 0:
+            order[counts[c]] = i
+            counts[c] += 1
+    return order, cells, first
+
+
+#: a group's kernel list is padded to a multiple of this with kernels that add 0,
+#: so the vectorised loop over it needs no scalar remainder (4 lanes x 4 interleaved)
+GROUP_PAD = 16
+
+
+@numba.njit(inline="always", **JIT)
+def _group_kernel(X, Y, Z, M0, M1, M2, W, k, x, y, z, n0, n1, n2, r2, inv_two_h, g2, kappa,
+                  tri, a):
+    """Weighted kernel k of a group's copied list at one query, without a branch: the
+    triangle is 0 from 2h on, the Gaussian is cut at its support by a select.
+    ``tri`` is constant in the callers' loops, which LLVM compiles once per value."""
+    ex = X[k] - x
+    ey = Y[k] - y
+    ez = Z[k] - z
+    d2 = ex * ex + ey * ey + ez * ez
+    if tri:
+        kp = max(0.0, 1.0 - np.sqrt(d2) * inv_two_h)
+    else:
+        kp = vexp(g2 * d2) if d2 < r2 else 0.0
+    dot = M0[k] * n0 + M1[k] * n1 + M2[k] * n2
+    dot = a * abs(dot) + (1.0 - a) * dot
+    return W[k] * kp * vexp(kappa * (dot - 1.0))
+
+
+@numba.njit(inline="always", **JIT)
+def _group_density(L, X, Y, Z, M0, M1, M2, W, x, y, z, n0, n1, n2, r2, inv_two_h, g2, kappa,
+                   tri, a, peak_mode):
+    """Density at one query from a group's copied kernel list (length L): the sum, or
+    the largest kernel (``peak_mode``). Each case is a loop of its own, so that each
+    is a plain reduction LLVM vectorises."""
+    total = 0.0
+    if peak_mode:
+        for k in range(L):
+            total = max(total, _group_kernel(X, Y, Z, M0, M1, M2, W, k, x, y, z, n0, n1, n2,
+                                             r2, inv_two_h, g2, kappa, tri, a))
+    elif tri:
+        for k in range(L):
+            total += _group_kernel(X, Y, Z, M0, M1, M2, W, k, x, y, z, n0, n1, n2, r2,
+                                   inv_two_h, g2, kappa, True, a)
+    else:
+        for k in range(L):
+            total += _group_kernel(X, Y, Z, M0, M1, M2, W, k, x, y, z, n0, n1, n2, r2,
+                                   inv_two_h, g2, kappa, False, a)
+    return total
 
 
 @numba.njit(**JIT_PARALLEL)
-def evaluate_in_order(si, positions, normals, order, mode, out):
-    """out[q] = density at positions[q] with normals[q], visiting q in ``order``
-    (:func:`cell_order`); 0 outside the grid. (Written out like :func:`evaluate`:
-    sharing an inlined helper made both 10% slower.)"""
-    for a in numba.prange(order.shape[0]):
-        i = order[a]
-        x = positions[i, 0]
-        y = positions[i, 1]
-        z = positions[i, 2]
-        c = cell_index(si, x, y, z)
-        out[i] = 0.0 if c < 0 else density_in_cell(si, c, x, y, z, normals[i, 0],
-                                                   normals[i, 1], normals[i, 2], mode)
+def evaluate_grouped(si, positions, normals, order, cells, first, mode, out):
+    """out[q] = density at positions[q] with normals[q] for the queries of
+    :func:`group_by_cell`; the others are not written.
+
+    A group's queries share their cell's kernel list: it is copied once per
+    group into contiguous arrays (padded by :data:`GROUP_PAD` with kernels of
+    weight 0 out of reach), and each query sums over them in a loop without
+    branches, which LLVM vectorises (:func:`graspmatch.native.fastexp.vexp`
+    for exp). Parallel over groups.
+    """
+    r2 = si.support * si.support
+    inv_two_h = 0.5 / si.h
+    g2 = -0.5 / (si.h * si.h)
+    kappa = si.kappa
+    tri = si.position_kernel == POSITION_TRIANGLE
+    a = 0.0 if si.directed else 1.0
+    peak_mode = mode == MODE_MAX
+    pos = si.positions
+    nrm = si.normals
+    w = si.weights
+    items = si.items
+    far = 4.0 * si.support + 1.0
+    for g in numba.prange(cells.shape[0]):
+        b = first[g]
+        e = first[g + 1]
+        c = cells[g]
+        k0 = si.start[c]
+        n_items = si.start[c + 1] - k0
+        L = (n_items + GROUP_PAD - 1) // GROUP_PAD * GROUP_PAD
+        buf = np.empty((7, L))
+        X = buf[0]
+        Y = buf[1]
+        Z = buf[2]
+        M0 = buf[3]
+        M1 = buf[4]
+        M2 = buf[5]
+        W = buf[6]
+        for k in range(n_items):
+            j = items[k0 + k]
+            X[k] = pos[j, 0]
+            Y[k] = pos[j, 1]
+            Z[k] = pos[j, 2]
+            M0[k] = nrm[j, 0]
+            M1[k] = nrm[j, 1]
+            M2[k] = nrm[j, 2]
+            W[k] = w[j]
+        x0 = positions[order[b], 0] + far  # the padding: far from every query of the cell
+        for k in range(n_items, L):
+            X[k] = x0
+            Y[k] = 0.0
+            Z[k] = 0.0
+            M0[k] = 1.0
+            M1[k] = 0.0
+            M2[k] = 0.0
+            W[k] = 0.0
+        for t in range(b, e):
+            i = order[t]
+            out[i] = _group_density(L, X, Y, Z, M0, M1, M2, W, positions[i, 0],
+                                    positions[i, 1], positions[i, 2], normals[i, 0],
+                                    normals[i, 1], normals[i, 2], r2, inv_two_h, g2, kappa,
+                                    tri, a, peak_mode)
 
 
 @numba.njit(**JIT_PARALLEL)

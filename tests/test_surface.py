@@ -7,7 +7,7 @@ from graspmatch.core.surface import SurfaceDistribution, concentration
 from graspmatch.exceptions import FileFormatError, InputError
 from graspmatch.native import search
 from graspmatch.native.density import position_kernel_at
-from graspmatch.native.fastexp import fast_exp, make_table
+from graspmatch.native.fastexp import VEXP_MIN, fast_exp, make_table, vexp
 from graspmatch.poses import (invert, matrix_to_quat_wxyz, quat_multiply, quat_wxyz_to_matrix,
                               random_transforms)
 
@@ -246,8 +246,17 @@ def test_fast_exp_matches_exp():
     assert got[-1] == 0.0
 
 
+def test_vexp_matches_exp_without_a_table():
+    x = np.concatenate([-np.logspace(-12, np.log10(-VEXP_MIN), 3000), [0.0, -0.5 * np.log(2.0)]])
+    got = np.array([vexp(v) for v in x])
+    np.testing.assert_allclose(got, np.exp(x), rtol=1e-12)
+    # below its range it holds exp(-708) (a tiny normal double), never inf, nan or garbage
+    assert vexp(-1e6) == pytest.approx(np.exp(VEXP_MIN), rel=1e-12)
+
+
 @pytest.mark.parametrize("kind,position_kernel,mode", [
-    ("s2p", "triangle", "sum"), ("s2", "gaussian", "max"), ("so3", "triangle", "sum")])
+    ("s2p", "triangle", "sum"), ("s2", "gaussian", "max"), ("so3", "triangle", "sum"),
+    ("s2p", "gaussian", "sum"), ("s2", "triangle", "max")])
 def test_large_query_batches_keep_their_order(rng, kind, position_kernel, mode):
     """Large batches are evaluated in cell order (and, on normals, on the cell lists
     of graspmatch.native.search); every value comes back to its query."""
@@ -260,7 +269,9 @@ def test_large_query_batches_keep_their_order(rng, kind, position_kernel, mode):
     parts = [native_api.evaluate(dist, qp[i:i + 5000], qo[i:i + 5000], mode)
              for i in range(0, len(qp), 5000)]
     small = np.concatenate([v for v, _ in parts])
-    np.testing.assert_allclose(big, small, rtol=1e-10, atol=1e-300)
+    # the grid's kernels take exp from fastexp's table (relative error below 1e-10),
+    # the cell lists' from vexp (below 3e-13): they agree to the sum of the two
+    np.testing.assert_allclose(big, small, rtol=2e-10, atol=1e-300)
     assert pairs == sum(c for _, c in parts) and np.count_nonzero(big) > n // 2
     assert (dist._cells is None) == (kind == "so3")
     sel = rng.choice(n, 300, replace=False)
@@ -269,16 +280,19 @@ def test_large_query_batches_keep_their_order(rng, kind, position_kernel, mode):
     np.testing.assert_allclose(big[sel], want, rtol=1e-8, atol=1e-300)
 
 
-def test_cell_order_is_a_stable_counting_sort(rng):
+def test_queries_are_grouped_by_cell_in_a_stable_sort(rng):
     p, o, w = random_cloud(rng, 3000, "s2p")
     dist = SurfaceDistribution(p, o, w, h=0.01)
     si = native_api.cell_lists(dist)
     q = rng.uniform(-0.15, 0.15, (5000, 3))  # some outside the grid
-    order = np.empty(len(q), dtype=np.int64)
-    search.cell_order(si, q, order)
+    order, cells, first = search.group_by_cell(si, q)
     c = np.floor(q / si.cell).astype(np.int64) - si.offset
     inside = np.all((c >= 0) & (c < si.dims), axis=1)
-    cell = np.where(inside, (c[:, 0] * si.dims[1] + c[:, 1]) * si.dims[2] + c[:, 2],
-                    np.prod(si.dims))
-    np.testing.assert_array_equal(order, np.argsort(cell, kind="stable"))
+    cell = np.where(inside, (c[:, 0] * si.dims[1] + c[:, 1]) * si.dims[2] + c[:, 2], -1)
+    want = np.argsort(np.where(inside, cell, np.iinfo(np.int64).max), kind="stable")
+    np.testing.assert_array_equal(order, want[:np.count_nonzero(inside)])
+    np.testing.assert_array_equal(cells, np.unique(cell[inside]))
+    assert first[0] == 0 and first[-1] == len(order) and np.all(np.diff(first) > 0)
+    for g in range(len(cells)):
+        assert np.all(cell[order[first[g]:first[g + 1]]] == cells[g])
     assert 0 < np.count_nonzero(~inside) < len(q)

@@ -4,7 +4,7 @@ Thin checked wrappers around the compiled kernels (coerce, allocate, call):
 small query batches read the distribution's grid
 (:mod:`graspmatch.native.density`), large batches on normals its cell lists
 (:mod:`graspmatch.native.search`, a :class:`~graspmatch.core.levels.SceneLevel`
-of the whole distribution).
+of the whole distribution), grouped by cell.
 """
 
 from __future__ import annotations
@@ -21,9 +21,10 @@ from graspmatch.poses import as_transform
 #: query batches at least this large are evaluated in grid-cell order
 SORT_QUERIES_ABOVE = 20000
 #: batches at least this large on normals ("s2p", "s2") are evaluated on cell lists
-#: (graspmatch.native.search): a query reads one list of the kernels reaching its
-#: cell instead of 27 neighbour cells, 2.6-2.8x faster on 1e6 queries, for an index
-#: about 6 times the grid's size that is built once per distribution
+#: (graspmatch.native.search): the queries are grouped by cell, and each group
+#: reads its cell's list of the kernels reaching it once, in a vectorised loop
+#: (search.evaluate_grouped), for an index about 6 times the grid's size that is
+#: built once per distribution
 CELL_LISTS_ABOVE = 20000
 
 
@@ -89,9 +90,10 @@ def evaluate(dist, positions, orientations, mode="sum", count=True):
     out = np.empty(p.shape[0])
     if p.shape[0] >= CELL_LISTS_ABOVE and dist.kind != "so3":
         si = dist.cell_lists
-        order = np.empty(p.shape[0], dtype=np.int64)
-        search.cell_order(si, p, order)
-        search.evaluate_in_order(si, p, o, order, code, out)
+        order, cells, first = search.group_by_cell(si, p)
+        if order.shape[0] < p.shape[0]:
+            out[:] = 0.0  # queries outside the grid: no kernel reaches them
+        search.evaluate_grouped(si, p, o, order, cells, first, code, out)
         return out, (int(search.count_in_support(si, p)) if count else -1)
     idx = dist.index
     if p.shape[0] >= SORT_QUERIES_ABOVE:
