@@ -9,6 +9,11 @@ per second) is measured on a subset of the queries, since the computation is
 the same per query. A kernel evaluation is one (query, scene kernel) pair
 within the kernel's support; both sides count the same pairs.
 
+Each rate is also given as a share of the kernel's compute limit: threads x
+clock x 16 double flop per cycle (AVX2 FMA: 2 units x 4 lanes x 2) over about
+25 flop per evaluation (distance, kernel, orientation kernel, two exps). The
+clock is an assumption (--ghz, 3.0 by default), printed with the figures.
+
     python benchmarks/kernels.py [--json-out out/bench_kernels.json] [--quick]
 """
 
@@ -24,6 +29,11 @@ from graspmatch.core import density
 from graspmatch.core.kernels import concentration
 from graspmatch.core.surface import SurfaceDistribution
 from graspmatch.poses import random_rotations
+
+#: double-precision flop per cycle and core with AVX2 FMA (2 units x 4 lanes x 2)
+FLOP_PER_CYCLE = 16
+#: flop of one kernel evaluation: distance, position kernel, orientation kernel, exps
+FLOP_PER_EVALUATION = 25
 
 
 def surface_cloud(n, rng):
@@ -65,6 +75,8 @@ def main(argv=None):
     ap.add_argument("--json-out", default="out/bench_kernels.json")
     ap.add_argument("--quick", action="store_true", help="10x smaller problems (a smoke run)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ghz", type=float, default=3.0,
+                    help="the clock assumed for the compute limit (GHz)")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     f = 10 if args.quick else 1
@@ -138,14 +150,24 @@ def main(argv=None):
         "first_call_seconds": compile_s,
     }
 
-    print(f"{'case':<12} {'kernel evals':>13} {'seconds':>9} {'evals/s':>10} "
+    threads = results["machine"]["numba_threads"]
+    limit = threads * args.ghz * 1e9 * FLOP_PER_CYCLE / FLOP_PER_EVALUATION
+    results["compute_limit"] = {"evaluations_per_s": limit, "threads": threads,
+                                "ghz": args.ghz, "flop_per_cycle": FLOP_PER_CYCLE,
+                                "flop_per_evaluation": FLOP_PER_EVALUATION}
+    for name in ("density", "correlation"):
+        results[name]["share_of_limit"] = results[name]["evaluations_per_s"] / limit
+    print(f"{'case':<12} {'kernel evals':>13} {'seconds':>9} {'evals/s':>10} {'of limit':>9} "
           f"{'peer evals/s':>13} {'ratio':>7} {'first call s':>13}")
     for name in ("density", "correlation"):
         r = results[name]
         print(f"{name:<12} {r['kernel_evaluations']:>13.3e} {r['seconds']:>9.3f} "
-              f"{r['evaluations_per_s']:>10.3e} {r['reference_evaluations_per_s']:>13.3e} "
+              f"{r['evaluations_per_s']:>10.3e} {100 * r['share_of_limit']:>8.1f}% "
+              f"{r['reference_evaluations_per_s']:>13.3e} "
               f"{r['ratio']:>6.1f}x {r['first_call_seconds']:>13.2f}")
-    print(f"threads: {results['machine']['numba_threads']}; JSON: {write_json(args.json_out, results)}")
+    print(f"compute limit {limit:.2e}/s = {threads} threads x {args.ghz:g} GHz x "
+          f"{FLOP_PER_CYCLE} flop/cycle / {FLOP_PER_EVALUATION} flop per evaluation")
+    print(f"threads: {threads}; JSON: {write_json(args.json_out, results)}")
 
 
 if __name__ == "__main__":

@@ -529,10 +529,24 @@ def _group_density(L, X, Y, Z, M0, M1, M2, W, x, y, z, n0, n1, n2, r2, inv_two_h
     return total
 
 
+@numba.njit(inline="always", **JIT)
+def _group_count(L, X, Y, Z, x, y, z, r2):
+    """How many of a group's copied kernels (length L) reach the query (d^2 < r2)."""
+    n = 0.0
+    for k in range(L):
+        ex = X[k] - x
+        ey = Y[k] - y
+        ez = Z[k] - z
+        n += 1.0 if ex * ex + ey * ey + ez * ez < r2 else 0.0
+    return n
+
+
 @numba.njit(**JIT_PARALLEL)
-def evaluate_grouped(si, positions, normals, order, cells, first, mode, out):
+def evaluate_grouped(si, positions, normals, order, cells, first, mode, out, count):
     """out[q] = density at positions[q] with normals[q] for the queries of
-    :func:`group_by_cell`; the others are not written.
+    :func:`group_by_cell`; the others are not written. Returns the (query,
+    kernel) pairs within support when ``count`` (as :func:`count_in_support`),
+    else -1.
 
     A group's queries share their cell's kernel list: it is copied once per
     group into contiguous arrays (padded by :data:`GROUP_PAD` with kernels of
@@ -552,6 +566,7 @@ def evaluate_grouped(si, positions, normals, order, cells, first, mode, out):
     w = si.weights
     items = si.items
     far = 4.0 * si.support + 1.0
+    in_support = np.zeros(cells.shape[0], dtype=np.int64)
     for g in numba.prange(cells.shape[0]):
         b = first[g]
         e = first[g + 1]
@@ -591,6 +606,37 @@ def evaluate_grouped(si, positions, normals, order, cells, first, mode, out):
                                     positions[i, 1], positions[i, 2], normals[i, 0],
                                     normals[i, 1], normals[i, 2], r2, inv_two_h, g2, kappa,
                                     tri, a, peak_mode)
+        if count:
+            n = 0.0
+            for t in range(b, e):
+                i = order[t]
+                n += _group_count(L, X, Y, Z, positions[i, 0], positions[i, 1],
+                                  positions[i, 2], r2)
+            in_support[g] = int(n)
+    return in_support.sum() if count else -1
+
+
+@numba.njit(**JIT_PARALLEL)
+def transform_samples(T, positions, normals, out_positions, out_normals):
+    """Row p * M + m of the outputs: sample m (positions, normals (M, 3)) moved by
+    pose T[p] (P, 4, 4), its normal rotated; the queries of P poses' correlation."""
+    m = positions.shape[0]
+    for p in numba.prange(T.shape[0]):
+        R = T[p]
+        for k in range(m):
+            i = p * m + k
+            x = positions[k, 0]
+            y = positions[k, 1]
+            z = positions[k, 2]
+            out_positions[i, 0] = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + R[0, 3]
+            out_positions[i, 1] = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + R[1, 3]
+            out_positions[i, 2] = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + R[2, 3]
+            x = normals[k, 0]
+            y = normals[k, 1]
+            z = normals[k, 2]
+            out_normals[i, 0] = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z
+            out_normals[i, 1] = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z
+            out_normals[i, 2] = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z
 
 
 @numba.njit(**JIT_PARALLEL)

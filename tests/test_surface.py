@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 import naive
 from graspmatch.core import density as native_api
@@ -296,3 +297,27 @@ def test_queries_are_grouped_by_cell_in_a_stable_sort(rng):
     for g in range(len(cells)):
         assert np.all(cell[order[first[g]:first[g + 1]]] == cells[g])
     assert 0 < np.count_nonzero(~inside) < len(q)
+
+
+@pytest.mark.parametrize("kind,position_kernel,mode", [
+    ("s2p", "triangle", "sum"), ("s2", "gaussian", "max"), ("s2p", "gaussian", "sum")])
+def test_many_pose_correlations_on_cell_lists_match_the_grid(rng, monkeypatch, kind,
+                                                              position_kernel, mode):
+    """Above CORRELATE_CELL_LISTS_ABOVE pairs, correlate() moves the samples into the scene
+    and evaluates them grouped by cell, in chunks: same scores and counts as the grid."""
+    p, o, w = random_cloud(rng, 3000, kind)
+    scene = SurfaceDistribution(p, o, w, kind=kind, h=0.01, position_kernel=position_kernel)
+    template = scene.subset(np.linalg.norm(p - p[0], axis=1) < 0.05)
+    T = np.tile(np.eye(4), (60, 1, 1))  # near the truth, as late in a search
+    T[:, :3, :3] = Rotation.from_rotvec(rng.normal(0.0, 0.1, (60, 3))).as_matrix()
+    T[:, :3, 3] = rng.normal(0.0, 0.005, (60, 3))
+    T[:5, :3, 3] += 1.0  # some poses carry every sample off the scene's grid
+    grid, n_grid = native_api.correlate(scene, template, T, 200, seed=3, mode=mode)
+    assert scene._cells is None
+    monkeypatch.setattr(native_api, "CORRELATE_CELL_LISTS_ABOVE", 1000)
+    monkeypatch.setattr(native_api, "CORRELATE_CHUNK", 2100)  # 10 poses a chunk, the last short
+    cells, n_cells = native_api.correlate(scene, template, T, 200, seed=3, mode=mode)
+    assert scene._cells is not None
+    np.testing.assert_allclose(cells, grid, rtol=2e-10, atol=1e-300)
+    assert n_cells == n_grid > 0
+    assert np.all(cells[:5] == 0.0) and np.count_nonzero(cells[5:]) > 40

@@ -26,6 +26,12 @@ SORT_QUERIES_ABOVE = 20000
 #: (search.evaluate_grouped), for an index about 6 times the grid's size that is
 #: built once per distribution
 CELL_LISTS_ABOVE = 20000
+#: correlations of at least this many (pose, sample) pairs on normals are evaluated
+#: the same way, the poses' samples moved into the scene in chunks of
+#: CORRELATE_CHUNK queries; below it the grid's per-pose loop is cheaper than
+#: building the scene's cell lists (about 0.1 s for 5e4 points, once per scene)
+CORRELATE_CELL_LISTS_ABOVE = 1_000_000
+CORRELATE_CHUNK = 500_000
 
 
 def make_density_index(dist):
@@ -93,8 +99,8 @@ def evaluate(dist, positions, orientations, mode="sum", count=True):
         order, cells, first = search.group_by_cell(si, p)
         if order.shape[0] < p.shape[0]:
             out[:] = 0.0  # queries outside the grid: no kernel reaches them
-        search.evaluate_grouped(si, p, o, order, cells, first, code, out)
-        return out, (int(search.count_in_support(si, p)) if count else -1)
+        n = search.evaluate_grouped(si, p, o, order, cells, first, code, out, count)
+        return out, int(n)
     idx = dist.index
     if p.shape[0] >= SORT_QUERIES_ABOVE:
         # neighbouring queries read the same cells: visiting them in cell order
@@ -130,5 +136,29 @@ def correlate(scene, template, T_scene_template, n_samples=500, seed=None, mode=
     pos = np.ascontiguousarray(template.positions[sel])
     ori = np.ascontiguousarray(template.orientations[sel])
     out = np.empty(T.shape[0])
+    if T.shape[0] * pos.shape[0] >= CORRELATE_CELL_LISTS_ABOVE and scene.kind != "so3":
+        return out, _correlate_grouped(scene.cell_lists, T, pos, ori, mode_code(mode), out)
     n = native_density.correlate(scene.index, T, pos, ori, mode_code(mode), out)
     return out, int(n)
+
+
+def _correlate_grouped(si, T, pos, ori, code, out):
+    """correlate() for many poses on the scene's cell lists: the poses' samples are
+    moved into the scene, chunk by chunk, evaluated grouped by cell
+    (search.evaluate_grouped) and averaged per pose."""
+    m = pos.shape[0]
+    per_chunk = max(1, CORRELATE_CHUNK // m)
+    k = min(per_chunk, T.shape[0]) * m
+    qp, qo, vals = np.empty((k, 3)), np.empty((k, 3)), np.empty(k)
+    total = 0
+    for s in range(0, T.shape[0], per_chunk):
+        Tc = np.ascontiguousarray(T[s:s + per_chunk])
+        k = Tc.shape[0] * m
+        p, o, v = qp[:k], qo[:k], vals[:k]
+        search.transform_samples(Tc, pos, ori, p, o)
+        order, cells, first = search.group_by_cell(si, p)
+        if order.shape[0] < k:
+            v[:] = 0.0  # samples moved outside the scene's grid: no kernel reaches them
+        total += int(search.evaluate_grouped(si, p, o, order, cells, first, code, v, True))
+        out[s:s + Tc.shape[0]] = v.reshape(Tc.shape[0], m).mean(axis=1)
+    return total
