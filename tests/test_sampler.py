@@ -378,7 +378,7 @@ def _kept(r, v):
     return r["timing"][v]["free_grasps"]
 
 
-def test_collision_free_benchmark_reports_free_and_raw_draws(can_cache):
+def test_collision_free_benchmark_reports_free_and_raw_draws(can_cache, capsys):
     from graspmatch.bench.sampler import NO_FREE_DRAW, format_table, run_sampler_benchmark
 
     folder, ds = can_cache
@@ -386,8 +386,11 @@ def test_collision_free_benchmark_reports_free_and_raw_draws(can_cache):
               variants=["factorised", "joint"], config=SamplerConfig(max_components=4))
     plain = run_sampler_benchmark(["watering-can"], "franka", 6, 0, **kw)
     r = run_sampler_benchmark(["watering-can"], "franka", 6, 0, collision_free=True,
-                              max_draws=30, **kw)
+                              max_draws=30, **{**kw, "progress": True})
     assert r["collision_free"] and r["max_draws"] == 30
+    err = capsys.readouterr().err  # progress names the protocol's objects, one line a variant
+    held = r["seen"]["factorised"]["by_object"]["watering-can"]["pinch"]["success"]
+    assert f"seen (all objects): factorised: {held}/6 held" in err
     for v in ("factorised", "joint"):
         cell = r["seen"][v]["by_object"]["watering-can"]["pinch"]
         assert cell["n"] == 6 and "preshape collides" not in cell["reasons"]

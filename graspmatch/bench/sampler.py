@@ -388,12 +388,12 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
             timing[v]["judge_s"] += time.perf_counter() - t
             for (o, items), per_type in zip(tasks, verdicts):
                 out[protocol][v][o], raw[protocol][v][o] = {}, {}
-                for (gt, what, _), r in zip(items, per_type):
-                    cell_n = what.n if isinstance(what, _Draw) else len(what)
+                for (gt, drawn, _), r in zip(items, per_type):
+                    cell_n = drawn.n if isinstance(drawn, _Draw) else len(drawn)
                     free, first = _free_and_raw(r["verdicts"], cell_n)
                     out[protocol][v][o][gt] = _counts(free)
                     raw[protocol][v][o][gt] = _counts(first)
-                    if isinstance(what, _Draw):
+                    if isinstance(drawn, _Draw):
                         timing[v]["free_s"] += r["draw_s"]
                         timing[v]["free_grasps"] += len(r["verdicts"])
                         timing[v]["free_draws"] += r["draws"]

@@ -29,7 +29,8 @@ CELL_LISTS_ABOVE = 20000
 #: correlations of at least this many (pose, sample) pairs on normals are evaluated
 #: the same way, the poses' samples moved into the scene in chunks of
 #: CORRELATE_CHUNK queries; below it the grid's per-pose loop is cheaper than
-#: building the scene's cell lists (about 0.1 s for 5e4 points, once per scene)
+#: building the scene's cell lists (0.2-0.3 s for 5e4 points on the busy machine,
+#: once per scene; the grouped path saves about that on 1e6 pairs)
 CORRELATE_CELL_LISTS_ABOVE = 1_000_000
 CORRELATE_CHUNK = 500_000
 
@@ -89,7 +90,7 @@ def evaluate(dist, positions, orientations, mode="sum", count=True):
     """(values (Q,), kernels within support, or -1 when not counted).
 
     Large batches on normals use the cell lists, which count only when
-    ``count`` is True (a second, cheaper pass); the grid always counts.
+    ``count`` is True (in the same pass, a little dearer); the grid always counts.
     """
     p, o = _queries(dist, positions, orientations)
     code = mode_code(mode)
