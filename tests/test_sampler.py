@@ -403,6 +403,9 @@ def test_collision_free_benchmark_reports_free_and_raw_draws(can_cache, capsys):
         assert t["free_grasps"] <= 6 and t["free_draws"] >= t["free_grasps"]
     table = format_table(r)
     assert "collision-free draws" in table and "raw draws" in table
+    # what a run did not measure (the plain draws' time here, the draws per kept
+    # grasp of a plain run) reads "-", never nan
+    assert "nan" not in table and "nan" not in format_table(plain)
     with pytest.raises(InputError, match="max_draws"):
         run_sampler_benchmark(["watering-can"], "franka", 6, 0, collision_free=True,
                               max_draws=3, **kw)

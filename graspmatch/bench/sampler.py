@@ -472,14 +472,16 @@ def format_table(result) -> str:
         lines += ["", "| variant | fit s | ms per sample (batches of n) | ms per sample "
                       "(batches of 100) | ms per collision-free grasp | draws per kept grasp "
                       "| judge s |", "|---|---|---|---|---|---|---|"]
-        nan = float("nan")
+        def fig(x, fmt):  # "-" where the run measured nothing (plain or collision-free)
+            return "-" if x is None or not np.isfinite(x) else format(x, fmt)
+
         for v in result["variants"]:
             t = timing[v]
             kept = t.get("free_grasps", 0)
-            lines.append(f"| {v} | {t['fit_s']:.1f} | {t.get('ms_per_sample', nan):.2f}"
-                         f" | {t.get('ms_per_sample_batch100', nan):.3f}"
-                         f" | {t.get('ms_per_free_grasp', nan):.2f}"
-                         f" | {(t.get('free_draws', 0) / kept if kept else nan):.2f}"
+            lines.append(f"| {v} | {t['fit_s']:.1f} | {fig(t.get('ms_per_sample'), '.2f')}"
+                         f" | {fig(t.get('ms_per_sample_batch100'), '.3f')}"
+                         f" | {fig(t.get('ms_per_free_grasp'), '.2f')}"
+                         f" | {fig(t.get('free_draws', 0) / kept if kept else None, '.2f')}"
                          f" | {t['judge_s']:.1f} |")
     return "\n".join(lines)
 
