@@ -391,6 +391,11 @@ def test_cli_speed_writes_table_json_and_plot(tiny_library, tmp_path, capsys):
     table = capsys.readouterr().out
     assert "Against scene size" in table and "| 12000 | 1 |" in table
     d = json.loads(out.read_text())
+    # every timed stage has its column, so the columns add up to the total
+    stages = [k for k in d["summary"]["scene_size"][0]["seconds"] if k != "total"]
+    assert {"prescreen", "closing"} <= set(stages)
+    header = next(line for line in table.splitlines() if line.startswith("| points"))
+    assert all(f"| {'IK' if k == 'ik' else k} |" in header for k in stages)
     rows = d["summary"]["library_size"]
     assert [r["templates"] for r in rows] == [1, 2]
     assert rows[0]["points"] == d["summary"]["view_points"]

@@ -200,21 +200,23 @@ def format_speed_table(summary) -> str:
     out = (f"Object {summary['object']!r}: view of {summary['view_points']} points "
            f"({summary['part_points']} on the part); first query (compile/load and warm-up) "
            f"{summary['warmup_query_s']:.2f} s, excluded below.\n\n")
-    head = ("| points | templates | total (s) | prepare | align | collision | IK | "
-            "align per template (s) | queries/s | feasible templates |\n"
-            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for key, title in (("scene_size", "Against scene size"),
                        ("library_size", "Against library size")):
         rows = summary[key]
         if not rows:
             continue
+        # every stage the engine timed, in its order, so that the stages add up to the total
+        stages = [k for k in rows[0]["seconds"] if k != "total"]
+        head = ("| points | templates | total (s) | " + " | ".join(
+            "IK" if k == "ik" else k for k in stages) + " | align per template (s) | queries/s "
+            "| feasible templates |\n|" + "---:|" * (len(stages) + 6))
         out += f"{title} (median of {rows[0]['repeats']} queries)\n\n{head}\n"
         for r in rows:
             s = r["seconds"]
             qps = r["queries_per_second"]
-            out += (f"| {r['points']} | {r['templates']} | {s['total']:.3f} | {s['prepare']:.3f} | "
-                    f"{s['align']:.3f} | {s['collision']:.3f} | {s['ik']:.3f} | "
-                    f"{r['align_per_template_s']:.3f} | {'-' if qps is None else f'{qps:.2f}'} | "
+            out += (f"| {r['points']} | {r['templates']} | {s['total']:.3f} | "
+                    + "".join(f"{s.get(k, 0.0):.3f} | " for k in stages)
+                    + f"{r['align_per_template_s']:.3f} | {'-' if qps is None else f'{qps:.2f}'} | "
                     f"{'/'.join(str(x) for x in r['feasible_templates'])} |\n")
         out += "\n"
     for e in summary["errors"]:
