@@ -20,6 +20,7 @@ from graspmatch.engine import GraspEngine, part_rows
 from graspmatch.exceptions import FileFormatError, InputError
 from graspmatch.obb import OrientedBox
 from graspmatch.robots.arm import load_arm
+from procs import python_with_sigint
 from shapes import box_faces
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -480,9 +481,9 @@ def test_ctrl_c_while_importing_exits_130_with_one_line(tmp_path, entry, module,
     stub.mkdir()
     (stub / "sitecustomize.py").write_text(SITECUSTOMIZE)
     if entry == "console script":  # what the installed ``graspmatch`` script runs
-        cmd = [sys.executable, "-c", CONSOLE_SCRIPT]
+        cmd = python_with_sigint("-c", CONSOLE_SCRIPT)
     else:
-        cmd = [sys.executable, "-m", entry.split()[-1]]
+        cmd = python_with_sigint("-m", entry.split()[-1])
     proc = subprocess.run([*cmd, "query", "scene.xyz", "--part-label", "body"], cwd=tmp_path,
                           env=_env(PYTHONPATH=str(stub), GM_INTERRUPT_AT=module,
                                    GM_INTERRUPT_AS=raised),
@@ -498,7 +499,7 @@ def test_ctrl_c_while_the_command_line_itself_loads(tmp_path, module):
     stub = tmp_path / "stub"
     stub.mkdir()
     (stub / "sitecustomize.py").write_text(SITECUSTOMIZE)
-    proc = subprocess.run([sys.executable, "-m", "graspmatch", "--help"], cwd=tmp_path,
+    proc = subprocess.run(python_with_sigint("-m", "graspmatch", "--help"), cwd=tmp_path,
                           env=_env(PYTHONPATH=str(stub), GM_INTERRUPT_AT=module),
                           capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 130, proc.stderr

@@ -30,6 +30,7 @@ from graspmatch.data import default_library, demo_scene
 from graspmatch.exceptions import InputError
 from graspmatch.library.templates import TemplateLibrary
 from graspmatch.sim.labelled import LabelledCloud
+from procs import python_with_sigint
 
 ROOT = Path(__file__).resolve().parents[1]
 CLOUD = LabelledCloud.load(demo_scene())
@@ -287,8 +288,8 @@ def _start_subprocess():
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-m", "graspmatch", "serve", "--port", str(port),
-                             "--no-warm-up", "--quiet"], cwd=ROOT, env=_env(),
+    proc = subprocess.Popen(python_with_sigint("-m", "graspmatch", "serve", "--port", port,
+                                               "--no-warm-up", "--quiet"), cwd=ROOT, env=_env(),
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
