@@ -545,7 +545,7 @@ def _group_count(L, X, Y, Z, x, y, z, r2):
 def evaluate_grouped(si, positions, normals, order, cells, first, mode, out, count):
     """out[q] = density at positions[q] with normals[q] for the queries of
     :func:`group_by_cell`; the others are not written. Returns the (query,
-    kernel) pairs within support when ``count`` (as :func:`count_in_support`),
+    kernel) pairs within support (d^2 < support^2) when ``count``,
     else -1.
 
     A group's queries share their cell's kernel list: it is copied once per
@@ -637,31 +637,6 @@ def transform_samples(T, positions, normals, out_positions, out_normals):
             out_normals[i, 0] = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z
             out_normals[i, 1] = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z
             out_normals[i, 2] = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z
-
-
-@numba.njit(**JIT_PARALLEL)
-def count_in_support(si, positions):
-    """How many (query, kernel) pairs lie within the kernels' support: the kernel
-    evaluations :func:`evaluate` makes for queries positions (Q, 3)."""
-    r2 = si.support * si.support
-    total = 0
-    for i in numba.prange(positions.shape[0]):
-        x = positions[i, 0]
-        y = positions[i, 1]
-        z = positions[i, 2]
-        c = cell_index(si, x, y, z)
-        if c < 0:
-            continue
-        n = 0
-        for k in range(si.start[c], si.start[c + 1]):
-            j = si.items[k]
-            ex = si.positions[j, 0] - x
-            ey = si.positions[j, 1] - y
-            ez = si.positions[j, 2] - z
-            if ex * ex + ey * ey + ez * ez < r2:
-                n += 1
-        total += n
-    return total
 
 
 @numba.njit(**JIT)
