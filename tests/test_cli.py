@@ -7,7 +7,6 @@ stderr.
 """
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -17,6 +16,7 @@ import pytest
 
 from graspmatch import __version__
 from graspmatch.cli import VERBS
+from procs import child_env
 from shapes import box_faces
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,20 +41,10 @@ print(json.dumps(names))
 """
 
 
-def _env():
-    env = dict(os.environ)
-    # a relative cache folder would be resolved in the tmp_path folder: recompiling
-    cache = env.get("NUMBA_CACHE_DIR")
-    env["NUMBA_CACHE_DIR"] = str((Path.cwd() / cache) if cache else ROOT / ".cache" / "numba")
-    env.setdefault("NUMBA_THREADING_LAYER", "omp")
-    env["MPLBACKEND"] = "Agg"
-    return env
-
-
 def run_cli(args, cwd, timeout=120):
     """``python -m graspmatch ARGS`` -> CompletedProcess with text stdout and stderr."""
     return subprocess.run([sys.executable, "-m", "graspmatch", *map(str, args)], cwd=cwd,
-                          env=_env(), capture_output=True, text=True, timeout=timeout,
+                          env=child_env(), capture_output=True, text=True, timeout=timeout,
                           stdin=subprocess.DEVNULL, check=False)
 
 
@@ -97,7 +87,7 @@ def test_verb_help(tmp_path, verb):
 @pytest.mark.parametrize("verb", sorted(SUB_ACTIONS))
 def test_sub_action_help(tmp_path, verb):
     found = subprocess.run([sys.executable, "-c", _LIST_SUB_ACTIONS, verb], cwd=tmp_path,
-                           env=_env(), capture_output=True, text=True, timeout=120,
+                           env=child_env(), capture_output=True, text=True, timeout=120,
                            check=False)
     assert found.returncode == 0, found.stderr
     actions = json.loads(found.stdout)

@@ -20,25 +20,17 @@ from graspmatch.engine import GraspEngine, part_rows
 from graspmatch.exceptions import FileFormatError, InputError
 from graspmatch.obb import OrientedBox
 from graspmatch.robots.arm import load_arm
-from procs import python_with_sigint
+from procs import child_env, python_with_sigint
 from shapes import box_faces
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _env(**extra):
-    env = dict(os.environ)
-    cache = env.get("NUMBA_CACHE_DIR")  # relative to the checkout, not to tmp_path
-    env["NUMBA_CACHE_DIR"] = str((Path.cwd() / cache) if cache else ROOT / ".cache" / "numba")
-    env.setdefault("NUMBA_THREADING_LAYER", "omp")
-    env["MPLBACKEND"] = "Agg"
-    env.update(extra)
-    return env
 
 
 def run_cli(args, cwd, timeout=300, **env):
     return subprocess.run([sys.executable, "-m", "graspmatch", *map(str, args)], cwd=cwd,
-                          env=_env(**env), capture_output=True, text=True, timeout=timeout,
+                          env=child_env(**env), capture_output=True, text=True, timeout=timeout,
                           stdin=subprocess.DEVNULL, check=False)
 
 
@@ -485,7 +477,7 @@ def test_ctrl_c_while_importing_exits_130_with_one_line(tmp_path, entry, module,
     else:
         cmd = python_with_sigint("-m", entry.split()[-1])
     proc = subprocess.run([*cmd, "query", "scene.xyz", "--part-label", "body"], cwd=tmp_path,
-                          env=_env(PYTHONPATH=str(stub), GM_INTERRUPT_AT=module,
+                          env=child_env(PYTHONPATH=str(stub), GM_INTERRUPT_AT=module,
                                    GM_INTERRUPT_AS=raised),
                           capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 130, proc.stderr
@@ -500,7 +492,7 @@ def test_ctrl_c_while_the_command_line_itself_loads(tmp_path, module):
     stub.mkdir()
     (stub / "sitecustomize.py").write_text(SITECUSTOMIZE)
     proc = subprocess.run(python_with_sigint("-m", "graspmatch", "--help"), cwd=tmp_path,
-                          env=_env(PYTHONPATH=str(stub), GM_INTERRUPT_AT=module),
+                          env=child_env(PYTHONPATH=str(stub), GM_INTERRUPT_AT=module),
                           capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 130, proc.stderr
     assert proc.stderr == "graspmatch: interrupted\n"

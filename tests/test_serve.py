@@ -8,7 +8,6 @@ graspmatch serve`` as a subprocess. Clients are urllib and http.client.
 import http.client
 import io
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -30,7 +29,7 @@ from graspmatch.data import default_library, demo_scene
 from graspmatch.exceptions import InputError
 from graspmatch.library.templates import TemplateLibrary
 from graspmatch.sim.labelled import LabelledCloud
-from procs import python_with_sigint
+from procs import child_env, python_with_sigint
 
 ROOT = Path(__file__).resolve().parents[1]
 CLOUD = LabelledCloud.load(demo_scene())
@@ -38,19 +37,10 @@ VIEWPOINT = [float(v) for v in CLOUD.viewpoint]
 BASE = ",".join(repr(float(v)) for v in CLOUD.T_world_base[:3, 3])  # a translation only
 
 
-def _env():
-    env = dict(os.environ)
-    cache = env.get("NUMBA_CACHE_DIR")
-    env["NUMBA_CACHE_DIR"] = str((Path.cwd() / cache) if cache else ROOT / ".cache" / "numba")
-    env.setdefault("NUMBA_THREADING_LAYER", "omp")
-    env["MPLBACKEND"] = "Agg"
-    return env
-
-
 def _cli(*args):
     """``graspmatch ARGS`` in a new process -> its stdout as JSON."""
     proc = subprocess.run([sys.executable, "-m", "graspmatch", *map(str, args)], cwd=ROOT,
-                          env=_env(), capture_output=True, text=True, timeout=300,
+                          env=child_env(), capture_output=True, text=True, timeout=300,
                           stdin=subprocess.DEVNULL, check=False)
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout)
@@ -289,7 +279,7 @@ def _start_subprocess():
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     proc = subprocess.Popen(python_with_sigint("-m", "graspmatch", "serve", "--port", port,
-                                               "--no-warm-up", "--quiet"), cwd=ROOT, env=_env(),
+                                               "--no-warm-up", "--quiet"), cwd=ROOT, env=child_env(),
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
