@@ -33,6 +33,26 @@ def test_heuristic_draws_postures_and_counts_per_type():
                                  config=HeuristicConfig(judge_kind="oracle", max_candidates=2))
 
 
+def test_accepted_grasps_record_the_drawn_preshape_they_closed_from():
+    from graspmatch.learn.sampler import GraspDataset
+
+    config = HeuristicConfig(n_spin=2, postures=3, max_candidates=8, in_hand=True)
+    types = ["palmar_pinch", "tripod"]
+    r = heuristic_demonstrations("shape-2", "allegro", grasp_types=types, seed=0, config=config)
+    assert len(r.demonstrations) >= 4
+    _, cands = heuristic_candidates("shape-2", "allegro", types, None, seed=0, config=config)
+    drawn = {tuple(np.round(q, 9)) for _, _, _, _, (q, _) in cands}
+    # a dataset's posture row is that preshape, not where the fingers stopped on the object
+    from graspmatch.sim.grasp_data import object_properties
+
+    ds = GraspDataset.from_demonstrations(r.demonstrations,
+                                          objects={"shape-2": object_properties("shape-2")})
+    for d, row in zip(r.demonstrations, ds.q):
+        assert tuple(np.round(d.meta["q_preshape"], 9)) in drawn
+        np.testing.assert_array_equal(row, d.meta["q_preshape"])
+        assert not np.allclose(row, d.q_grasp)
+
+
 def _verdict(success, reason="ok", epsilon=0.2, links=("a", "b")):
     return SimpleNamespace(success=success, reason=reason, epsilon=epsilon, contact_links=links)
 

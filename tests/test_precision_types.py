@@ -150,6 +150,40 @@ def test_sample_postures_without_a_distribution_repeats_the_fixed_pair(allegro):
     assert pre.shape == closed.shape == (0, 16)
 
 
+@pytest.mark.parametrize("grasp_type", ["tripod", "tip_pinch"])
+def test_executed_postures_pair_a_proposal_as_the_distribution_does(allegro, grasp_type):
+    pre, closed = allegro.sample_postures(grasp_type, 4, 3)
+    # a drawn preshape is executed as drawn, with its own closed posture
+    got_pre, got_closed = allegro.executed_postures(grasp_type, pre)
+    np.testing.assert_array_equal(got_pre, pre)
+    np.testing.assert_allclose(got_closed, closed)
+    one_pre, one_closed = allegro.executed_postures(grasp_type, pre[0])
+    assert one_pre.shape == one_closed.shape == (16,)
+    np.testing.assert_allclose(one_closed, closed[0])
+    # a proposal beyond the distribution's box is cut to it
+    spread = allegro.posture_spread(grasp_type)
+    base = allegro.preshape(grasp_type)
+    far = base + 3.0 * spread + 0.2
+    cut, cut_closed = allegro.executed_postures(grasp_type, far)
+    assert np.all(cut <= np.minimum(base + spread, allegro.upper) + 1e-12)
+    assert np.all(cut >= allegro.lower) and np.all(cut_closed <= allegro.upper)
+    moved = np.flatnonzero(spread > 0)
+    assert np.all(cut[moved] > base[moved]) or np.any(cut[moved] == allegro.upper[moved])
+
+
+def test_executed_postures_of_a_type_without_a_distribution_are_its_fixed_pair(allegro):
+    q = allegro.preshape("pinch") + 0.1
+    pre, closed = allegro.executed_postures("pinch", np.stack([q, q]))
+    np.testing.assert_array_equal(pre, np.tile(allegro.preshape("pinch"), (2, 1)))
+    np.testing.assert_allclose(closed, np.tile(allegro.closed("pinch"), (2, 1)))
+    with pytest.raises(InputError, match="preshape of 16 joints"):
+        allegro.executed_postures("pinch", q[:3])
+    with pytest.raises(InputError, match="finite"):
+        allegro.executed_postures("pinch", np.full(16, np.nan))
+    with pytest.raises(InputError, match="grasp type"):
+        allegro.executed_postures("power_sphere", q)
+
+
 def test_sample_postures_bad_inputs(allegro):
     with pytest.raises(InputError, match="grasp type"):
         allegro.sample_postures("power_sphere", 2, 0)

@@ -20,6 +20,7 @@ from graspmatch.learn.sampler import (
     sample_wrist_poses,
 )
 from graspmatch.sim.grasp_data import heuristic_dataset, object_properties
+from graspmatch.robots.hands import load_hand
 
 CENTRE = np.array([0.0, 0.0, 0.1])
 SMALL = dict(extents=(0.1, 0.1, 0.12), mass=0.3)
@@ -424,3 +425,23 @@ def test_cli_options():
     assert not a.collision_free and a.max_draws is None
     a = p.parse_args(["--collision-free", "--max-draws", "50"])
     assert a.collision_free and a.max_draws == 50
+    assert a.posture == "drawn"
+    assert p.parse_args(["--posture", "fixed"]).posture == "fixed"
+
+
+def test_the_benchmark_executes_the_drawn_preshape_or_the_fixed_one():
+    from graspmatch.bench.sampler import _JudgeJob, run_sampler_benchmark
+
+    hand = load_hand("allegro")
+    q, _ = hand.sample_postures("tripod", 3, 1)
+    q = q + 0.5 * hand.posture_spread("tripod")  # partly beyond the box: executed cut to it
+    pre, closed = _JudgeJob("allegro", "static", 0, posture="drawn")._executed("tripod", q)
+    want = hand.executed_postures("tripod", q)
+    np.testing.assert_array_equal(pre, want[0])
+    np.testing.assert_array_equal(closed, want[1])
+    assert not np.allclose(pre, hand.preshape("tripod"))
+    pre, closed = _JudgeJob("allegro", "static", 0, posture="fixed")._executed("tripod", q)
+    np.testing.assert_array_equal(pre, np.tile(hand.preshape("tripod"), (3, 1)))
+    np.testing.assert_array_equal(closed, np.tile(hand.closed("tripod"), (3, 1)))
+    with pytest.raises(InputError, match="posture"):
+        run_sampler_benchmark(["watering-can"], "franka", 2, 0, posture="open", progress=False)

@@ -58,6 +58,8 @@ DEFAULT_OBJECTS = ("mug-tall", "container", "pot", "mug-squat")
 _EVAL_SEED_OFFSET = 1000  # the judging scenes are placed with seed + this
 #: the reason of a collision-free cell's missing grasp: its draws ran out
 NO_FREE_DRAW = "no collision-free draw"
+#: what the hand executes: each grasp's drawn preshape, or the grasp type's fixed one
+POSTURES = ("drawn", "fixed")
 
 
 def _rate(k, n):
@@ -94,17 +96,29 @@ class _Draw(NamedTuple):
 class _JudgeJob:
     """Executor job: judge one object's grasps; a judge per object, built once.
 
-    A task's grasps come drawn (``T_obj_wrist`` (n, 4, 4)) or as a :class:`_Draw`,
-    drawn here collision-free against the judging scene. Per grasp type it
-    returns the verdicts ``(success, reason, draw index)``, the draws made and
-    the seconds the drawing took.
+    A task's grasps come drawn (a :class:`SampledGrasp`, or None for none) or
+    as a :class:`_Draw`, drawn here collision-free against the judging scene.
+    With ``posture="drawn"`` the hand executes each grasp's drawn preshape
+    (:meth:`graspmatch.robots.hands.Hand.executed_postures`), and the
+    collision check tests it; with ``"fixed"`` the grasp type's preshape.
+    Per grasp type it returns the verdicts ``(success, reason, draw index)``,
+    the draws made and the seconds the drawing took.
     """
 
-    def __init__(self, hand, judge, scene_seed, table=True):
+    def __init__(self, hand, judge, scene_seed, table=True, posture="drawn"):
         self.hand, self.judge, self.scene_seed, self.table = hand, judge, scene_seed, table
+        self.posture = posture
 
     def setup(self):
         return {}
+
+    def _executed(self, gt, q):
+        """(preshapes, closed postures) the hand executes for drawn postures ``q`` (k, J)."""
+        hand = load_hand(self.hand)
+        if self.posture == "drawn":
+            return hand.executed_postures(gt, q)
+        k = len(q)
+        return np.tile(hand.preshape(gt), (k, 1)), np.tile(hand.closed(gt), (k, 1))
 
     def run(self, judges, task):
         name, items = task  # items: [(grasp type, T_obj_wrist (n, 4, 4) or _Draw, seed)]
@@ -122,20 +136,28 @@ class _JudgeJob:
         for gt, what, seed in items:
             draw_s = 0.0
             if isinstance(what, _Draw):
+                check = judge.collision_check(gt, drawn_posture=True)
                 t = time.perf_counter()
-                g = what.sampler.sample_free(what.props, gt, what.n, judge.collision_check(gt),
-                                             seed=what.seed, max_draws=what.max_draws)
+                g = what.sampler.sample_free(
+                    what.props, gt, what.n,
+                    lambda T, q, gt=gt, check=check: check(T, self._executed(gt, q)[0]),
+                    seed=what.seed, max_draws=what.max_draws)
                 draw_s = time.perf_counter() - t
-                T, index, draws = g.T_obj_wrist, g.draw_index, g.draws
             else:
-                T, index, draws = what, np.arange(len(what)), len(what)
+                g = what
+            if g is None or not len(g):
+                out.append(dict(verdicts=[], draws=0 if g is None else int(g.draws),
+                                draw_s=draw_s))
+                continue
+            q_pre, q_closed = self._executed(gt, g.q)
             verdicts = []
-            for T_obj_wrist, k in zip(T, index):
+            for T_obj_wrist, k, qp, qc in zip(g.T_obj_wrist, g.draw_index, q_pre, q_closed):
                 # the shake's seed follows the draw, so a grasp is shaken alike either way
                 kw = {} if self.judge == "static" else {"seed": int(seed) + int(k)}
-                v = judge.judge(scene.T_world_target @ T_obj_wrist, gt, **kw)
+                v = judge.judge(scene.T_world_target @ T_obj_wrist, gt, q_preshape=qp,
+                                q_closed=qc, **kw)
                 verdicts.append((bool(v.success), v.reason.split(":")[0], int(k)))
-            out.append(dict(verdicts=verdicts, draws=int(draws), draw_s=draw_s))
+            out.append(dict(verdicts=verdicts, draws=int(g.draws), draw_s=draw_s))
         return out
 
 
@@ -210,7 +232,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                           holdout=True, variants=None, cache_dir="out/sampler_data",
                           config=None, folds=None, judge="static", data_judge="static",
                           postures=1, max_candidates=None, workers=1, in_hand=False,
-                          collision_free=False, max_draws=None) -> dict:
+                          collision_free=False, max_draws=None, posture="drawn") -> dict:
     """Fit every sampler variant on heuristic grasps and judge what each draws.
 
     Parameters
@@ -261,6 +283,10 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         are reported beside (``raw``).
     max_draws : int or None
         Draws allowed per cell with ``collision_free`` (default ``10 * n``).
+    posture : {"drawn", "fixed"}
+        What the hand executes: each grasp's drawn preshape, closed by the
+        type's joint offsets (:meth:`graspmatch.robots.hands.Hand.executed_postures`;
+        the training grasps closed so), or the grasp type's fixed preshape.
 
     Returns
     -------
@@ -285,6 +311,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     if data_judge not in JUDGE_KINDS + ("both",):
         raise InputError(f"Expected a data judge among {JUDGE_KINDS + ('both',)}, "
                          f"got {data_judge!r}")
+    if posture not in POSTURES:
+        raise InputError(f"Expected a posture among {POSTURES}, got {posture!r}")
     n = int(n)
     max_draws = 10 * n if max_draws is None else int(max_draws)
     if collision_free and max_draws < n:
@@ -337,7 +365,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                   judge=dict(kind=judge, mu=JudgeConfig().mu, scene_seed=scene_seed),
                   data_judge=data_judge, postures=int(postures), folds=groups,
                   in_hand=bool(in_hand), collision_free=bool(collision_free),
-                  max_draws=max_draws if collision_free else None,
+                  max_draws=max_draws if collision_free else None, posture=posture,
                   train_grasps=train_counts, heuristic=heuristic_counts,
                   config=config.__dict__.copy(),
                   dataset_seconds=t_data, executor=executor.describe())
@@ -348,7 +376,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     raw = {p: {v: {} for v in variants} for p in out}
     timing = {v: dict(fit_s=0.0, sample_s=0.0, samples=0, judge_s=0.0, free_s=0.0,
                       free_grasps=0, free_draws=0) for v in variants}
-    job = _JudgeJob(hand_obj.name, judge, scene_seed, table=not in_hand)
+    job = _JudgeJob(hand_obj.name, judge, scene_seed, table=not in_hand, posture=posture)
     for protocol, evaluate in protocols:
         train = dataset if protocol == "seen" else dataset.without_objects(evaluate)
         train, kept = fit_types(train)
@@ -368,7 +396,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                 items = []
                 for gi, gt in enumerate(grasp_types):
                     if gt not in sampler.grasp_types:
-                        items.append((gt, np.zeros((0, 4, 4)), 0))
+                        items.append((gt, None, 0))
                         continue
                     if collision_free:
                         items.append((gt, _Draw(sampler, props[o], n, [seed, judged.index(o), gi],
@@ -378,7 +406,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                     g = sampler.sample(props[o], gt, n, seed=[seed, judged.index(o), gi])
                     timing[v]["sample_s"] += time.perf_counter() - t
                     timing[v]["samples"] += len(g)
-                    items.append((gt, g.T_obj_wrist, seed + 7919 * gi))
+                    items.append((gt, g, seed + 7919 * gi))
                 tasks.append((o, items))
             if protocol == "seen":
                 timing[v]["ms_per_sample_batch100"] = sampling_time(
@@ -389,7 +417,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
             for (o, items), per_type in zip(tasks, verdicts):
                 out[protocol][v][o], raw[protocol][v][o] = {}, {}
                 for (gt, drawn, _), r in zip(items, per_type):
-                    cell_n = drawn.n if isinstance(drawn, _Draw) else len(drawn)
+                    cell_n = (drawn.n if isinstance(drawn, _Draw)
+                              else 0 if drawn is None else len(drawn))
                     free, first = _free_and_raw(r["verdicts"], cell_n)
                     out[protocol][v][o][gt] = _counts(free)
                     raw[protocol][v][o][gt] = _counts(first)
@@ -432,7 +461,9 @@ def format_table(result) -> str:
     folds = result.get("folds") or []
     lines = [f"Sampler success rates, {result['hand']}, n = {result['n']} per variant, object "
              f"and grasp type, {judge.get('kind', 'static')} judge at mu = {judge['mu']}"
-             + (f", held out by {len(folds)} folds" if folds else ""),
+             + (f", held out by {len(folds)} folds" if folds else "")
+             + (", the hand executing the type's fixed preshape"
+                if result.get("posture") == "fixed" else ""),
              "",
              "training grasps: " + ", ".join(
                  f"{o} " + "/".join(str(result["train_grasps"][o][g]) for g in gts)
@@ -527,6 +558,9 @@ def add_sampler_arguments(parser, count=int, seed=int):
     parser.add_argument("--max-draws", type=count, default=None,
                         help="draws allowed per object and grasp type with --collision-free "
                              "(default 10 n)")
+    parser.add_argument("--posture", choices=POSTURES, default="drawn",
+                        help="what the hand executes: each grasp's drawn preshape, closed by "
+                             "the type's joint offsets (default), or the type's fixed preshape")
     parser.add_argument("--workers", type=count, default=1,
                         help="worker processes for the heuristic and the judging (default 1)")
     parser.add_argument("--condition", choices=("auto", "shape", "size"), default="auto",
@@ -564,7 +598,8 @@ def run_sampler_cli(args) -> int:
                                    max_candidates=args.max_candidates, workers=args.workers,
                                    in_hand=args.in_hand,
                                    collision_free=getattr(args, "collision_free", False),
-                                   max_draws=getattr(args, "max_draws", None))
+                                   max_draws=getattr(args, "max_draws", None),
+                                   posture=getattr(args, "posture", "drawn"))
     ready = json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
         write_json(args.json_out, ready, force=force)

@@ -266,7 +266,10 @@ class GraspDataset:
     mass : ndarray, shape (N,)
         The grasped object's mass, kg.
     q : ndarray, shape (N, j)
-        Finger joints at the grasp.
+        The grasp posture: the preshape the hand closed from where the
+        demonstration records it (the heuristic's do, ``meta["q_preshape"]``;
+        the hand executes it with :meth:`graspmatch.robots.hands.Hand.executed_postures`),
+        else the finger joints at the grasp.
     T_obj_wrist : ndarray, shape (N, 4, 4)
         Wrist poses in the object frame.
     bounds : ndarray, shape (N, 2, 3), optional
@@ -447,7 +450,7 @@ class GraspDataset:
                 if not src:
                     raise InputError(f"Demonstration {d.id} names no object; pass objects=")
                 props[name] = ObjectProperties.of(src)
-            rows.append((d.grasp_type, name, props[name], d.q_grasp, d.T_obj_wrist))
+            rows.append((d.grasp_type, name, props[name], _posture(d), d.T_obj_wrist))
         types = sorted({r[0] for r in rows}) or list(hand.grasp_types)
         centres = {gt: _grasp_centre(hand, gt) for gt in types}
         j = len(hand.joint_names)
@@ -497,6 +500,19 @@ class GraspDataset:
             raise FileFormatError(f"{path}: {e}") from None
         except (TypeError, ValueError, AttributeError) as e:
             raise FileFormatError(f"{path}: {brief(str(e), 200)}; rebuild it") from None
+
+
+def _posture(demo) -> np.ndarray:
+    """A demonstration's posture row: the preshape it closed from where it records one
+    (``meta["q_preshape"]``, as the heuristic's do), else its joints at the grasp."""
+    q = demo.meta.get("q_preshape") if demo.meta else None
+    if q is None:
+        return np.asarray(demo.q_grasp, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != demo.q_grasp.shape or not np.all(np.isfinite(q)):
+        raise InputError(f"Expected meta q_preshape of demonstration {demo.id} as a finite "
+                         f"vector of {len(demo.q_grasp)} joints, got shape {q.shape}")
+    return q
 
 
 def _parse_header(z) -> object:

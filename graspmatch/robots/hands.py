@@ -810,6 +810,38 @@ class Hand:
         """Finger configuration closed on nothing, shape (n,)."""
         return self._check_type(grasp_type).closed.copy()
 
+    def executed_postures(self, grasp_type: str, q_preshape) -> tuple[np.ndarray, np.ndarray]:
+        """The preshape and closed posture the hand executes for a proposed preshape.
+
+        The proposal (a drawn or learnt preshape, ``joint_names`` order) is cut
+        to the grasp type's posture box (``preshape +- spread``, docs/hands.md;
+        the fixed preshape where the type has no ``posture``) and to the joint
+        limits; the closed posture moves by the same joint offsets as the
+        fixed pair (``closed - preshape``), cut to the limits, as
+        :meth:`sample_postures` pairs them.
+
+        Parameters
+        ----------
+        grasp_type : str
+            One of :attr:`grasp_types`.
+        q_preshape : array-like, shape (n,) or (k, n)
+            One proposal or a batch.
+
+        Returns
+        -------
+        q_preshape, q_closed : ndarray, the shape of the proposal
+        """
+        p = self._check_type(grasp_type)
+        q = np.asarray(q_preshape, dtype=np.float64)
+        if q.shape[-1:] != (len(self.joint_names),) or q.ndim > 2 or not np.all(np.isfinite(q)):
+            raise InputError(f"Expected a finite preshape of {len(self.joint_names)} joints "
+                             f"(or a batch of them) for {self.name}, got shape {q.shape}")
+        spread = np.zeros_like(p.preshape) if p.spread is None else p.spread
+        lo = np.maximum(p.preshape - spread, self.lower)
+        hi = np.minimum(p.preshape + spread, self.upper)
+        pre = np.clip(q, lo, hi)
+        return pre, np.clip(pre + (p.closed - p.preshape), self.lower, self.upper)
+
     def opposition_links(self, grasp_type: str) -> tuple[str, str]:
         """The two links whose pads oppose each other (for a pinch: thumb, index)."""
         return self._check_type(grasp_type).opposition

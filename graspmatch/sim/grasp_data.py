@@ -79,9 +79,13 @@ def object_properties(obj, shape=True) -> ObjectProperties:
     return props
 
 
+#: what a cached row's posture is (the key changes with it): the preshape the grasp closed from
+_ROWS = "preshape"
+
+
 def _cache_key(obj, hand, seed, grasp_types, config) -> str:
     desc = hand.description_path.read_bytes() if hand.description_path else b""
-    text = json.dumps(dict(v=DATASET_VERSION, obj=obj, params=object_parameters(obj),
+    text = json.dumps(dict(v=DATASET_VERSION, rows=_ROWS, obj=obj, params=object_parameters(obj),
                            hand=hand.name, desc=hashlib.sha256(desc).hexdigest(), seed=int(seed),
                            types=list(grasp_types), config=repr(config)),
                       sort_keys=True, default=str)

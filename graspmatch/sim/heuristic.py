@@ -451,7 +451,8 @@ def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
     -------
     HeuristicResult
         Demonstrations with ``T_obj_wrist`` in the object frame, ``q_grasp``
-        where the judge's closing stopped, and the scene's ``T_world_obj``.
+        where the judge's closing stopped, the preshape it closed from in
+        ``meta["q_preshape"]``, and the scene's ``T_world_obj``.
     """
     if not isinstance(obj, SimObject):
         obj = make_object(str(obj))
@@ -506,8 +507,10 @@ def heuristic_demonstrations(obj, hand, grasp_types=None, parts=None, seed=0,
         k = counters[(p, gt)]
         counters[(p, gt)] += 1
         demo_id = f"{obj.name}-{p}-{hand.name}-{gt}-{k:03d}"
+        # the preshape it closed from: what a sampler learns and a robot executes
         meta = dict(facts, source="heuristic", seed=int(seed), epsilon=float(v.epsilon),
-                    contact_parts=sorted(set(v.contact_parts)))
+                    contact_parts=sorted(set(v.contact_parts)),
+                    q_preshape=[float(x) for x in q_pre])
         demos.append(Demonstration(demo_id, observation, T_obj_wrist, hand.name, gt,
                                    np.asarray(v.q_final, dtype=np.float64), p, T_world_obj,
                                    meta=meta))
