@@ -119,3 +119,30 @@ def test_in_hand_judges_ignore_the_table():
     without = GraspJudge(scene, "franka", config=JudgeConfig(table=False)).judge(T, "pinch")
     assert "table" not in without.reason
     assert "table" not in make_judge("shake", scene, "franka", table=False).judge(T, "pinch").reason
+
+
+def test_the_proposal_check_rejects_grasps_that_would_close_on_nothing():
+    from graspmatch.sim.judge import GraspJudge, JudgeConfig
+
+    config = HeuristicConfig(n_spin=2, postures=3, max_candidates=8, in_hand=True)
+    scene, cands = heuristic_candidates("shape-2", "allegro", ["tripod"], None, seed=0,
+                                        config=config)
+    judge = GraspJudge(scene, "allegro", config=JudgeConfig(table=False))
+    rejects = judge.proposal_check("tripod", drawn_posture=True)
+    collides = judge.collision_check("tripod", drawn_posture=True)
+    T = np.array([c[2] for c in cands])
+    q = np.array([c[4][0] for c in cands])
+    ok = np.array([judge.judge(scene.T_world_target @ Tk, "tripod", q_preshape=qk,
+                               q_closed=c[4][1]).success for Tk, qk, c in zip(T, q, cands)])
+    assert ok.any()
+    r = rejects(T, q)
+    assert not r[ok].any()  # what holds passes
+    np.testing.assert_array_equal(r[collides(T, q)], True)  # what collides is rejected
+    # the same grasps 20 cm off along the approach, in free space: nothing to close on
+    away = T.copy()
+    away[:, :3, 3] -= 0.2 * T[:, :3, 2]
+    assert not collides(away, q).any()
+    assert rejects(away, q).all()
+    assert rejects(T[:0], q[:0]).shape == (0,)
+    with pytest.raises(InputError, match="min_points"):
+        judge.proposal_check("tripod", min_points=0)

@@ -171,6 +171,24 @@ def test_executed_postures_pair_a_proposal_as_the_distribution_does(allegro, gra
     assert np.all(cut[moved] > base[moved]) or np.any(cut[moved] == allegro.upper[moved])
 
 
+def test_the_closing_region_of_a_drawn_preshape_ends_at_its_pads(allegro):
+    fixed = allegro.closing_region("tripod")
+    same = allegro.closing_region("tripod", allegro.preshape("tripod"))
+    np.testing.assert_allclose(same.centre, fixed.centre)
+    np.testing.assert_allclose(same.extents, fixed.extents)
+    q, _ = allegro.sample_postures("tripod", 2, 5)
+    for qk in q:
+        box = allegro.closing_region("tripod", qk)
+        pads, _ = allegro.contact_pads(qk, "tripod", links=allegro.opposition_links("tripod"))
+        x = box.rotation[:, 0]
+        np.testing.assert_allclose(box.extents[0], abs((pads[1] - pads[0]) @ x), atol=1e-9)
+        np.testing.assert_allclose((box.centre - 0.5 * (pads[0] + pads[1])) @ x, 0.0,
+                                   atol=1e-9)
+        assert not np.allclose(box.centre, fixed.centre)
+    with pytest.raises(InputError, match="one preshape"):
+        allegro.closing_region("tripod", q)
+
+
 def test_executed_postures_of_a_type_without_a_distribution_are_its_fixed_pair(allegro):
     q = allegro.preshape("pinch") + 0.1
     pre, closed = allegro.executed_postures("pinch", np.stack([q, q]))

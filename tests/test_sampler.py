@@ -410,6 +410,15 @@ def test_collision_free_benchmark_reports_free_and_raw_draws(can_cache, capsys):
     with pytest.raises(InputError, match="max_draws"):
         run_sampler_benchmark(["watering-can"], "franka", 6, 0, collision_free=True,
                               max_draws=3, **kw)
+    # the closing check: draws whose closing region misses the object are drawn again,
+    # so no more grasps are judged than without it, each at least as late in the draws
+    c = run_sampler_benchmark(["watering-can"], "franka", 6, 0, collision_free=True,
+                              max_draws=30, closing_check=True, **kw)
+    assert c["closing_check"] and "raw" not in c
+    for v in ("factorised", "joint"):
+        assert _kept(c, v) <= _kept(r, v)
+        assert c["timing"][v]["free_draws"] >= r["timing"][v]["free_draws"] or _kept(c, v) < 6
+    assert "closing on the object" in format_table(c) and "raw draws" not in format_table(c)
 
 
 def test_cli_options():
@@ -425,8 +434,9 @@ def test_cli_options():
     assert not a.collision_free and a.max_draws is None
     a = p.parse_args(["--collision-free", "--max-draws", "50"])
     assert a.collision_free and a.max_draws == 50
-    assert a.posture == "drawn"
+    assert a.posture == "drawn" and not a.closing_check
     assert p.parse_args(["--posture", "fixed"]).posture == "fixed"
+    assert p.parse_args(["--collision-free", "--closing-check"]).closing_check
 
 
 def test_the_benchmark_executes_the_drawn_preshape_or_the_fixed_one():
@@ -445,3 +455,6 @@ def test_the_benchmark_executes_the_drawn_preshape_or_the_fixed_one():
     np.testing.assert_array_equal(closed, np.tile(hand.closed("tripod"), (3, 1)))
     with pytest.raises(InputError, match="posture"):
         run_sampler_benchmark(["watering-can"], "franka", 2, 0, posture="open", progress=False)
+    with pytest.raises(InputError, match="collision_free"):
+        run_sampler_benchmark(["watering-can"], "franka", 2, 0, closing_check=True,
+                              progress=False)

@@ -105,9 +105,10 @@ class _JudgeJob:
     the draws made and the seconds the drawing took.
     """
 
-    def __init__(self, hand, judge, scene_seed, table=True, posture="drawn"):
+    def __init__(self, hand, judge, scene_seed, table=True, posture="drawn",
+                 closing_check=False):
         self.hand, self.judge, self.scene_seed, self.table = hand, judge, scene_seed, table
-        self.posture = posture
+        self.posture, self.closing_check = posture, closing_check
 
     def setup(self):
         return {}
@@ -136,7 +137,8 @@ class _JudgeJob:
         for gt, what, seed in items:
             draw_s = 0.0
             if isinstance(what, _Draw):
-                check = judge.collision_check(gt, drawn_posture=True)
+                check = (judge.proposal_check(gt, drawn_posture=True) if self.closing_check
+                         else judge.collision_check(gt, drawn_posture=True))
                 t = time.perf_counter()
                 g = what.sampler.sample_free(
                     what.props, gt, what.n,
@@ -232,7 +234,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                           holdout=True, variants=None, cache_dir="out/sampler_data",
                           config=None, folds=None, judge="static", data_judge="static",
                           postures=1, max_candidates=None, workers=1, in_hand=False,
-                          collision_free=False, max_draws=None, posture="drawn") -> dict:
+                          collision_free=False, max_draws=None, posture="drawn",
+                          closing_check=False) -> dict:
     """Fit every sampler variant on heuristic grasps and judge what each draws.
 
     Parameters
@@ -287,6 +290,11 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         What the hand executes: each grasp's drawn preshape, closed by the
         type's joint offsets (:meth:`graspmatch.robots.hands.Hand.executed_postures`;
         the training grasps closed so), or the grasp type's fixed preshape.
+    closing_check : bool
+        With ``collision_free``, also draw again where the hand's closing region
+        holds none of the object (:meth:`graspmatch.sim.judge.GraspJudge.proposal_check`:
+        the fingers would close on nothing). The raw figures are then not
+        reported: draws this check rejects are not judged.
 
     Returns
     -------
@@ -315,6 +323,9 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         raise InputError(f"Expected a posture among {POSTURES}, got {posture!r}")
     n = int(n)
     max_draws = 10 * n if max_draws is None else int(max_draws)
+    if closing_check and not collision_free:
+        raise InputError("The closing check filters collision-free draws; pass "
+                         "collision_free=True with it")
     if collision_free and max_draws < n:
         raise InputError(f"Expected max_draws >= n = {n}, got {max_draws}")
     hand_obj = load_hand(hand)
@@ -366,6 +377,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                   data_judge=data_judge, postures=int(postures), folds=groups,
                   in_hand=bool(in_hand), collision_free=bool(collision_free),
                   max_draws=max_draws if collision_free else None, posture=posture,
+                  closing_check=bool(closing_check),
                   train_grasps=train_counts, heuristic=heuristic_counts,
                   config=config.__dict__.copy(),
                   dataset_seconds=t_data, executor=executor.describe())
@@ -376,7 +388,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     raw = {p: {v: {} for v in variants} for p in out}
     timing = {v: dict(fit_s=0.0, sample_s=0.0, samples=0, judge_s=0.0, free_s=0.0,
                       free_grasps=0, free_draws=0) for v in variants}
-    job = _JudgeJob(hand_obj.name, judge, scene_seed, table=not in_hand, posture=posture)
+    job = _JudgeJob(hand_obj.name, judge, scene_seed, table=not in_hand, posture=posture,
+                    closing_check=bool(closing_check))
     for protocol, evaluate in protocols:
         train = dataset if protocol == "seen" else dataset.without_objects(evaluate)
         train, kept = fit_types(train)
@@ -431,7 +444,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
             log(f"{protocol} ({what}): {v}: {done}/{total} held")
     for protocol in out:
         result[protocol] = {v: _summary(out[protocol][v], grasp_types) for v in variants}
-    if collision_free:
+    if collision_free and not closing_check:
         result["raw"] = {p: {v: _summary(raw[p][v], grasp_types) for v in variants} for p in raw}
     for v in variants:
         k = timing[v]["samples"]
@@ -473,7 +486,9 @@ def format_table(result) -> str:
                      + ", ".join(result["not_judged"]))
     free = bool(result.get("collision_free"))
     blocks = []
-    for source, how in ((result, "collision-free draws, " if free else ""),
+    drawn = ("draws free of collision and closing on the object, "
+             if result.get("closing_check") else "collision-free draws, ")
+    for source, how in ((result, drawn if free else ""),
                         (result.get("raw") or {}, "raw draws, no collision check, ")):
         blocks += [(source, p, how + t) for p, t in (("seen", "objects in training"),
                                                      ("held_out", "object held out of training"))]
@@ -558,6 +573,9 @@ def add_sampler_arguments(parser, count=int, seed=int):
     parser.add_argument("--max-draws", type=count, default=None,
                         help="draws allowed per object and grasp type with --collision-free "
                              "(default 10 n)")
+    parser.add_argument("--closing-check", action="store_true",
+                        help="with --collision-free, also draw again where the hand's closing "
+                             "region holds none of the object (it would close on nothing)")
     parser.add_argument("--posture", choices=POSTURES, default="drawn",
                         help="what the hand executes: each grasp's drawn preshape, closed by "
                              "the type's joint offsets (default), or the type's fixed preshape")
@@ -599,7 +617,8 @@ def run_sampler_cli(args) -> int:
                                    in_hand=args.in_hand,
                                    collision_free=getattr(args, "collision_free", False),
                                    max_draws=getattr(args, "max_draws", None),
-                                   posture=getattr(args, "posture", "drawn"))
+                                   posture=getattr(args, "posture", "drawn"),
+                                   closing_check=getattr(args, "closing_check", False))
     ready = json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
         write_json(args.json_out, ready, force=force)

@@ -767,9 +767,11 @@ class Hand:
         self._pin.framesForwardKinematics(self._model, self._data, self._full_q(q))
         return self._data.oMf[self._wrist_fid].homogeneous @ self.T_link_wrist
 
-    def _compute_region(self, gt: str) -> OrientedBox:
+    def _compute_region(self, gt: str, q_pre=None, q_closed=None) -> OrientedBox:
         p = self._presets[gt]
-        pts_pre, _ = self.contact_pads(p.preshape, gt, links=p.opposition)
+        q_pre = p.preshape if q_pre is None else q_pre
+        q_closed = p.closed if q_closed is None else q_closed
+        pts_pre, _ = self.contact_pads(q_pre, gt, links=p.opposition)
         axis = pts_pre[1] - pts_pre[0]
         if np.linalg.norm(axis) < 1e-6:
             raise RobotModelError(
@@ -781,7 +783,7 @@ class Hand:
             z = np.array([1.0, 0.0, 0.0]) - x[0] * x
         z /= np.linalg.norm(z)
         R = np.column_stack([x, np.cross(z, x), z])
-        pts = np.vstack([self.contact_pads(p.preshape, gt)[0], self.contact_pads(p.closed, gt)[0]])
+        pts = np.vstack([self.contact_pads(q_pre, gt)[0], self.contact_pads(q_closed, gt)[0]])
         local = pts @ R
         lo, hi = local.min(axis=0), local.max(axis=0)
         # Along the closing axis the region ends at the opposition pads' preshape positions.
@@ -793,7 +795,7 @@ class Hand:
         # close on, so a surface a few millimetres in front of the palm is not
         # an obstacle of the preshape.
         hulls = dict((n, v) for n, v, _ in self._hulls)
-        T_links = dict(zip(self.link_names, self.collision_link_poses(p.preshape)))
+        T_links = dict(zip(self.link_names, self.collision_link_poses(q_pre)))
         base = [((hulls[n] @ T_links[n][:3, :3].T + T_links[n][:3, 3]) @ R)[:, 2].min()
                 for n in p.opposition if n in hulls]
         if base:
@@ -854,7 +856,7 @@ class Hand:
         """Pads of the hand by link name, in their link frames."""
         return dict(self._pads)
 
-    def closing_region(self, grasp_type: str) -> OrientedBox:
+    def closing_region(self, grasp_type: str, q_preshape=None) -> OrientedBox:
         """The volume the pads sweep while closing, in the wrist frame.
 
         The box's x axis runs from the first opposition pad to the second at the
@@ -864,10 +866,19 @@ class Hand:
         approach it reaches back to the base of the opposition fingers (the
         space between the fingers, along their length). The opposition fingers
         themselves (at the preshape) lie outside.
+
+        ``q_preshape`` (n,), optional: the region of that preshape as the hand
+        executes it (:meth:`executed_postures`) in place of the type's fixed
+        one; computed on each call (under a millisecond), the fixed one once.
         """
         self._check_type(grasp_type)
-        b = self._regions[grasp_type]
-        return b  # immutable
+        if q_preshape is None:
+            return self._regions[grasp_type]  # immutable
+        q_pre, q_closed = self.executed_postures(grasp_type, q_preshape)
+        if q_pre.ndim != 1:
+            raise InputError(f"Expected one preshape (n,) for a closing region, got shape "
+                             f"{q_pre.shape}")
+        return self._compute_region(grasp_type, q_pre, q_closed)
 
     # ------------------------------------------------------------------ kinematics
 

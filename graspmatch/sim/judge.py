@@ -331,12 +331,56 @@ class GraspJudge:
 
         def collides(T_obj_wrist, q):
             T = np.asarray(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
-            q = np.asarray(q, dtype=np.float64).reshape(len(T), -1)
+            q = np.asarray(q, dtype=np.float64).reshape(len(T), len(self.hand.joint_names))
             return np.array([self.preshape_collision(T_world_obj @ Tk,
                                                      qk if drawn_posture else q_fixed) is not None
                              for Tk, qk in zip(T, q)], dtype=bool)
 
         return collides
+
+    def proposal_check(self, grasp_type, T_world_obj=None, drawn_posture=False, min_points=5,
+                       n_points=1000):
+        """The checks of a proposed grasp before it is executed, for
+        :meth:`graspmatch.learn.GraspSampler.sample_free`: it is rejected when the
+        hand's closing region (:meth:`graspmatch.robots.hands.Hand.closing_region`,
+        of the drawn preshape with ``drawn_posture``) holds fewer than
+        ``min_points`` of ``n_points`` spread evenly over the target's surface (the
+        fingers would close on nothing), or when the preshape collides
+        (:meth:`collision_check`). A robot makes the same test with the points
+        it sees of the object.
+
+        Returns
+        -------
+        callable
+            ``rejects(T_obj_wrist (k, 4, 4), q (k, J)) -> (k,) bool``.
+        """
+        import trimesh
+
+        if int(min_points) < 1 or int(n_points) < int(min_points):
+            raise InputError(f"Expected 1 <= min_points <= n_points, got {min_points} and "
+                             f"{n_points}")
+        T_world_obj = self.T_world_obj if T_world_obj is None else as_transform(
+            T_world_obj, "T_world_obj")
+        collides = self.collision_check(grasp_type, T_world_obj, drawn_posture)
+        pts, _ = trimesh.sample.sample_surface_even(self.mesh_world, int(n_points), seed=0)
+        pts = (np.asarray(pts) - T_world_obj[:3, 3]) @ T_world_obj[:3, :3]  # object frame
+        hand = self.hand
+
+        def rejects(T_obj_wrist, q):
+            T = np.asarray(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
+            q = np.asarray(q, dtype=np.float64).reshape(len(T), len(self.hand.joint_names))
+            out = np.zeros(len(T), dtype=bool)
+            for i, (Tk, qk) in enumerate(zip(T, q)):
+                box = hand.closing_region(grasp_type, qk if drawn_posture else None)
+                local = ((pts - Tk[:3, 3]) @ Tk[:3, :3] - box.centre) @ box.rotation
+                inside = np.all(np.abs(local) <= 0.5 * box.extents, axis=1)
+                out[i] = int(inside.sum()) < int(min_points)
+            rest = np.flatnonzero(~out)  # the cheap test first; FCL only for what passes
+            if len(rest):
+                out[rest] = collides(T[rest], q[rest])
+            return out
+
+        return rejects
 
     def judge(self, T_world_wrist, grasp_type, q_preshape=None, q_closed=None) -> Verdict:
         """Judge the hand at ``T_world_wrist`` closing with ``grasp_type``.

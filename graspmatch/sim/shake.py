@@ -670,6 +670,12 @@ class ShakeJudge:
         shake test starts from the same collision test."""
         return self.static.collision_check(grasp_type, T_world_obj, drawn_posture)
 
+    def proposal_check(self, grasp_type, T_world_obj=None, drawn_posture=False, min_points=5,
+                       n_points=1000):
+        """The static judge's proposal check (:meth:`GraspJudge.proposal_check`)."""
+        return self.static.proposal_check(grasp_type, T_world_obj, drawn_posture, min_points,
+                                          n_points)
+
     # -------------------------------------------------------------------- judge
     def judge(self, T_world_wrist, grasp_type, q_preshape=None, q_closed=None,
               seed=None) -> Verdict:
