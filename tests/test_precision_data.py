@@ -146,3 +146,25 @@ def test_the_proposal_check_rejects_grasps_that_would_close_on_nothing():
     assert rejects(T[:0], q[:0]).shape == (0,)
     with pytest.raises(InputError, match="min_points"):
         judge.proposal_check("tripod", min_points=0)
+
+
+def test_centring_slides_a_grasp_back_between_the_pads():
+    from graspmatch.sim.judge import GraspJudge, JudgeConfig
+
+    config = HeuristicConfig(n_spin=2, postures=3, max_candidates=8, in_hand=True)
+    scene, cands = heuristic_candidates("shape-2", "allegro", ["tripod"], None, seed=0,
+                                        config=config)
+    judge = GraspJudge(scene, "allegro", config=JudgeConfig(table=False))
+    adjust = judge.centring("tripod", drawn_posture=True)
+    T = np.array([c[2] for c in cands])  # the object's centre midway between the pads
+    q = np.array([c[4][0] for c in cands])
+    x = np.array([judge.hand.closing_region("tripod", qk).rotation[:, 0] for qk in q])
+    off = T.copy()
+    off[:, :3, 3] += np.einsum("kij,kj->ki", T[:, :3, :3], 0.008 * x)  # 8 mm along the axis
+    back = adjust(off, q)
+    np.testing.assert_allclose(back[:, :3, :3], T[:, :3, :3])  # slid, never turned
+    assert np.all(np.linalg.norm(back[:, :3, 3] - T[:, :3, 3], axis=1) < 0.0025)
+    # a grasp far from the object has nothing to centre on and stays where it is
+    away = T.copy()
+    away[:, :3, 3] -= 0.2 * T[:, :3, 2]
+    np.testing.assert_array_equal(adjust(away, q), away)

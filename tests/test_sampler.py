@@ -285,6 +285,38 @@ def test_sample_free_keeps_only_what_the_check_passes(samplers):
         s.sample_free(SMALL, "pinch", 5, lambda T, q: np.zeros(2, bool))
 
 
+def test_sample_free_checks_the_adjusted_poses(samplers):
+    s = samplers["factorised"]
+
+    def to_the_right(T, q):  # slide every grasp 1 m along object +x
+        out = np.array(T)
+        out[:, 0, 3] += 1.0
+        return out
+
+    def left_half_collides(T, q):
+        centre = np.einsum("nij,j->ni", T[:, :3, :3], CENTRE) + T[:, :3, 3]
+        return centre[:, 0] < 0
+
+    first = s.sample(SMALL, "pinch", 6, seed=3)
+    g = s.sample_free(SMALL, "pinch", 6, left_half_collides, seed=3, adjust=to_the_right)
+    # every slid draw passes: the first batch, moved, with its centres moved alike
+    assert g.draws == 6 and list(g.draw_index) == list(range(6))
+    np.testing.assert_allclose(g.T_obj_wrist[:, 0, 3], first.T_obj_wrist[:, 0, 3] + 1.0)
+    np.testing.assert_allclose(g.positions_obj[:, 0], first.positions_obj[:, 0] + 1.0)
+    np.testing.assert_allclose(g.positions_obj[:, 1:], first.positions_obj[:, 1:])
+    np.testing.assert_array_equal(g.quat_wxyz, first.quat_wxyz)
+    with pytest.raises(InputError, match="adjust"):
+        s.sample_free(SMALL, "pinch", 2, left_half_collides, adjust=3)
+
+    def turns(T, q):
+        out = np.array(T)
+        out[:, :3, :3] = out[:, :3, :3] @ quat_wxyz_to_matrix(np.array([0.0, 0.0, 0.0, 1.0]))
+        return out
+
+    with pytest.raises(InputError, match="rotations"):
+        s.sample_free(SMALL, "pinch", 2, left_half_collides, adjust=turns)
+
+
 def test_fit_and_sample_refuse_bad_input(toy, samplers):
     with pytest.raises(InputError, match="variant"):
         GraspSampler.fit(toy, "cvae")
@@ -436,7 +468,8 @@ def test_cli_options():
     assert a.collision_free and a.max_draws == 50
     assert a.posture == "drawn" and not a.closing_check
     assert p.parse_args(["--posture", "fixed"]).posture == "fixed"
-    assert p.parse_args(["--collision-free", "--closing-check"]).closing_check
+    a = p.parse_args(["--collision-free", "--closing-check", "--centre"])
+    assert a.closing_check and a.centre and not p.parse_args([]).centre
 
 
 def test_the_benchmark_executes_the_drawn_preshape_or_the_fixed_one():
@@ -455,6 +488,7 @@ def test_the_benchmark_executes_the_drawn_preshape_or_the_fixed_one():
     np.testing.assert_array_equal(closed, np.tile(hand.closed("tripod"), (3, 1)))
     with pytest.raises(InputError, match="posture"):
         run_sampler_benchmark(["watering-can"], "franka", 2, 0, posture="open", progress=False)
-    with pytest.raises(InputError, match="collision_free"):
-        run_sampler_benchmark(["watering-can"], "franka", 2, 0, closing_check=True,
-                              progress=False)
+    for flag in ("closing_check", "centre"):
+        with pytest.raises(InputError, match="collision_free"):
+            run_sampler_benchmark(["watering-can"], "franka", 2, 0, progress=False,
+                                  **{flag: True})

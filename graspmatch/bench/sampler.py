@@ -106,9 +106,9 @@ class _JudgeJob:
     """
 
     def __init__(self, hand, judge, scene_seed, table=True, posture="drawn",
-                 closing_check=False):
+                 closing_check=False, centre=False):
         self.hand, self.judge, self.scene_seed, self.table = hand, judge, scene_seed, table
-        self.posture, self.closing_check = posture, closing_check
+        self.posture, self.closing_check, self.centre = posture, closing_check, centre
 
     def setup(self):
         return {}
@@ -139,11 +139,17 @@ class _JudgeJob:
             if isinstance(what, _Draw):
                 check = (judge.proposal_check(gt, drawn_posture=True) if self.closing_check
                          else judge.collision_check(gt, drawn_posture=True))
+                adjust = None
+                if self.centre:
+                    move = judge.centring(gt, drawn_posture=True)
+
+                    def adjust(T, q, gt=gt, move=move):
+                        return move(T, self._executed(gt, q)[0])
                 t = time.perf_counter()
                 g = what.sampler.sample_free(
                     what.props, gt, what.n,
                     lambda T, q, gt=gt, check=check: check(T, self._executed(gt, q)[0]),
-                    seed=what.seed, max_draws=what.max_draws)
+                    seed=what.seed, max_draws=what.max_draws, adjust=adjust)
                 draw_s = time.perf_counter() - t
             else:
                 g = what
@@ -235,7 +241,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                           config=None, folds=None, judge="static", data_judge="static",
                           postures=1, max_candidates=None, workers=1, in_hand=False,
                           collision_free=False, max_draws=None, posture="drawn",
-                          closing_check=False) -> dict:
+                          closing_check=False, centre=False) -> dict:
     """Fit every sampler variant on heuristic grasps and judge what each draws.
 
     Parameters
@@ -295,6 +301,10 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         holds none of the object (:meth:`graspmatch.sim.judge.GraspJudge.proposal_check`:
         the fingers would close on nothing). The raw figures are then not
         reported: draws this check rejects are not judged.
+    centre : bool
+        With ``collision_free``, slide each draw along its closing axis to centre
+        the object between the opposition pads before it is checked
+        (:meth:`graspmatch.sim.judge.GraspJudge.centring`). No raw figures either.
 
     Returns
     -------
@@ -323,9 +333,9 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         raise InputError(f"Expected a posture among {POSTURES}, got {posture!r}")
     n = int(n)
     max_draws = 10 * n if max_draws is None else int(max_draws)
-    if closing_check and not collision_free:
-        raise InputError("The closing check filters collision-free draws; pass "
-                         "collision_free=True with it")
+    if (closing_check or centre) and not collision_free:
+        raise InputError("The closing check and the centring act on collision-free draws; "
+                         "pass collision_free=True with them")
     if collision_free and max_draws < n:
         raise InputError(f"Expected max_draws >= n = {n}, got {max_draws}")
     hand_obj = load_hand(hand)
@@ -377,7 +387,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                   data_judge=data_judge, postures=int(postures), folds=groups,
                   in_hand=bool(in_hand), collision_free=bool(collision_free),
                   max_draws=max_draws if collision_free else None, posture=posture,
-                  closing_check=bool(closing_check),
+                  closing_check=bool(closing_check), centre=bool(centre),
                   train_grasps=train_counts, heuristic=heuristic_counts,
                   config=config.__dict__.copy(),
                   dataset_seconds=t_data, executor=executor.describe())
@@ -389,7 +399,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     timing = {v: dict(fit_s=0.0, sample_s=0.0, samples=0, judge_s=0.0, free_s=0.0,
                       free_grasps=0, free_draws=0) for v in variants}
     job = _JudgeJob(hand_obj.name, judge, scene_seed, table=not in_hand, posture=posture,
-                    closing_check=bool(closing_check))
+                    closing_check=bool(closing_check), centre=bool(centre))
     for protocol, evaluate in protocols:
         train = dataset if protocol == "seen" else dataset.without_objects(evaluate)
         train, kept = fit_types(train)
@@ -444,7 +454,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
             log(f"{protocol} ({what}): {v}: {done}/{total} held")
     for protocol in out:
         result[protocol] = {v: _summary(out[protocol][v], grasp_types) for v in variants}
-    if collision_free and not closing_check:
+    if collision_free and not (closing_check or centre):
         result["raw"] = {p: {v: _summary(raw[p][v], grasp_types) for v in variants} for p in raw}
     for v in variants:
         k = timing[v]["samples"]
@@ -488,6 +498,8 @@ def format_table(result) -> str:
     blocks = []
     drawn = ("draws free of collision and closing on the object, "
              if result.get("closing_check") else "collision-free draws, ")
+    if result.get("centre"):
+        drawn = "centred " + drawn
     for source, how in ((result, drawn if free else ""),
                         (result.get("raw") or {}, "raw draws, no collision check, ")):
         blocks += [(source, p, how + t) for p, t in (("seen", "objects in training"),
@@ -576,6 +588,9 @@ def add_sampler_arguments(parser, count=int, seed=int):
     parser.add_argument("--closing-check", action="store_true",
                         help="with --collision-free, also draw again where the hand's closing "
                              "region holds none of the object (it would close on nothing)")
+    parser.add_argument("--centre", action="store_true",
+                        help="with --collision-free, slide each draw along its closing axis to "
+                             "centre the object between the pads before checking it")
     parser.add_argument("--posture", choices=POSTURES, default="drawn",
                         help="what the hand executes: each grasp's drawn preshape, closed by "
                              "the type's joint offsets (default), or the type's fixed preshape")
@@ -618,7 +633,8 @@ def run_sampler_cli(args) -> int:
                                    collision_free=getattr(args, "collision_free", False),
                                    max_draws=getattr(args, "max_draws", None),
                                    posture=getattr(args, "posture", "drawn"),
-                                   closing_check=getattr(args, "closing_check", False))
+                                   closing_check=getattr(args, "closing_check", False),
+                                   centre=getattr(args, "centre", False))
     ready = json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
         write_json(args.json_out, ready, force=force)

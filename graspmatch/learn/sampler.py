@@ -901,6 +901,18 @@ class SampledGrasp:
     def __len__(self):
         return len(self.T_obj_wrist)
 
+    def moved(self, T_obj_wrist) -> SampledGrasp:
+        """The same grasps at new wrist poses (n, 4, 4) of the same rotations; the grasp
+        centres move by the same translations."""
+        T = np.asarray(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
+        if T.shape != self.T_obj_wrist.shape:
+            raise InputError(f"Expected {len(self)} wrist poses (n, 4, 4), got shape {T.shape}")
+        if not np.allclose(T[:, :3, :3], self.T_obj_wrist[:, :3, :3], atol=1e-9):
+            raise InputError("Expected the moved grasps to keep their rotations")
+        shift = T[:, :3, 3] - self.T_obj_wrist[:, :3, 3]
+        return SampledGrasp(T, self.q, self.quat_wxyz, self.positions_obj + shift, self.kappa,
+                            self.grasp_type, self.variant, self.draw_index, self.draws)
+
     def subset(self, keep, draw_index=None, draws=None) -> SampledGrasp:
         """The grasps selected by ``keep`` (a boolean mask or indices), in that order."""
         return SampledGrasp(self.T_obj_wrist[keep], self.q[keep], self.quat_wxyz[keep],
@@ -1231,7 +1243,7 @@ class GraspSampler:
         return SampledGrasp(T, q, quat, pos, kappa, grasp_type, self.variant)
 
     def sample_free(self, obj, grasp_type, n, collides, seed=None,
-                    max_draws=None) -> SampledGrasp:
+                    max_draws=None, adjust=None) -> SampledGrasp:
         """Draw grasps until ``n`` of them pass a collision check (or ``max_draws`` are spent).
 
         The sampler models where grasps succeed, not where the hand fits: a
@@ -1257,6 +1269,11 @@ class GraspSampler:
         seed : int or numpy.random.Generator, optional
         max_draws : int, optional
             Draws allowed (default ``10 * n``).
+        adjust : callable, optional
+            ``adjust(T_obj_wrist (k, 4, 4), q (k, J)) -> T_obj_wrist (k, 4, 4)``: a
+            correction of each batch's wrist poses before the check (for
+            example :meth:`graspmatch.sim.judge.GraspJudge.centring`); the grasp
+            centres move with them.
 
         Returns
         -------
@@ -1273,11 +1290,15 @@ class GraspSampler:
             raise InputError(f"Expected max_draws >= n = {n}, got {max_draws}")
         if not callable(collides):
             raise InputError(f"Expected a callable collision check, got {type(collides).__name__}")
+        if adjust is not None and not callable(adjust):
+            raise InputError(f"Expected a callable adjust or None, got {type(adjust).__name__}")
         rng = np.random.default_rng(seed)
         kept, drawn = [], 0
         found = 0
         while found < n and drawn < limit:
             g = self.sample(obj, grasp_type, min(n, limit - drawn), rng)
+            if adjust is not None:
+                g = g.moved(adjust(g.T_obj_wrist, g.q))
             hit = np.asarray(collides(g.T_obj_wrist, g.q), dtype=bool).reshape(-1)
             if hit.shape != (len(g),):
                 raise InputError(f"Expected the collision check to return {len(g)} booleans, "

@@ -354,33 +354,76 @@ class GraspJudge:
         callable
             ``rejects(T_obj_wrist (k, 4, 4), q (k, J)) -> (k,) bool``.
         """
-        import trimesh
-
         if int(min_points) < 1 or int(n_points) < int(min_points):
             raise InputError(f"Expected 1 <= min_points <= n_points, got {min_points} and "
                              f"{n_points}")
         T_world_obj = self.T_world_obj if T_world_obj is None else as_transform(
             T_world_obj, "T_world_obj")
         collides = self.collision_check(grasp_type, T_world_obj, drawn_posture)
-        pts, _ = trimesh.sample.sample_surface_even(self.mesh_world, int(n_points), seed=0)
-        pts = (np.asarray(pts) - T_world_obj[:3, 3]) @ T_world_obj[:3, :3]  # object frame
-        hand = self.hand
+        inside = self._in_closing_region(grasp_type, T_world_obj, drawn_posture, n_points)
 
         def rejects(T_obj_wrist, q):
             T = np.asarray(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
             q = np.asarray(q, dtype=np.float64).reshape(len(T), len(self.hand.joint_names))
             out = np.zeros(len(T), dtype=bool)
             for i, (Tk, qk) in enumerate(zip(T, q)):
-                box = hand.closing_region(grasp_type, qk if drawn_posture else None)
-                local = ((pts - Tk[:3, 3]) @ Tk[:3, :3] - box.centre) @ box.rotation
-                inside = np.all(np.abs(local) <= 0.5 * box.extents, axis=1)
-                out[i] = int(inside.sum()) < int(min_points)
+                out[i] = len(inside(Tk, qk)[0]) < int(min_points)
             rest = np.flatnonzero(~out)  # the cheap test first; FCL only for what passes
             if len(rest):
                 out[rest] = collides(T[rest], q[rest])
             return out
 
         return rejects
+
+    def _in_closing_region(self, grasp_type, T_world_obj, drawn_posture, n_points):
+        """``inside(T_obj_wrist, q) -> (points (k, 3) in the region's frame, region)``: the
+        target's surface points (``n_points`` spread evenly, seeded) in the hand's
+        closing region at that pose."""
+        import trimesh
+
+        pts, _ = trimesh.sample.sample_surface_even(self.mesh_world, int(n_points), seed=0)
+        pts = (np.asarray(pts) - T_world_obj[:3, 3]) @ T_world_obj[:3, :3]  # object frame
+        hand = self.hand
+
+        def inside(T, q):
+            box = hand.closing_region(grasp_type, q if drawn_posture else None)
+            local = ((pts - T[:3, 3]) @ T[:3, :3] - box.centre) @ box.rotation
+            return local[np.all(np.abs(local) <= 0.5 * box.extents, axis=1)], box
+
+        return inside
+
+    def centring(self, grasp_type, T_world_obj=None, drawn_posture=False, n_points=1000):
+        """A correction of proposed grasps for :meth:`graspmatch.learn.GraspSampler.sample_free`
+        (``adjust``): each wrist pose slid along its closing axis so that the target's
+        surface points in its closing region lie midway between the opposition pads,
+        as a robot centres a grasp on the points it sees (a pad that meets the object
+        long before the other pushes it away). A pose whose region holds none of the
+        target is left as it is.
+
+        Returns
+        -------
+        callable
+            ``adjust(T_obj_wrist (k, 4, 4), q (k, J)) -> T_obj_wrist (k, 4, 4)``.
+        """
+        T_world_obj = self.T_world_obj if T_world_obj is None else as_transform(
+            T_world_obj, "T_world_obj")
+        inside = self._in_closing_region(grasp_type, T_world_obj, drawn_posture, n_points)
+
+        def adjust(T_obj_wrist, q):
+            T = np.array(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
+            q = np.asarray(q, dtype=np.float64).reshape(len(T), len(self.hand.joint_names))
+            for Tk, qk in zip(T, q):
+                for _ in range(3):  # points beyond a pad enter the region as it slides
+                    local, box = inside(Tk, qk)
+                    if not len(local):
+                        break
+                    shift = 0.5 * (float(local[:, 0].min()) + float(local[:, 0].max()))
+                    Tk[:3, 3] += Tk[:3, :3] @ (box.rotation[:, 0] * shift)
+                    if abs(shift) < 5e-4:
+                        break
+            return T
+
+        return adjust
 
     def judge(self, T_world_wrist, grasp_type, q_preshape=None, q_closed=None) -> Verdict:
         """Judge the hand at ``T_world_wrist`` closing with ``grasp_type``.

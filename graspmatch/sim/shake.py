@@ -676,6 +676,10 @@ class ShakeJudge:
         return self.static.proposal_check(grasp_type, T_world_obj, drawn_posture, min_points,
                                           n_points)
 
+    def centring(self, grasp_type, T_world_obj=None, drawn_posture=False, n_points=1000):
+        """The static judge's centring of proposals (:meth:`GraspJudge.centring`)."""
+        return self.static.centring(grasp_type, T_world_obj, drawn_posture, n_points)
+
     # -------------------------------------------------------------------- judge
     def judge(self, T_world_wrist, grasp_type, q_preshape=None, q_closed=None,
               seed=None) -> Verdict:
