@@ -7,7 +7,8 @@ object are modelled as
 
 with ``C`` the grasp type and the object's properties (:class:`ObjectProperties`:
 its extents and mass, and with ``condition="shape"`` a coarse shape descriptor
-of its view, :func:`shape_descriptor`; never its identity), ``G_c`` the finger joints,
+of its view, :func:`shape_descriptor`; never its identity), ``G_c`` the finger
+posture (the preshape the grasp closed from, where the training grasps record it),
 ``G_pos`` the grasp centre (the grasp type's preshape opposition-pad
 midpoint, where the heuristic puts the part it grasps) in the object frame,
 and ``G_rot`` the wrist rotation as a unit quaternion ``quat_wxyz``. Each
@@ -864,7 +865,9 @@ class SampledGrasp:
     T_obj_wrist : ndarray, shape (n, 4, 4)
         Wrist poses in the object frame.
     q : ndarray, shape (n, j)
-        Finger joints, clipped to the hand's limits.
+        Finger postures, clipped to the hand's limits: preshapes to execute
+        (:meth:`graspmatch.robots.hands.Hand.executed_postures`) where the
+        training grasps recorded them (:attr:`GraspDataset.q`).
     quat_wxyz : ndarray, shape (n, 4)
         The wrist rotations, w >= 0.
     positions_obj : ndarray, shape (n, 3)
@@ -1420,7 +1423,7 @@ def sample_wrist_poses(sampler: GraspSampler, T_world_obj, obj, grasp_type, n, s
     -------
     T_world_wrist : ndarray, shape (n, 4, 4)
     q : ndarray, shape (n, j)
-        Finger joints, within the hand's limits.
+        Finger postures, within the hand's limits (:attr:`SampledGrasp.q`).
     """
     T_world_obj = as_transform(T_world_obj, "T_world_obj")
     g = sampler.sample(obj, grasp_type, n, seed)
