@@ -470,6 +470,10 @@ def test_cli_options():
     assert p.parse_args(["--posture", "fixed"]).posture == "fixed"
     a = p.parse_args(["--collision-free", "--closing-check", "--centre"])
     assert a.closing_check and a.centre and not p.parse_args([]).centre
+    assert p.parse_args([]).variants is None
+    assert p.parse_args(["--variants", "factorised", "joint"]).variants == ["factorised", "joint"]
+    with pytest.raises(SystemExit):
+        p.parse_args(["--variants", "cvae"])
 
 
 def test_the_benchmark_executes_the_drawn_preshape_or_the_fixed_one():

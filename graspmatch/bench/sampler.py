@@ -559,6 +559,9 @@ def add_sampler_arguments(parser, count=int, seed=int):
     parser.add_argument("--seed", type=seed, default=0, help="seed (default 0)")
     parser.add_argument("--types", "--grasp-types", dest="grasp_types", nargs="+", default=None,
                         metavar="TYPE", help="grasp types (default: all of the hand's)")
+    parser.add_argument("--variants", nargs="+", choices=VARIANTS, default=None,
+                        metavar="VARIANT",
+                        help=f"sampler variants to compare (default all: {' '.join(VARIANTS)})")
     parser.add_argument("--no-holdout", action="store_true",
                         help="skip the held-out protocol")
     parser.add_argument("--folds", type=count, default=None,
@@ -626,6 +629,7 @@ def run_sampler_cli(args) -> int:
     result = run_sampler_benchmark(objects, args.hand, args.n, args.seed,
                                    grasp_types=args.grasp_types, progress=True,
                                    holdout=not args.no_holdout, cache_dir=args.cache_dir,
+                                   variants=getattr(args, "variants", None),
                                    config=config, folds=args.folds, judge=args.judge,
                                    data_judge=args.data_judge, postures=args.postures,
                                    max_candidates=args.max_candidates, workers=args.workers,
