@@ -121,17 +121,24 @@ def test_in_hand_judges_ignore_the_table():
     assert "table" not in make_judge("shake", scene, "franka", table=False).judge(T, "pinch").reason
 
 
-def test_the_proposal_check_rejects_grasps_that_would_close_on_nothing():
+@pytest.fixture(scope="module")
+def tripods():
+    """(scene, in-hand judge, heuristic tripod candidates on a small shape: the object's
+    centre midway between the drawn pads, wrist poses (k, 4, 4), preshapes (k, 16))."""
     from graspmatch.sim.judge import GraspJudge, JudgeConfig
 
     config = HeuristicConfig(n_spin=2, postures=3, max_candidates=8, in_hand=True)
     scene, cands = heuristic_candidates("shape-2", "allegro", ["tripod"], None, seed=0,
                                         config=config)
     judge = GraspJudge(scene, "allegro", config=JudgeConfig(table=False))
+    return (scene, judge, cands, np.array([c[2] for c in cands]),
+            np.array([c[4][0] for c in cands]))
+
+
+def test_the_proposal_check_rejects_grasps_that_would_close_on_nothing(tripods):
+    scene, judge, cands, T, q = tripods
     rejects = judge.proposal_check("tripod", drawn_posture=True)
     collides = judge.collision_check("tripod", drawn_posture=True)
-    T = np.array([c[2] for c in cands])
-    q = np.array([c[4][0] for c in cands])
     ok = np.array([judge.judge(scene.T_world_target @ Tk, "tripod", q_preshape=qk,
                                q_closed=c[4][1]).success for Tk, qk, c in zip(T, q, cands)])
     assert ok.any()
@@ -148,16 +155,9 @@ def test_the_proposal_check_rejects_grasps_that_would_close_on_nothing():
         judge.proposal_check("tripod", min_points=0)
 
 
-def test_centring_slides_a_grasp_back_between_the_pads():
-    from graspmatch.sim.judge import GraspJudge, JudgeConfig
-
-    config = HeuristicConfig(n_spin=2, postures=3, max_candidates=8, in_hand=True)
-    scene, cands = heuristic_candidates("shape-2", "allegro", ["tripod"], None, seed=0,
-                                        config=config)
-    judge = GraspJudge(scene, "allegro", config=JudgeConfig(table=False))
+def test_centring_slides_a_grasp_back_between_the_pads(tripods):
+    _, judge, _, T, q = tripods  # the object's centre midway between the pads
     adjust = judge.centring("tripod", drawn_posture=True)
-    T = np.array([c[2] for c in cands])  # the object's centre midway between the pads
-    q = np.array([c[4][0] for c in cands])
     x = np.array([judge.hand.closing_region("tripod", qk).rotation[:, 0] for qk in q])
     off = T.copy()
     off[:, :3, 3] += np.einsum("kij,kj->ki", T[:, :3, :3], 0.008 * x)  # 8 mm along the axis
