@@ -285,6 +285,32 @@ def test_sample_free_keeps_only_what_the_check_passes(samplers):
         s.sample_free(SMALL, "pinch", 5, lambda T, q: np.zeros(2, bool))
 
 
+def test_log_density_ranks_draws_and_ranked_sampling_keeps_the_most_probable(samplers):
+    for v, s in samplers.items():
+        g = s.sample(SMALL, "pinch", 60, seed=4)
+        lp = s.log_density(SMALL, g)
+        assert lp.shape == (60,) and np.all(np.isfinite(lp))
+        # a grasp centre moved far from every training grasp is less probable
+        far = g.moved(g.T_obj_wrist + np.pad(np.full((60, 3, 1), 0.5), ((0, 0), (0, 1), (3, 0))))
+        assert np.all(s.log_density(SMALL, far) < lp), v
+        assert s.log_density(SMALL, g.subset(slice(0, 0))).shape == (0,)
+
+        def left_half_collides(T, q):
+            centre = np.einsum("nij,j->ni", T[:, :3, :3], CENTRE) + T[:, :3, 3]
+            return centre[:, 0] < 0
+
+        r = s.sample_free(SMALL, "pinch", 5, left_half_collides, seed=4, max_draws=60, rank=True)
+        assert len(r) == 5 and r.draws == 60
+        # the same 60 draws: the five kept are the most probable of those that pass
+        free = np.flatnonzero(~left_half_collides(g.T_obj_wrist, g.q))
+        best = free[np.argsort(-lp[free], kind="stable")[:5]]
+        np.testing.assert_array_equal(np.sort(r.draw_index), np.sort(best))
+        np.testing.assert_allclose(r.T_obj_wrist, g.T_obj_wrist[r.draw_index])
+        none = s.sample_free(SMALL, "pinch", 3, lambda T, q: np.ones(len(T), bool), seed=1,
+                             max_draws=9, rank=True)
+        assert len(none) == 0 and none.draws == 9
+
+
 def test_sample_free_checks_the_adjusted_poses(samplers):
     s = samplers["factorised"]
 
@@ -471,6 +497,7 @@ def test_cli_options():
     a = p.parse_args(["--collision-free", "--closing-check", "--centre"])
     assert a.closing_check and a.centre and not p.parse_args([]).centre
     assert p.parse_args([]).variants is None
+    assert p.parse_args(["--collision-free", "--rank"]).rank and not p.parse_args([]).rank
     assert p.parse_args(["--variants", "factorised", "joint"]).variants == ["factorised", "joint"]
     with pytest.raises(SystemExit):
         p.parse_args(["--variants", "cvae"])
@@ -492,7 +519,7 @@ def test_the_benchmark_executes_the_drawn_preshape_or_the_fixed_one():
     np.testing.assert_array_equal(closed, np.tile(hand.closed("tripod"), (3, 1)))
     with pytest.raises(InputError, match="posture"):
         run_sampler_benchmark(["watering-can"], "franka", 2, 0, posture="open", progress=False)
-    for flag in ("closing_check", "centre"):
+    for flag in ("closing_check", "centre", "rank"):
         with pytest.raises(InputError, match="collision_free"):
             run_sampler_benchmark(["watering-can"], "franka", 2, 0, progress=False,
                                   **{flag: True})

@@ -91,6 +91,7 @@ class _Draw(NamedTuple):
     n: int
     seed: list
     max_draws: int
+    rank: bool = False
 
 
 class _JudgeJob:
@@ -149,7 +150,7 @@ class _JudgeJob:
                 g = what.sampler.sample_free(
                     what.props, gt, what.n,
                     lambda T, q, gt=gt, check=check: check(T, self._executed(gt, q)[0]),
-                    seed=what.seed, max_draws=what.max_draws, adjust=adjust)
+                    seed=what.seed, max_draws=what.max_draws, adjust=adjust, rank=what.rank)
                 draw_s = time.perf_counter() - t
             else:
                 g = what
@@ -241,7 +242,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                           config=None, folds=None, judge="static", data_judge="static",
                           postures=1, max_candidates=None, workers=1, in_hand=False,
                           collision_free=False, max_draws=None, posture="drawn",
-                          closing_check=False, centre=False) -> dict:
+                          closing_check=False, centre=False, rank=False) -> dict:
     """Fit every sampler variant on heuristic grasps and judge what each draws.
 
     Parameters
@@ -305,6 +306,10 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         With ``collision_free``, slide each draw along its closing axis to centre
         the object between the opposition pads before it is checked
         (:meth:`graspmatch.sim.judge.GraspJudge.centring`). No raw figures either.
+    rank : bool
+        With ``collision_free``, draw each cell's ``max_draws`` at once and keep
+        the most probable that pass (``GraspSampler.sample_free(rank=True)``).
+        No raw figures either.
 
     Returns
     -------
@@ -333,9 +338,9 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         raise InputError(f"Expected a posture among {POSTURES}, got {posture!r}")
     n = int(n)
     max_draws = 10 * n if max_draws is None else int(max_draws)
-    if (closing_check or centre) and not collision_free:
-        raise InputError("The closing check and the centring act on collision-free draws; "
-                         "pass collision_free=True with them")
+    if (closing_check or centre or rank) and not collision_free:
+        raise InputError("The closing check, the centring and the ranking act on "
+                         "collision-free draws; pass collision_free=True with them")
     if collision_free and max_draws < n:
         raise InputError(f"Expected max_draws >= n = {n}, got {max_draws}")
     hand_obj = load_hand(hand)
@@ -387,7 +392,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                   data_judge=data_judge, postures=int(postures), folds=groups,
                   in_hand=bool(in_hand), collision_free=bool(collision_free),
                   max_draws=max_draws if collision_free else None, posture=posture,
-                  closing_check=bool(closing_check), centre=bool(centre),
+                  closing_check=bool(closing_check), centre=bool(centre), rank=bool(rank),
                   train_grasps=train_counts, heuristic=heuristic_counts,
                   config=config.__dict__.copy(),
                   dataset_seconds=t_data, executor=executor.describe())
@@ -423,7 +428,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                         continue
                     if collision_free:
                         items.append((gt, _Draw(sampler, props[o], n, [seed, judged.index(o), gi],
-                                                max_draws), seed + 7919 * gi))
+                                                max_draws, bool(rank)), seed + 7919 * gi))
                         continue
                     t = time.perf_counter()
                     g = sampler.sample(props[o], gt, n, seed=[seed, judged.index(o), gi])
@@ -454,7 +459,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
             log(f"{protocol} ({what}): {v}: {done}/{total} held")
     for protocol in out:
         result[protocol] = {v: _summary(out[protocol][v], grasp_types) for v in variants}
-    if collision_free and not (closing_check or centre):
+    if collision_free and not (closing_check or centre or rank):
         result["raw"] = {p: {v: _summary(raw[p][v], grasp_types) for v in variants} for p in raw}
     for v in variants:
         k = timing[v]["samples"]
@@ -500,6 +505,8 @@ def format_table(result) -> str:
              if result.get("closing_check") else "collision-free draws, ")
     if result.get("centre"):
         drawn = "centred " + drawn
+    if result.get("rank"):
+        drawn = "most probable " + drawn
     for source, how in ((result, drawn if free else ""),
                         (result.get("raw") or {}, "raw draws, no collision check, ")):
         blocks += [(source, p, how + t) for p, t in (("seen", "objects in training"),
@@ -594,6 +601,10 @@ def add_sampler_arguments(parser, count=int, seed=int):
     parser.add_argument("--centre", action="store_true",
                         help="with --collision-free, slide each draw along its closing axis to "
                              "centre the object between the pads before checking it")
+    parser.add_argument("--rank", action="store_true",
+                        help="with --collision-free, draw the whole budget at once and keep the "
+                             "most probable draws that pass (the model's density of posture "
+                             "and position)")
     parser.add_argument("--posture", choices=POSTURES, default="drawn",
                         help="what the hand executes: each grasp's drawn preshape, closed by "
                              "the type's joint offsets (default), or the type's fixed preshape")
@@ -638,7 +649,8 @@ def run_sampler_cli(args) -> int:
                                    max_draws=getattr(args, "max_draws", None),
                                    posture=getattr(args, "posture", "drawn"),
                                    closing_check=getattr(args, "closing_check", False),
-                                   centre=getattr(args, "centre", False))
+                                   centre=getattr(args, "centre", False),
+                                   rank=getattr(args, "rank", False))
     ready = json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
         write_json(args.json_out, ready, force=force)

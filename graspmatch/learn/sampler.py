@@ -1245,8 +1245,55 @@ class GraspSampler:
         T[:, :3, 3] = pos - R @ self.centres_wrist[grasp_type]
         return SampledGrasp(T, q, quat, pos, kappa, grasp_type, self.variant)
 
+    def log_density(self, obj, grasps) -> np.ndarray:
+        """``log p(posture, position | condition)`` of grasps under this sampler's models.
+
+        The density of each grasp's finger posture and grasp centre (the
+        rotation left out) given ``obj``'s condition, in the standardised
+        features the models were fitted in (so up to a constant per grasp
+        type): the posture and position mixtures of the factorised variants,
+        the posture mixture and the full one's (condition, posture, position)
+        marginal for ``"two_model"``, the full mixture's marginal for
+        ``"joint"``. Each variant ranks its draws by its own model.
+
+        Parameters
+        ----------
+        obj : SimObject, ObjectProperties or mapping
+        grasps : SampledGrasp
+            Grasps of one of :attr:`grasp_types` (from :meth:`sample`).
+
+        Returns
+        -------
+        ndarray, shape (n,)
+        """
+        gt = grasps.grasp_type
+        if gt not in self._models:
+            raise InputError(f"Expected grasps of a type the sampler was trained on, one of "
+                             f"{self.grasp_types}, got {gt!r}")
+        props = ObjectProperties.of(obj)
+        m = self._models[gt]
+        mean, scale = m["mean"], m["scale"]
+        nc = N_CONDITION[self.config.condition]
+        j = len(self.joint_names)
+        n = len(grasps)
+        if not n:
+            return np.zeros(0)
+        pos = grasps.positions_obj
+        if self.config.position_frame == "box":
+            pos = _to_box(pos, props.bounds)
+        x = np.column_stack([np.tile(props.features(self.config.condition), (n, 1)),
+                             grasps.q, pos])
+        z = (x - mean[:nc + j + 3]) / scale[:nc + j + 3]
+        c, cq = list(range(nc)), list(range(nc + j))
+        cqp = list(range(nc + j + 3))
+        if self.variant == "joint":
+            return m["full"].marginal(cqp).conditional_log_pdf(c, z[:, :nc], z[:, nc:])
+        lp = m["posture"].conditional_log_pdf(c, z[:, :nc], z[:, nc:nc + j])
+        model = m["full"].marginal(cqp) if self.variant == "two_model" else m["position"]
+        return lp + model.conditional_log_pdf(cq, z[:, :nc + j], z[:, nc + j:])
+
     def sample_free(self, obj, grasp_type, n, collides, seed=None,
-                    max_draws=None, adjust=None) -> SampledGrasp:
+                    max_draws=None, adjust=None, rank=False) -> SampledGrasp:
         """Draw grasps until ``n`` of them pass a collision check (or ``max_draws`` are spent).
 
         The sampler models where grasps succeed, not where the hand fits: a
@@ -1277,6 +1324,11 @@ class GraspSampler:
             correction of each batch's wrist poses before the check (for
             example :meth:`graspmatch.sim.judge.GraspJudge.centring`); the grasp
             centres move with them.
+        rank : bool
+            Draw all ``max_draws`` at once and check them most probable first
+            (:meth:`log_density`), in batches of ``n``, instead of in the order
+            drawn: the draws kept are then the most probable that pass.
+            ``draws`` is ``max_draws``.
 
         Returns
         -------
@@ -1296,6 +1348,8 @@ class GraspSampler:
         if adjust is not None and not callable(adjust):
             raise InputError(f"Expected a callable adjust or None, got {type(adjust).__name__}")
         rng = np.random.default_rng(seed)
+        if rank:
+            return self._sample_ranked(obj, grasp_type, n, collides, rng, limit, adjust)
         kept, drawn = [], 0
         found = 0
         while found < n and drawn < limit:
@@ -1319,6 +1373,25 @@ class GraspSampler:
             np.concatenate([g.positions_obj for g in parts]),
             np.concatenate([g.kappa for g in parts]), grasp_type, self.variant,
             np.concatenate([i for _, i in kept]).astype(np.int64), drawn)
+
+    def _sample_ranked(self, obj, grasp_type, n, collides, rng, limit, adjust):
+        """:meth:`sample_free` with ``rank``: all ``limit`` draws, checked most probable first."""
+        g = self.sample(obj, grasp_type, limit, rng)
+        if adjust is not None:
+            g = g.moved(adjust(g.T_obj_wrist, g.q))
+        order = np.argsort(-self.log_density(obj, g), kind="stable")
+        keep = []
+        for start in range(0, len(order), max(n, 1)):
+            if len(keep) >= n:
+                break
+            idx = order[start:start + n]
+            hit = np.asarray(collides(g.T_obj_wrist[idx], g.q[idx]), dtype=bool).reshape(-1)
+            if hit.shape != (len(idx),):
+                raise InputError(f"Expected the collision check to return {len(idx)} booleans, "
+                                 f"got shape {hit.shape}")
+            keep.extend(idx[~hit][:n - len(keep)].tolist())
+        keep = np.asarray(keep, dtype=np.int64)
+        return g.subset(keep, draw_index=keep, draws=limit)
 
     # ------------------------------------------------------------------ files
     def save(self, path, force=False) -> Path:
