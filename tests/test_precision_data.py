@@ -168,3 +168,14 @@ def test_centring_slides_a_grasp_back_between_the_pads(tripods):
     away = T.copy()
     away[:, :3, 3] -= 0.2 * T[:, :3, 2]
     np.testing.assert_array_equal(adjust(away, q), away)
+
+
+def test_the_shake_judge_checks_and_centres_proposals_as_the_static_one(tripods):
+    from graspmatch.sim.shake import make_judge
+
+    scene, judge, _, T, q = tripods
+    shake = make_judge("shake", scene, "allegro", table=False)
+    np.testing.assert_array_equal(shake.proposal_check("tripod", drawn_posture=True)(T, q),
+                                  judge.proposal_check("tripod", drawn_posture=True)(T, q))
+    np.testing.assert_array_equal(shake.centring("tripod", drawn_posture=True)(T, q),
+                                  judge.centring("tripod", drawn_posture=True)(T, q))
