@@ -150,7 +150,7 @@ def test_the_proposal_check_rejects_grasps_that_would_close_on_nothing(tripods):
     away[:, :3, 3] -= 0.2 * T[:, :3, 2]
     assert not collides(away, q).any()
     assert rejects(away, q).all()
-    assert rejects(T[:0], q[:0]).shape == (0,)
+    assert rejects(T[:0], q[:0]).shape == collides(T[:0], q[:0]).shape == (0,)
     with pytest.raises(InputError, match="min_points"):
         judge.proposal_check("tripod", min_points=0)
 
