@@ -201,6 +201,7 @@ class GraspJudge:
         self._com_world = com_world
         self._radius = float(np.max(np.linalg.norm(self.mesh_world.vertices - com_world, axis=1)))
         self._closest = None
+        self._surface_points = {}  # n -> the target's evenly spread surface points, world
 
     def _closest_on_target(self, points):
         """(closest points (k, 3), face indices (k,)) on the target mesh, world frame."""
@@ -360,14 +361,15 @@ class GraspJudge:
         T_world_obj = self.T_world_obj if T_world_obj is None else as_transform(
             T_world_obj, "T_world_obj")
         collides = self.collision_check(grasp_type, T_world_obj, drawn_posture)
-        inside = self._in_closing_region(grasp_type, T_world_obj, drawn_posture, n_points)
+        inside, region = self._in_closing_region(grasp_type, T_world_obj, drawn_posture,
+                                                 n_points)
 
         def rejects(T_obj_wrist, q):
             T = np.asarray(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
             q = np.asarray(q, dtype=np.float64).reshape(len(T), len(self.hand.joint_names))
             out = np.zeros(len(T), dtype=bool)
             for i, (Tk, qk) in enumerate(zip(T, q)):
-                out[i] = len(inside(Tk, qk)[0]) < int(min_points)
+                out[i] = len(inside(Tk, region(qk))) < int(min_points)
             rest = np.flatnonzero(~out)  # the cheap test first; FCL only for what passes
             if len(rest):
                 out[rest] = collides(T[rest], q[rest])
@@ -376,21 +378,26 @@ class GraspJudge:
         return rejects
 
     def _in_closing_region(self, grasp_type, T_world_obj, drawn_posture, n_points):
-        """``inside(T_obj_wrist, q) -> (points (k, 3) in the region's frame, region)``: the
-        target's surface points (``n_points`` spread evenly, seeded) in the hand's
-        closing region at that pose."""
-        import trimesh
+        """``inside(T_obj_wrist, box) -> points (k, 3)`` in the closing region ``box``'s
+        frame (the target's surface points there, ``n_points`` spread evenly, seeded,
+        sampled once per judge), and ``region(q) -> box`` (the region of the drawn
+        preshape with ``drawn_posture``, else the type's)."""
+        key = int(n_points)
+        if key not in self._surface_points:
+            import trimesh
 
-        pts, _ = trimesh.sample.sample_surface_even(self.mesh_world, int(n_points), seed=0)
-        pts = (np.asarray(pts) - T_world_obj[:3, 3]) @ T_world_obj[:3, :3]  # object frame
-        hand = self.hand
+            pts, _ = trimesh.sample.sample_surface_even(self.mesh_world, key, seed=0)
+            self._surface_points[key] = np.asarray(pts, dtype=np.float64)  # world frame
+        pts = (self._surface_points[key] - T_world_obj[:3, 3]) @ T_world_obj[:3, :3]
 
-        def inside(T, q):
-            box = hand.closing_region(grasp_type, q if drawn_posture else None)
+        def inside(T, box):
             local = ((pts - T[:3, 3]) @ T[:3, :3] - box.centre) @ box.rotation
-            return local[np.all(np.abs(local) <= 0.5 * box.extents, axis=1)], box
+            return local[np.all(np.abs(local) <= 0.5 * box.extents, axis=1)]
 
-        return inside
+        def region(q):
+            return self.hand.closing_region(grasp_type, q if drawn_posture else None)
+
+        return inside, region
 
     def centring(self, grasp_type, T_world_obj=None, drawn_posture=False, n_points=1000):
         """A correction of proposed grasps for :meth:`graspmatch.learn.GraspSampler.sample_free`
@@ -407,14 +414,16 @@ class GraspJudge:
         """
         T_world_obj = self.T_world_obj if T_world_obj is None else as_transform(
             T_world_obj, "T_world_obj")
-        inside = self._in_closing_region(grasp_type, T_world_obj, drawn_posture, n_points)
+        inside, region = self._in_closing_region(grasp_type, T_world_obj, drawn_posture,
+                                                 n_points)
 
         def adjust(T_obj_wrist, q):
             T = np.array(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
             q = np.asarray(q, dtype=np.float64).reshape(len(T), len(self.hand.joint_names))
             for Tk, qk in zip(T, q):
+                box = region(qk)  # the posture stays: one region per draw
                 for _ in range(3):  # points beyond a pad enter the region as it slides
-                    local, box = inside(Tk, qk)
+                    local = inside(Tk, box)
                     if not len(local):
                         break
                     shift = 0.5 * (float(local[:, 0].min()) + float(local[:, 0].max()))
