@@ -107,9 +107,10 @@ class _JudgeJob:
     """
 
     def __init__(self, hand, judge, scene_seed, table=True, posture="drawn",
-                 closing_check=False, centre=False):
+                 closing_check=False, centre=False, grip_check=False):
         self.hand, self.judge, self.scene_seed, self.table = hand, judge, scene_seed, table
         self.posture, self.closing_check, self.centre = posture, closing_check, centre
+        self.grip_check = grip_check
 
     def setup(self):
         return {}
@@ -138,8 +139,12 @@ class _JudgeJob:
         for gt, what, seed in items:
             draw_s = 0.0
             if isinstance(what, _Draw):
-                check = (judge.proposal_check(gt, drawn_posture=True) if self.closing_check
-                         else judge.collision_check(gt, drawn_posture=True))
+                if self.grip_check:
+                    check = judge.grip_check(gt, drawn_posture=True)
+                elif self.closing_check:
+                    check = judge.proposal_check(gt, drawn_posture=True)
+                else:
+                    check = judge.collision_check(gt, drawn_posture=True)
                 adjust = None
                 if self.centre:
                     move = judge.centring(gt, drawn_posture=True)
@@ -242,7 +247,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                           config=None, folds=None, judge="static", data_judge="static",
                           postures=1, max_candidates=None, workers=1, in_hand=False,
                           collision_free=False, max_draws=None, posture="drawn",
-                          closing_check=False, centre=False, rank=False) -> dict:
+                          closing_check=False, centre=False, rank=False,
+                          grip_check=False) -> dict:
     """Fit every sampler variant on heuristic grasps and judge what each draws.
 
     Parameters
@@ -310,6 +316,12 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         With ``collision_free``, draw each cell's ``max_draws`` at once and keep
         the most probable that pass (``GraspSampler.sample_free(rank=True)``).
         No raw figures either.
+    grip_check : bool
+        With ``collision_free``, also draw again where the fingers, closed
+        kinematically on the object, do not hold it by the static judge or
+        their opposition contacts are not antipodal
+        (:meth:`graspmatch.sim.judge.GraspJudge.grip_check`; it replaces the
+        closing check). No raw figures either.
 
     Returns
     -------
@@ -338,8 +350,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         raise InputError(f"Expected a posture among {POSTURES}, got {posture!r}")
     n = int(n)
     max_draws = 10 * n if max_draws is None else int(max_draws)
-    if (closing_check or centre or rank) and not collision_free:
-        raise InputError("The closing check, the centring and the ranking act on "
+    if (closing_check or centre or rank or grip_check) and not collision_free:
+        raise InputError("The closing and grip checks, the centring and the ranking act on "
                          "collision-free draws; pass collision_free=True with them")
     if collision_free and max_draws < n:
         raise InputError(f"Expected max_draws >= n = {n}, got {max_draws}")
@@ -393,7 +405,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                   in_hand=bool(in_hand), collision_free=bool(collision_free),
                   max_draws=max_draws if collision_free else None, posture=posture,
                   closing_check=bool(closing_check), centre=bool(centre), rank=bool(rank),
-                  train_grasps=train_counts, heuristic=heuristic_counts,
+                  grip_check=bool(grip_check), train_grasps=train_counts, heuristic=heuristic_counts,
                   config=config.__dict__.copy(),
                   dataset_seconds=t_data, executor=executor.describe())
     protocols = [("seen", list(judged))] + [("held_out", g) for g in groups]
@@ -404,7 +416,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     timing = {v: dict(fit_s=0.0, sample_s=0.0, samples=0, judge_s=0.0, free_s=0.0,
                       free_grasps=0, free_draws=0) for v in variants}
     job = _JudgeJob(hand_obj.name, judge, scene_seed, table=not in_hand, posture=posture,
-                    closing_check=bool(closing_check), centre=bool(centre))
+                    closing_check=bool(closing_check), centre=bool(centre),
+                    grip_check=bool(grip_check))
     for protocol, evaluate in protocols:
         train = dataset if protocol == "seen" else dataset.without_objects(evaluate)
         train, kept = fit_types(train)
@@ -459,7 +472,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
             log(f"{protocol} ({what}): {v}: {done}/{total} held")
     for protocol in out:
         result[protocol] = {v: _summary(out[protocol][v], grasp_types) for v in variants}
-    if collision_free and not (closing_check or centre or rank):
+    if collision_free and not (closing_check or centre or rank or grip_check):
         result["raw"] = {p: {v: _summary(raw[p][v], grasp_types) for v in variants} for p in raw}
     for v in variants:
         k = timing[v]["samples"]
@@ -503,6 +516,8 @@ def format_table(result) -> str:
     blocks = []
     drawn = ("draws free of collision and closing on the object, "
              if result.get("closing_check") else "collision-free draws, ")
+    if result.get("grip_check"):
+        drawn = "draws whose kinematic closing holds the object antipodally, "
     if result.get("centre"):
         drawn = "centred " + drawn
     if result.get("rank"):
@@ -598,6 +613,10 @@ def add_sampler_arguments(parser, count=int, seed=int):
     parser.add_argument("--closing-check", action="store_true",
                         help="with --collision-free, also draw again where the hand's closing "
                              "region holds none of the object (it would close on nothing)")
+    parser.add_argument("--grip-check", action="store_true",
+                        help="with --collision-free, also close each draw's fingers "
+                             "kinematically on the object and draw again unless they hold it "
+                             "(static judge) with antipodal opposition contacts")
     parser.add_argument("--centre", action="store_true",
                         help="with --collision-free, slide each draw along its closing axis to "
                              "centre the object between the pads before checking it")
@@ -650,7 +669,8 @@ def run_sampler_cli(args) -> int:
                                    posture=getattr(args, "posture", "drawn"),
                                    closing_check=getattr(args, "closing_check", False),
                                    centre=getattr(args, "centre", False),
-                                   rank=getattr(args, "rank", False))
+                                   rank=getattr(args, "rank", False),
+                                   grip_check=getattr(args, "grip_check", False))
     ready = json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
         write_json(args.json_out, ready, force=force)

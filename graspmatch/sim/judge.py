@@ -47,6 +47,7 @@ No randomness: the same grasp gives the same verdict.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -377,6 +378,78 @@ class GraspJudge:
 
         return rejects
 
+    def grip_check(self, grasp_type, T_world_obj=None, drawn_posture=False, min_margin_deg=0.0,
+                   min_points=5, n_points=1000):
+        """The closing of a proposed grasp tried before it is executed, for
+        :meth:`graspmatch.learn.GraspSampler.sample_free`: it is rejected when the
+        closing region holds fewer than ``min_points`` of the target's surface
+        points or its preshape collides (:meth:`proposal_check`, the cheap tests
+        first), or when the fingers, closed
+        kinematically on the object held still (:meth:`close`), do not hold it
+        by this judge's verdict (no contact, no force closure, or the weight
+        beyond the grip), or when its two opposition contacts lie less than
+        ``min_margin_deg`` inside their friction cones (:func:`antipodal_margin`,
+        at ``JudgeConfig.antipodal_mu``; a grasp whose opposition links do not
+        both touch is not judged by the margin).
+
+        Pads whose line leaves the friction cones squeeze a free object out of
+        the hand as they close, where this judge, holding the object still,
+        still finds force closure. A robot makes the same test on the surface
+        it sees of the object.
+
+        Parameters
+        ----------
+        grasp_type : str
+        T_world_obj : array-like, shape (4, 4), optional
+            The object frame the poses are given in (default: the judged
+            object's pose in this scene).
+        drawn_posture : bool
+            Close from the proposal's own preshape, as the hand executes it
+            (:meth:`graspmatch.robots.hands.Hand.executed_postures`), or from the
+            grasp type's fixed preshape (False).
+        min_margin_deg : float
+            The least antipodal margin kept, degrees (0: the line between the
+            opposition contacts inside both cones).
+        min_points, n_points : int
+            The closing region's test (:meth:`proposal_check`).
+
+        Returns
+        -------
+        callable
+            ``rejects(T_obj_wrist (k, 4, 4), q (k, J)) -> (k,) bool``.
+        """
+        margin_min = float(min_margin_deg)
+        if not math.isfinite(margin_min):
+            raise InputError(f"Expected a finite min_margin_deg, got {min_margin_deg!r}")
+        T_world_obj = self.T_world_obj if T_world_obj is None else as_transform(
+            T_world_obj, "T_world_obj")
+        fixed = self.postures(grasp_type)
+        names = [n for n, _ in self._links]
+        first = self.proposal_check(grasp_type, T_world_obj, drawn_posture, min_points, n_points)
+
+        def rejects(T_obj_wrist, q):
+            T = np.asarray(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
+            q = np.asarray(q, dtype=np.float64).reshape(len(T), len(self.hand.joint_names))
+            out = np.ones(len(T), dtype=bool)
+            if not len(T):
+                return out
+            if drawn_posture:
+                q_pre_all, q_end_all = self.hand.executed_postures(grasp_type, q)
+            else:
+                q_pre_all, q_end_all = np.tile(fixed[0], (len(T), 1)), np.tile(fixed[1],
+                                                                              (len(T), 1))
+            passed = ~np.asarray(first(T, q_pre_all), dtype=bool)
+            for i in np.flatnonzero(passed):
+                T_world_wrist = T_world_obj @ T[i]
+                q_pre, q_end = q_pre_all[i], q_end_all[i]
+                q_stop = self.close(T_world_wrist, q_pre, q_end)
+                v = self._contacts_and_closure(T_world_wrist, q_stop, names, grasp_type)
+                margin = v.friction_margin_deg
+                out[i] = not v.success or (margin is not None and margin < margin_min)
+            return out
+
+        return rejects
+
     def _in_closing_region(self, grasp_type, T_world_obj, drawn_posture, n_points):
         """``inside(T_obj_wrist, box) -> points (k, 3)`` in the closing region ``box``'s
         frame (the target's surface points there, ``n_points`` spread evenly, seeded,
@@ -461,6 +534,33 @@ class GraspJudge:
             return Verdict(False, f"preshape collides: {link} with {what}", 0.0,
                            {m: False for m in cfg.mu_sweep}, {m: 0.0 for m in cfg.mu_sweep},
                            q_final=q, collided_link=link, collided_with=what)
+        q = self.close(T_world_wrist, q, q_end)
+        return self._contacts_and_closure(T_world_wrist, q, names, grasp_type)
+
+    def close(self, T_world_wrist, q_preshape, q_closed) -> np.ndarray:
+        """Close the fingers kinematically on the object held still; where they stop.
+
+        Every joint moves from ``q_preshape`` towards ``q_closed`` in
+        ``JudgeConfig.close_steps`` equal steps; the joints that move a link
+        stop one step before it would touch the target (or an obstacle), the
+        others go on.
+
+        Parameters
+        ----------
+        T_world_wrist : array-like, shape (4, 4)
+        q_preshape, q_closed : array-like, shape (n,)
+            Finger configurations (``hand.joint_names`` order).
+
+        Returns
+        -------
+        numpy.ndarray, shape (n,)
+            The joints where closing stopped.
+        """
+        T_world_wrist = as_transform(T_world_wrist, "T_world_wrist")
+        q = np.array(q_preshape, dtype=np.float64)
+        q_end = np.asarray(q_closed, dtype=np.float64)
+        cfg = self.config
+        names = [n for n, _ in self._links]
         step = (q_end - q) / cfg.close_steps
         active = np.abs(step) > 0
         for _ in range(cfg.close_steps):
@@ -483,7 +583,7 @@ class GraspJudge:
                 active &= ~stop
             q = q_try
             active &= np.abs(q - q_end) > 1e-12
-        return self._contacts_and_closure(T_world_wrist, q, names, grasp_type)
+        return q
 
     def _contacts_and_closure(self, T_world_wrist, q, names, grasp_type) -> Verdict:
         import fcl
