@@ -170,6 +170,51 @@ def test_centring_slides_a_grasp_back_between_the_pads(tripods):
     np.testing.assert_array_equal(adjust(away, q), away)
 
 
+def test_close_is_where_the_judge_s_closing_stops(tripods):
+    scene, judge, cands, T, q = tripods
+    for Tk, c in zip(T[:3], cands[:3]):
+        T_world = scene.T_world_target @ Tk
+        v = judge.judge(T_world, "tripod", q_preshape=c[4][0], q_closed=c[4][1])
+        np.testing.assert_array_equal(judge.close(T_world, *c[4]), v.q_final)
+    # in free space nothing stops the fingers: they reach the closed posture
+    away = scene.T_world_target @ T[0]
+    away[:3, 3] -= 0.2 * away[:3, 2]
+    np.testing.assert_allclose(judge.close(away, *cands[0][4]), cands[0][4][1])
+
+
+def test_the_grip_check_keeps_what_holds_with_antipodal_opposition(tripods):
+    scene, judge, cands, T, q = tripods
+    # the candidates, and the same slid 1 and 2 cm across the closing axis: the pads
+    # then meet the object's sides off its centre
+    x = np.array([judge.hand.closing_region("tripod", qk).rotation[:, 1] for qk in q])
+    T = np.concatenate([T] + [T.copy() for _ in range(2)])
+    for k, d in enumerate((0.01, 0.02)):
+        part = T[(k + 1) * len(q):(k + 2) * len(q)]
+        part[:, :3, 3] += np.einsum("kij,kj->ki", part[:, :3, :3], d * x)
+    q = np.concatenate([q] * 3)
+    cands = list(cands) * 3
+    verdicts = [judge.judge(scene.T_world_target @ Tk, "tripod", q_preshape=c[4][0],
+                            q_closed=c[4][1]) for Tk, c in zip(T, cands)]
+    margin = [v.friction_margin_deg for v in verdicts]
+    expected = np.array([not v.success or (m is not None and m < 0.0)
+                         for v, m in zip(verdicts, margin)])
+    assert (~expected).any() and expected.any()  # both kinds among these candidates
+    rejects = judge.grip_check("tripod", drawn_posture=True)
+    np.testing.assert_array_equal(rejects(T, q), expected)
+    # a margin no grasp reaches rejects every grasp whose opposition links both touch
+    strict = judge.grip_check("tripod", drawn_posture=True, min_margin_deg=90.0)
+    tight = strict(T, q)
+    np.testing.assert_array_equal(tight, expected | np.array([m is not None for m in margin]))
+    assert tight.sum() > expected.sum()
+    # what the proposal check turns away, this check does too
+    away = T.copy()
+    away[:, :3, 3] -= 0.2 * T[:, :3, 2]
+    assert rejects(away, q).all()
+    assert rejects(T[:0], q[:0]).shape == (0,)
+    with pytest.raises(InputError, match="min_margin_deg"):
+        judge.grip_check("tripod", min_margin_deg=float("nan"))
+
+
 def test_the_shake_judge_checks_and_centres_proposals_as_the_static_one(tripods):
     from graspmatch.sim.shake import make_judge
 
@@ -179,3 +224,5 @@ def test_the_shake_judge_checks_and_centres_proposals_as_the_static_one(tripods)
                                   judge.proposal_check("tripod", drawn_posture=True)(T, q))
     np.testing.assert_array_equal(shake.centring("tripod", drawn_posture=True)(T, q),
                                   judge.centring("tripod", drawn_posture=True)(T, q))
+    np.testing.assert_array_equal(shake.grip_check("tripod", drawn_posture=True)(T, q),
+                                  judge.grip_check("tripod", drawn_posture=True)(T, q))

@@ -477,6 +477,15 @@ def test_collision_free_benchmark_reports_free_and_raw_draws(can_cache, capsys):
         assert _kept(c, v) <= _kept(r, v)
         assert c["timing"][v]["free_draws"] >= r["timing"][v]["free_draws"] or _kept(c, v) < 6
     assert "closing on the object" in format_table(c) and "raw draws" not in format_table(c)
+    # the grip check: a kept draw's fingers, closed on the object held still, hold it
+    g = run_sampler_benchmark(["watering-can"], "franka", 6, 0, collision_free=True,
+                              max_draws=30, grip_check=True, **kw)
+    assert g["grip_check"] and "raw" not in g
+    for v in ("factorised", "joint"):
+        assert _kept(g, v) <= _kept(c, v)
+    assert "holds the object antipodally" in format_table(g)
+    with pytest.raises(InputError, match="collision_free"):
+        run_sampler_benchmark(["watering-can"], "franka", 6, 0, grip_check=True, **kw)
 
 
 def test_cli_options():
@@ -498,6 +507,8 @@ def test_cli_options():
     assert a.closing_check and a.centre and not p.parse_args([]).centre
     assert p.parse_args([]).variants is None
     assert p.parse_args(["--collision-free", "--rank"]).rank and not p.parse_args([]).rank
+    assert (p.parse_args(["--collision-free", "--grip-check"]).grip_check
+            and not p.parse_args([]).grip_check)
     assert p.parse_args(["--variants", "factorised", "joint"]).variants == ["factorised", "joint"]
     with pytest.raises(SystemExit):
         p.parse_args(["--variants", "cvae"])
