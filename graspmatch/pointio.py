@@ -261,7 +261,8 @@ def _pcd_header(path: Path):
         row = sum(s * c for s, c in zip(sizes, counts))
         if mode == "ascii":
             _scan_ascii(f, path, len(lines) + 1, [("points", n, sum(counts))])
-            return n, viewpoint, None
+            # read here as Open3D reads it (every value as a double), without its import
+            return n, viewpoint, _pcd_ascii_columns(path, len(lines), n, fields, counts)
         available = path.stat().st_size - offset
         if mode == "binary":
             there = available // row if row else n
@@ -289,6 +290,17 @@ def _pcd_header(path: Path):
                                   f"compressed block holds {there} ({unpacked} bytes unpacked from "
                                   f"{packed}); the file is corrupt or its header is wrong")
         return n, viewpoint, None
+
+
+def _pcd_ascii_columns(path: Path, header_lines: int, n: int, fields: list, counts: list):
+    """(positions, normals or None) of the ``n`` ascii rows after a PCD header."""
+    start = dict(zip(fields, np.cumsum([0] + list(counts[:-1])).tolist()))
+    normal = ("normal_x", "normal_y", "normal_z")
+    use = [start[a] for a in "xyz"] + ([start[a] for a in normal]
+                                        if set(normal) <= set(start) else [])
+    rows = np.loadtxt(path, dtype=np.float64, skiprows=header_lines, max_rows=n, usecols=use,
+                      ndmin=2, comments=None) if n else np.zeros((0, len(use)))
+    return np.ascontiguousarray(rows[:, :3]), (rows[:, 3:6].copy() if len(use) == 6 else None)
 
 
 def _pcd_columns(rows, fields, layout):
