@@ -158,7 +158,7 @@ def test_align_command_answers_as_align_does(nuklei_dir, tmp_path, model, scene)
     assert proc.returncode == 0, proc.stderr
     info = json.loads(proc.stderr.strip().splitlines()[-1])
     assert info["rc"] == 0
-    assert info["open3d"] and info["plotting"] == []  # normals by Open3D, without its plots
+    assert not info["open3d"] and info["plotting"] == []  # neither read nor normals need it
     doc = json.loads(proc.stdout)
     res = align(SurfaceDistribution.from_file(nuklei_dir / model, units="mm"),
                 SurfaceDistribution.from_file(nuklei_dir / scene, units="mm"), seed=0)

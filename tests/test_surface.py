@@ -321,3 +321,38 @@ def test_many_pose_correlations_on_cell_lists_match_the_grid(rng, monkeypatch, k
     np.testing.assert_allclose(cells, grid, rtol=2e-10, atol=1e-300)
     assert n_cells == n_grid > 0
     assert np.all(cells[:5] == 0.0) and np.count_nonzero(cells[5:]) > 40
+
+
+def test_normals_are_open3d_s_without_its_import(rng, monkeypatch):
+    from graspmatch.core import surface
+
+    # a wavy sheet and a sphere, in millimetres, a sensor above them
+    u = rng.uniform(-50.0, 50.0, (3000, 2))
+    sheet = np.column_stack([u, 5.0 * np.sin(u[:, 0] / 10.0)])
+    ball = rng.normal(size=(1500, 3))
+    ball = 30.0 * ball / np.linalg.norm(ball, axis=1, keepdims=True) + (0.0, 0.0, 120.0)
+    viewpoint = (20.0, -10.0, 400.0)
+    for cloud in (sheet, ball):
+        _, ours = surface.estimate_normals(cloud, viewpoint, 20)
+        theirs = surface._open3d_normals(cloud, np.asarray(viewpoint), 20)
+        np.testing.assert_allclose(ours, theirs, atol=1e-8)
+        np.testing.assert_allclose(np.linalg.norm(ours, axis=1), 1.0)
+        assert np.all(np.sum(ours * (np.asarray(viewpoint) - cloud), axis=1) >= 0.0)
+    # rows that are not finite keep NaN; a cloud above the limit goes to Open3D
+    holed = sheet.copy()
+    holed[7] = np.nan
+    _, n = surface.estimate_normals(holed, viewpoint)
+    assert np.isnan(n[7]).all() and np.isfinite(np.delete(n, 7, axis=0)).all()
+    monkeypatch.setattr(surface, "NUMPY_NORMALS_MAX", 100)
+    called = []
+    real = surface._open3d_normals
+    monkeypatch.setattr(surface, "_open3d_normals",
+                        lambda *a: called.append(len(a[0])) or real(*a))
+    _, big = surface.estimate_normals(holed, viewpoint)
+    assert called == [len(sheet) - 1]
+    np.testing.assert_allclose(big, n, atol=1e-8, equal_nan=True)
+    # a point whose neighbours coincide with it faces the viewpoint
+    _, flat = surface.estimate_normals(np.zeros((5, 3)) + (1.0, 2.0, 3.0), (1.0, 2.0, 13.0), 3)
+    np.testing.assert_allclose(flat, np.tile([0.0, 0.0, 1.0], (5, 1)))
+    with pytest.raises(InputError, match="neighbours"):
+        surface.estimate_normals(sheet, viewpoint, 0)

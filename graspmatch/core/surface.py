@@ -16,14 +16,19 @@ from graspmatch.core import density
 from graspmatch.core.kernels import (KINDS, MODES, POSITION_KERNELS, check_kind,
                                      coerce_orientations, concentration, support_radius)
 from graspmatch.exceptions import FileFormatError, InputError, brief
-from graspmatch.pointio import POINT_FORMATS, VIEWPOINT_LIMIT, read_points, unit_scale
+from graspmatch.pointio import (POINT_FORMATS, VIEWPOINT_LIMIT, open3d_without_plotting,
+                                 read_points, unit_scale)
 from graspmatch.poses import as_transform, matrix_to_quat_wxyz, quat_multiply
 
-__all__ = ["KINDS", "MESH_FORMATS", "MODES", "POSITION_KERNELS", "CleaningReport",
-           "SurfaceDistribution", "check_viewpoint", "concentration", "estimate_normals",
-           "suggest_bandwidth"]
+__all__ = ["KINDS", "MESH_FORMATS", "MODES", "NUMPY_NORMALS_MAX", "POSITION_KERNELS",
+           "CleaningReport", "SurfaceDistribution", "check_viewpoint", "concentration",
+           "estimate_normals", "suggest_bandwidth"]
 
 MESH_FORMATS = (".stl", ".obj", ".off", ".glb", ".gltf")
+
+#: the most finite points whose normals :func:`estimate_normals` computes itself;
+#: larger clouds go to Open3D
+NUMPY_NORMALS_MAX = 50_000
 
 
 def suggest_bandwidth(positions) -> float:
@@ -406,23 +411,69 @@ def check_viewpoint(viewpoint, name="viewpoint") -> np.ndarray:
 
 
 def estimate_normals(positions, viewpoint=(0.0, 0.0, 0.0), neighbours=20):
-    """Normals by local PCA (Open3D), oriented towards a viewpoint.
+    """Normals by local PCA, oriented towards a viewpoint.
+
+    Each point's normal is the direction of least variance of its
+    ``neighbours`` nearest points (itself among them), the eigenvector of the
+    smallest eigenvalue of their covariance, turned to face ``viewpoint``:
+    Open3D's ``estimate_normals`` with ``KDTreeSearchParamKNN`` followed by
+    ``orient_normals_towards_camera_location``. Up to
+    :data:`NUMPY_NORMALS_MAX` finite points it is computed here (scipy's
+    KD-tree and numpy), without importing Open3D, whose import costs about
+    0.35 s of a cold process, more than the estimate of such a cloud; the two
+    agree to about 1e-10. Larger clouds go to Open3D, whose threaded C++ is
+    the faster there. A point whose neighbours all coincide gets the
+    direction to the viewpoint (+z at the viewpoint itself).
 
     Rows with NaN/inf are dropped first (the constructor counts them again
     as nothing: pass the cleaned positions on). Returns (positions, normals).
     """
-    import open3d as o3d
+    from scipy.spatial import cKDTree
 
     p = np.asarray(positions, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise InputError(f"Expected positions with shape (N, 3), got {p.shape}")
+    if isinstance(neighbours, bool) or int(neighbours) != neighbours or int(neighbours) < 1:
+        raise InputError(f"Expected neighbours >= 1 (an integer), got {neighbours!r}")
     finite = np.isfinite(p).all(1)
     normals = np.full_like(p, np.nan)
     good = p[finite]
     if len(good) < 3:
         raise InputError(f"Need at least 3 finite points to estimate normals, got {len(good)}")
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(good))
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(int(neighbours)))
-    pcd.orient_normals_towards_camera_location(np.asarray(viewpoint, dtype=np.float64))
-    normals[finite] = np.asarray(pcd.normals)
+    vp = np.asarray(viewpoint, dtype=np.float64).reshape(3)
+    if len(good) > NUMPY_NORMALS_MAX:
+        normals[finite] = _open3d_normals(good, vp, int(neighbours))
+        return p, normals
+    k = min(int(neighbours), len(good))
+    tree = cKDTree(good)
+    out = np.empty_like(good)
+    block = max(1, 2_000_000 // k)  # neighbourhoods of about 48 MB at a time
+    for lo in range(0, len(good), block):
+        pts = good[lo:lo + block]
+        _, idx = tree.query(pts, k=k)
+        near = good[np.asarray(idx).reshape(len(pts), k)]
+        near -= near.mean(axis=1, keepdims=True)
+        cov = np.einsum("nki,nkj->nij", near, near) / k
+        values, vectors = np.linalg.eigh(cov)
+        n = vectors[:, :, 0]  # eigh sorts the eigenvalues ascending
+        towards = vp - pts
+        flat = values[:, 2] <= 1e-30 * max(1.0, float(np.abs(pts).max())) ** 2
+        if flat.any():  # no spread: face the viewpoint
+            size = np.linalg.norm(towards[flat], axis=1, keepdims=True)
+            n[flat] = np.where(size > 0, towards[flat] / np.where(size > 0, size, 1.0),
+                               np.array([0.0, 0.0, 1.0]))
+        n[np.einsum("ni,ni->n", n, towards) < 0] *= -1.0
+        out[lo:lo + block] = n
+    normals[finite] = out
     return p, normals
+
+
+def _open3d_normals(points, viewpoint, neighbours):
+    """:func:`estimate_normals` of finite ``points`` (N, 3) by Open3D."""
+    with open3d_without_plotting():
+        import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(neighbours))
+    pcd.orient_normals_towards_camera_location(viewpoint)
+    return np.asarray(pcd.normals)
