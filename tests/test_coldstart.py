@@ -166,3 +166,35 @@ def test_align_command_answers_as_align_does(nuklei_dir, tmp_path, model, scene)
     T[:3, 3] /= 1e-3
     assert doc["T_scene_model"] == T.tolist()
     assert doc["score"] == float(res.scores[0])
+
+
+_CONSOLE = """
+import atexit, sys
+atexit.register(lambda: print("teardown ran", file=sys.stderr))
+from graspmatch.cli import console_main
+sys.argv = ["graspmatch", *sys.argv[1:]]
+console_main()
+"""
+
+
+def test_the_console_script_ends_align_without_the_teardown(tmp_path, rng):
+    model, scene = _box_files(tmp_path, rng)
+    quick = _python(_CONSOLE, tmp_path, "align", model, scene, "--seed", "0", "--json")
+    assert quick.returncode == 0, quick.stderr
+    assert "teardown ran" not in quick.stderr  # the process ended at once
+    doc = json.loads(quick.stdout)  # and its output was flushed first, whole
+    assert doc["T_scene_model"] is not None
+    # the same call through main() answers alike
+    buf = io.StringIO()
+    sys_stdout, sys.stdout = sys.stdout, buf
+    try:
+        assert main(["align", str(model), str(scene), "--seed", "0", "--json"]) == 0
+    finally:
+        sys.stdout = sys_stdout
+    assert json.loads(buf.getvalue())["T_scene_model"] == doc["T_scene_model"]
+    # a failed align ends at once too, with its exit code; other verbs exit as usual
+    (tmp_path / "empty.xyz").write_text("")
+    failed = _python(_CONSOLE, tmp_path, "align", tmp_path / "empty.xyz", scene)
+    assert failed.returncode == 1 and "teardown ran" not in failed.stderr
+    other = _python(_CONSOLE, tmp_path, "library", "--help")
+    assert other.returncode == 0 and "teardown ran" in other.stderr

@@ -159,6 +159,34 @@ class _Interrupts:
         return previous
 
 
+#: verbs after which the console script ends the process without the interpreter's
+#: teardown (:func:`console_main`)
+QUICK_EXIT_VERBS = ("align",)
+
+
+def console_main() -> None:
+    """The ``graspmatch`` console script: :func:`main` on ``sys.argv``, then the exit.
+
+    After a verb of :data:`QUICK_EXIT_VERBS`, whose output is complete when it
+    returns, stdout and stderr are flushed and the process ends at once
+    (``os._exit``): the interpreter's teardown of what numba built in the
+    process (about 0.15 s of a 1 to 2 s ``graspmatch align``) is skipped. Every
+    other verb exits through ``sys.exit`` as usual. :func:`main` itself never
+    ends the process.
+    """
+    import os
+
+    code = main()
+    if _chosen_verb(sys.argv[1:]) in QUICK_EXIT_VERBS:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        except (OSError, ValueError):  # a closed or broken pipe: exit as usual
+            sys.exit(code)
+        os._exit(code)
+    sys.exit(code)
+
+
 def main(argv=None) -> int:
     """Run ``graspmatch ARGV``; returns the exit code (130 when interrupted by Ctrl-C)."""
     interrupts = _Interrupts()
