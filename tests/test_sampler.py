@@ -534,3 +534,23 @@ def test_the_benchmark_executes_the_drawn_preshape_or_the_fixed_one():
         with pytest.raises(InputError, match="collision_free"):
             run_sampler_benchmark(["watering-can"], "franka", 2, 0, progress=False,
                                   **{flag: True})
+
+
+def test_feasible_summary_splits_the_cells_by_whether_the_heuristic_found_a_grasp():
+    from graspmatch.bench.sampler import feasible_summary
+
+    def cell(k, n):
+        return dict(success=k, n=n, rate=k / n)
+
+    by_object = {"a": {"t1": cell(3, 4), "t2": cell(1, 4)}, "b": {"t1": cell(2, 4),
+                                                                    "t2": cell(0, 4)}}
+    summary = dict(by_object=by_object, by_grasp_type={"t1": cell(5, 8), "t2": cell(1, 8)},
+                   overall=cell(6, 16))
+    result = dict(grasp_types=["t1", "t2"], seen={"factorised": summary},
+                  train_grasps={"a": {"t1": 5, "t2": 2}, "b": {"t1": 3, "t2": 0}})
+    f = feasible_summary(result)["seen"]["factorised"]
+    assert f["feasible"] == cell(6, 12) and f["infeasible"] == dict(success=0, n=4, rate=0.0)
+    assert f["by_grasp_type"]["t2"] == cell(1, 4)  # b cannot be grasped by t2
+    assert f["mean_all"] == pytest.approx((5 / 8 + 1 / 8) / 2)
+    assert f["mean_feasible"] == pytest.approx((5 / 8 + 1 / 4) / 2)
+    assert "held_out" not in feasible_summary(result)

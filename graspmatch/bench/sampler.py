@@ -47,6 +47,7 @@ from graspmatch.sim.scene import make_scene
 __all__ = [
     "DEFAULT_OBJECTS",
     "add_sampler_arguments",
+    "feasible_summary",
     "format_table",
     "run_sampler_benchmark",
     "run_sampler_cli",
@@ -472,6 +473,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
             log(f"{protocol} ({what}): {v}: {done}/{total} held")
     for protocol in out:
         result[protocol] = {v: _summary(out[protocol][v], grasp_types) for v in variants}
+    result["feasible"] = feasible_summary(result)
     if collision_free and not (closing_check or centre or rank or grip_check):
         result["raw"] = {p: {v: _summary(raw[p][v], grasp_types) for v in variants} for p in raw}
     for v in variants:
@@ -483,6 +485,54 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     result["timing"] = timing
     result["total_seconds"] = time.perf_counter() - t0
     return result
+
+
+def feasible_summary(result) -> dict:
+    """Success on the cells where the grasp type can grasp the object, and on the others.
+
+    A cell (object, grasp type) is feasible when the heuristic found a grasp of
+    that type on that object (``train_grasps``); where it found none, the
+    object does not fit between the type's pads along any of its axes. Per
+    protocol and variant: the mean over grasp types of the rates on all cells
+    and on the feasible cells only, and the counts of both kinds of cell.
+
+    Returns
+    -------
+    dict
+        ``{protocol: {variant: {"mean_all", "mean_feasible", "feasible": {success,
+        n, rate}, "infeasible": {success, n, rate}, "by_grasp_type": {type: {success,
+        n, rate}}}}}``; a type without feasible cells is left out of
+        ``mean_feasible``.
+    """
+    gts = result["grasp_types"]
+    train = result["train_grasps"]
+    out = {}
+    for protocol in ("seen", "held_out"):
+        if protocol not in result:
+            continue
+        out[protocol] = {}
+        for v, summary in result[protocol].items():
+            bo = summary["by_object"]
+            per, yes, no = {}, [0, 0], [0, 0]
+            for gt in gts:
+                k = n = 0
+                for o in bo:
+                    cell = bo[o][gt]
+                    if train.get(o, {}).get(gt, 0) > 0:
+                        k, n = k + cell["success"], n + cell["n"]
+                    else:
+                        no[0], no[1] = no[0] + cell["success"], no[1] + cell["n"]
+                yes[0], yes[1] = yes[0] + k, yes[1] + n
+                per[gt] = dict(success=k, n=n, rate=_rate(k, n))
+            rates = [per[g]["rate"] for g in gts if per[g]["n"]]
+            all_rates = [summary["by_grasp_type"][g]["rate"] for g in gts
+                         if summary["by_grasp_type"][g]["n"]]
+            out[protocol][v] = dict(
+                mean_all=float(np.mean(all_rates)) if all_rates else float("nan"),
+                mean_feasible=float(np.mean(rates)) if rates else float("nan"),
+                feasible=dict(success=yes[0], n=yes[1], rate=_rate(*yes)),
+                infeasible=dict(success=no[0], n=no[1], rate=_rate(*no)), by_grasp_type=per)
+    return out
 
 
 def _cell(d):
@@ -547,6 +597,21 @@ def format_table(result) -> str:
                 m = sum(bo[o][g]["n"] for g in gts)
                 cells.append(_cell(dict(success=k, n=m, rate=_rate(k, m))))
             lines.append(f"| {v} | " + " | ".join(cells) + " |")
+    feasible = feasible_summary(result)
+    if any(feasible.values()):
+        lines += ["", "### cells where the type can grasp the object (the heuristic found a "
+                      "grasp of it there) and the others", "",
+                  "| protocol | variant | mean over types | mean over types, feasible cells "
+                  "| feasible cells | other cells |", "|---|---|---|---|---|---|"]
+
+        def pct(x):
+            return "-" if not np.isfinite(x) else f"{100 * x:.1f}%"
+
+        for protocol, per in feasible.items():
+            for v, f in per.items():
+                lines.append(f"| {protocol} | {v} | {pct(f['mean_all'])} | "
+                             f"{pct(f['mean_feasible'])} | {_cell(f['feasible'])} | "
+                             f"{_cell(f['infeasible'])} |")
     timing = result.get("timing") or {}
     if timing:
         lines += ["", "| variant | fit s | ms per sample (batches of n) | ms per sample "
