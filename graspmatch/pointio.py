@@ -262,7 +262,7 @@ def _pcd_header(path: Path):
         if mode == "ascii":
             _scan_ascii(f, path, len(lines) + 1, [("points", n, sum(counts))])
             # read here as Open3D reads it (every value as a double), without its import
-            return n, viewpoint, _pcd_ascii_columns(path, len(lines), n, fields, counts)
+            return n, viewpoint, _pcd_ascii_columns(path, offset, n, fields, counts)
         available = path.stat().st_size - offset
         if mode == "binary":
             there = available // row if row else n
@@ -292,14 +292,20 @@ def _pcd_header(path: Path):
         return n, viewpoint, None
 
 
-def _pcd_ascii_columns(path: Path, header_lines: int, n: int, fields: list, counts: list):
-    """(positions, normals or None) of the ``n`` ascii rows after a PCD header."""
+def _pcd_ascii_columns(path: Path, offset: int, n: int, fields: list, counts: list):
+    """(positions, normals or None) of the ``n`` ascii rows from byte ``offset`` of a PCD
+    file (its data, checked by :func:`_scan_ascii`; the header may hold any bytes)."""
     start = dict(zip(fields, np.cumsum([0] + list(counts[:-1])).tolist()))
     normal = ("normal_x", "normal_y", "normal_z")
     use = [start[a] for a in "xyz"] + ([start[a] for a in normal]
                                         if set(normal) <= set(start) else [])
-    rows = np.loadtxt(path, dtype=np.float64, skiprows=header_lines, max_rows=n, usecols=use,
-                      ndmin=2, comments=None) if n else np.zeros((0, len(use)))
+    if not n:
+        rows = np.zeros((0, len(use)))
+    else:
+        with open(path, "rb") as f:
+            f.seek(offset)
+            rows = np.loadtxt((line.decode("latin-1") for line in f), dtype=np.float64,
+                              max_rows=n, usecols=use, ndmin=2, comments=None)
     return np.ascontiguousarray(rows[:, :3]), (rows[:, 3:6].copy() if len(use) == 6 else None)
 
 
