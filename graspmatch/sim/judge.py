@@ -384,9 +384,8 @@ class GraspJudge:
         :meth:`graspmatch.learn.GraspSampler.sample_free`: it is rejected when the
         closing region holds fewer than ``min_points`` of the target's surface
         points or its preshape collides (:meth:`proposal_check`, the cheap tests
-        first), or when the fingers, closed
-        kinematically on the object held still (:meth:`close`), do not hold it
-        by this judge's verdict (no contact, no force closure, or the weight
+        first), or when the fingers, closed kinematically on the object held
+        still (:meth:`close`), do not hold it by this judge's verdict (no contact, no force closure, or the weight
         beyond the grip), or when its two opposition contacts lie less than
         ``min_margin_deg`` inside their friction cones (:func:`antipodal_margin`,
         at ``JudgeConfig.antipodal_mu``; a grasp whose opposition links do not
@@ -557,8 +556,10 @@ class GraspJudge:
             The joints where closing stopped.
         """
         T_world_wrist = as_transform(T_world_wrist, "T_world_wrist")
-        q = np.array(q_preshape, dtype=np.float64)
-        q_end = np.asarray(q_closed, dtype=np.float64)
+        q = np.array(joint_vector(q_preshape, self.hand.joint_names, "q_preshape"),
+                     dtype=np.float64)
+        q_end = np.asarray(joint_vector(q_closed, self.hand.joint_names, "q_closed"),
+                           dtype=np.float64)
         cfg = self.config
         names = [n for n, _ in self._links]
         step = (q_end - q) / cfg.close_steps
