@@ -406,7 +406,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                   in_hand=bool(in_hand), collision_free=bool(collision_free),
                   max_draws=max_draws if collision_free else None, posture=posture,
                   closing_check=bool(closing_check), centre=bool(centre), rank=bool(rank),
-                  grip_check=bool(grip_check), train_grasps=train_counts, heuristic=heuristic_counts,
+                  grip_check=bool(grip_check), train_grasps=train_counts,
+                  heuristic=heuristic_counts,
                   config=config.__dict__.copy(),
                   dataset_seconds=t_data, executor=executor.describe())
     protocols = [("seen", list(judged))] + [("held_out", g) for g in groups]

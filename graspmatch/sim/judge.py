@@ -385,11 +385,12 @@ class GraspJudge:
         closing region holds fewer than ``min_points`` of the target's surface
         points or its preshape collides (:meth:`proposal_check`, the cheap tests
         first), or when the fingers, closed kinematically on the object held
-        still (:meth:`close`), do not hold it by this judge's verdict (no contact, no force closure, or the weight
-        beyond the grip), or when its two opposition contacts lie less than
-        ``min_margin_deg`` inside their friction cones (:func:`antipodal_margin`,
-        at ``JudgeConfig.antipodal_mu``; a grasp whose opposition links do not
-        both touch is not judged by the margin).
+        still (:meth:`close`), do not hold it by this judge's verdict (no
+        contact, no force closure, or the weight beyond the grip), or when its
+        two opposition contacts lie less than ``min_margin_deg`` inside their
+        friction cones (:func:`antipodal_margin`, at ``JudgeConfig.antipodal_mu``;
+        a grasp whose opposition links do not both touch is not judged by the
+        margin).
 
         Pads whose line leaves the friction cones squeeze a free object out of
         the hand as they close, where this judge, holding the object still,
