@@ -383,10 +383,10 @@ class GraspJudge:
         """The closing of a proposed grasp tried before it is executed, for
         :meth:`graspmatch.learn.GraspSampler.sample_free`: it is rejected when the
         closing region holds fewer than ``min_points`` of the target's surface
-        points or its preshape collides (:meth:`proposal_check`, the cheap tests
-        first), or when the fingers, closed kinematically on the object held
-        still (:meth:`close`), do not hold it by this judge's verdict (no
-        contact, no force closure, or the weight beyond the grip), or when its
+        points (the cheap test first, as in :meth:`proposal_check`), or when
+        :meth:`judge` does not hold it (the preshape collides, or the fingers,
+        closed kinematically on the object held still, touch nothing, find no
+        force closure or cannot carry the weight), or when its
         two opposition contacts lie less than ``min_margin_deg`` inside their
         friction cones (:func:`antipodal_margin`, at ``JudgeConfig.antipodal_mu``;
         a grasp whose opposition links do not both touch is not judged by the
@@ -421,29 +421,25 @@ class GraspJudge:
         margin_min = float(min_margin_deg)
         if not math.isfinite(margin_min):
             raise InputError(f"Expected a finite min_margin_deg, got {min_margin_deg!r}")
+        if int(min_points) < 1 or int(n_points) < int(min_points):
+            raise InputError(f"Expected 1 <= min_points <= n_points, got {min_points} and "
+                             f"{n_points}")
         T_world_obj = self.T_world_obj if T_world_obj is None else as_transform(
             T_world_obj, "T_world_obj")
         fixed = self.postures(grasp_type)
-        names = [n for n, _ in self._links]
-        first = self.proposal_check(grasp_type, T_world_obj, drawn_posture, min_points, n_points)
+        inside, region = self._in_closing_region(grasp_type, T_world_obj, drawn_posture,
+                                                 n_points)
 
         def rejects(T_obj_wrist, q):
             T = np.asarray(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
             q = np.asarray(q, dtype=np.float64).reshape(len(T), len(self.hand.joint_names))
             out = np.ones(len(T), dtype=bool)
-            if not len(T):
-                return out
-            if drawn_posture:
-                q_pre_all, q_end_all = self.hand.executed_postures(grasp_type, q)
-            else:
-                q_pre_all, q_end_all = np.tile(fixed[0], (len(T), 1)), np.tile(fixed[1],
-                                                                              (len(T), 1))
-            passed = ~np.asarray(first(T, q_pre_all), dtype=bool)
-            for i in np.flatnonzero(passed):
-                T_world_wrist = T_world_obj @ T[i]
-                q_pre, q_end = q_pre_all[i], q_end_all[i]
-                q_stop = self.close(T_world_wrist, q_pre, q_end)
-                v = self._contacts_and_closure(T_world_wrist, q_stop, names, grasp_type)
+            for i, Tk in enumerate(T):
+                q_pre, q_end = (self.hand.executed_postures(grasp_type, q[i]) if drawn_posture
+                                else fixed)
+                if len(inside(Tk, region(q_pre))) < int(min_points):
+                    continue  # the cheap test first: nothing to close on
+                v = self.judge(T_world_obj @ Tk, grasp_type, q_preshape=q_pre, q_closed=q_end)
                 margin = v.friction_margin_deg
                 out[i] = not v.success or (margin is not None and margin < margin_min)
             return out
@@ -562,7 +558,6 @@ class GraspJudge:
         q_end = np.asarray(joint_vector(q_closed, self.hand.joint_names, "q_closed"),
                            dtype=np.float64)
         cfg = self.config
-        names = [n for n, _ in self._links]
         step = (q_end - q) / cfg.close_steps
         active = np.abs(step) > 0
         for _ in range(cfg.close_steps):
@@ -577,7 +572,7 @@ class GraspJudge:
             self._place_links(T_world_wrist, q_try)
             hits = self._colliding(moving_links)
             if hits:
-                blocked = np.zeros(len(names), dtype=bool)
+                blocked = np.zeros(len(self._links), dtype=bool)
                 for li, _ in hits:
                     blocked[li] = True
                 stop = active & self._moves[:, blocked].any(axis=1)
