@@ -925,6 +925,15 @@ class SampledGrasp:
                             self.draws if draws is None else int(draws))
 
 
+def _checked(collides, T_obj_wrist, q) -> np.ndarray:
+    """``collides(T_obj_wrist, q)`` as one boolean per grasp, or InputError."""
+    hit = np.asarray(collides(T_obj_wrist, q), dtype=bool).reshape(-1)
+    if hit.shape != (len(T_obj_wrist),):
+        raise InputError(f"Expected the collision check to return {len(T_obj_wrist)} "
+                         f"booleans, got shape {hit.shape}")
+    return hit
+
+
 def _local_vmf(K, anchors, Q, cos_half, kappa_min, kappa_max, exclude=None):
     """Mean directions (m, 4) and concentrations (m,) of the anchors' rotation modes.
 
@@ -1356,10 +1365,7 @@ class GraspSampler:
             g = self.sample(obj, grasp_type, min(n, limit - drawn), rng)
             if adjust is not None:
                 g = g.moved(adjust(g.T_obj_wrist, g.q))
-            hit = np.asarray(collides(g.T_obj_wrist, g.q), dtype=bool).reshape(-1)
-            if hit.shape != (len(g),):
-                raise InputError(f"Expected the collision check to return {len(g)} booleans, "
-                                 f"got shape {hit.shape}")
+            hit = _checked(collides, g.T_obj_wrist, g.q)
             free = np.flatnonzero(~hit)[:n - found]
             kept.append((g.subset(free), drawn + free))
             found += len(free)
@@ -1385,10 +1391,7 @@ class GraspSampler:
             if len(keep) >= n:
                 break
             idx = order[start:start + n]
-            hit = np.asarray(collides(g.T_obj_wrist[idx], g.q[idx]), dtype=bool).reshape(-1)
-            if hit.shape != (len(idx),):
-                raise InputError(f"Expected the collision check to return {len(idx)} booleans, "
-                                 f"got shape {hit.shape}")
+            hit = _checked(collides, g.T_obj_wrist[idx], g.q[idx])
             keep.extend(idx[~hit][:n - len(keep)].tolist())
         keep = np.asarray(keep, dtype=np.int64)
         return g.subset(keep, draw_index=keep, draws=limit)
