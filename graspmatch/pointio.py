@@ -132,15 +132,19 @@ def _first_bad_row(lines, width):
     return None
 
 
-def _scan_ascii(f, path: Path, first_line: int, blocks: list[tuple[str, int, int | None]]) -> None:
+def _scan_ascii(f, path: Path, first_line: int, blocks: list[tuple[str, int, int | None]],
+                keep=None):
     """Check the ascii data after a header against the rows it claims, streaming.
 
     ``blocks`` lists (label, rows, values per row or None when rows vary) in file
     order. Raises FileFormatError naming the file when a block has fewer rows than
     claimed or the file more, else when a row holds the wrong number of values or a
     value that is no number. Memory stays bounded by one batch, whatever the header
-    claims.
+    claims. With ``keep`` (column indices of the first block) the values of those
+    columns are returned as they were parsed, float64 (rows, len(keep)): they grow
+    with the rows the file holds, never with what its header claims.
     """
+    kept = []
     claimed = sum(rows for _, rows, _ in blocks)
     found = 0  # non-blank rows seen
     block, left = 0, 0
@@ -167,6 +171,8 @@ def _scan_ascii(f, path: Path, first_line: int, blocks: list[tuple[str, int, int
                 try:
                     table = np.loadtxt(segment, dtype=np.float64, comments=None, ndmin=2)
                     ok = table.shape[1] == width
+                    if ok and keep is not None and block == 0:
+                        kept.append(table[:, keep])
                 except ValueError:
                     ok = False
                 if not ok:
@@ -191,6 +197,9 @@ def _scan_ascii(f, path: Path, first_line: int, blocks: list[tuple[str, int, int
                               f"{found}; its header is wrong")
     if bad is not None:
         raise FileFormatError(f"{path}: line {bad[0]}: {bad[1]}")
+    if keep is not None:
+        return np.concatenate(kept) if kept else np.zeros((0, len(keep)))
+    return None
 
 
 def _pcd_header(path: Path):
@@ -260,9 +269,11 @@ def _pcd_header(path: Path):
                                   f"{brief(' '.join(data))}")
         row = sum(s * c for s, c in zip(sizes, counts))
         if mode == "ascii":
-            _scan_ascii(f, path, len(lines) + 1, [("points", n, sum(counts))])
-            # read here as Open3D reads it (every value as a double), without its import
-            return n, viewpoint, _pcd_ascii_columns(path, offset, n, fields, counts)
+            # read here as Open3D reads it (every value as a double), without its import,
+            # by the same pass that checks the rows
+            use = _pcd_ascii_use(fields, counts)
+            rows = _scan_ascii(f, path, len(lines) + 1, [("points", n, sum(counts))], use)
+            return n, viewpoint, _split_columns(rows, use)
         available = path.stat().st_size - offset
         if mode == "binary":
             there = available // row if row else n
@@ -292,21 +303,12 @@ def _pcd_header(path: Path):
         return n, viewpoint, None
 
 
-def _pcd_ascii_columns(path: Path, offset: int, n: int, fields: list, counts: list):
-    """(positions, normals or None) of the ``n`` ascii rows from byte ``offset`` of a PCD
-    file (its data, checked by :func:`_scan_ascii`; the header may hold any bytes)."""
+def _pcd_ascii_use(fields: list, counts: list) -> list:
+    """The ascii PCD columns of x, y, z (and normal_x, _y, _z where all are fields)."""
     start = dict(zip(fields, np.cumsum([0] + list(counts[:-1])).tolist()))
     normal = ("normal_x", "normal_y", "normal_z")
-    use = [start[a] for a in "xyz"] + ([start[a] for a in normal]
-                                        if set(normal) <= set(start) else [])
-    if not n:
-        rows = np.zeros((0, len(use)))
-    else:
-        with open(path, "rb") as f:
-            f.seek(offset)
-            rows = np.loadtxt((line.decode("latin-1") for line in f), dtype=np.float64,
-                              max_rows=n, usecols=use, ndmin=2, comments=None)
-    return np.ascontiguousarray(rows[:, :3]), (rows[:, 3:6].copy() if len(use) == 6 else None)
+    return [start[a] for a in "xyz"] + ([start[a] for a in normal]
+                                         if set(normal) <= set(start) else [])
 
 
 def _pcd_columns(rows, fields, layout):
@@ -382,11 +384,16 @@ def _ply_header(path: Path):
             blocks = [("points" if name == "vertex" else f"{brief(name)} rows", count,
                        None if any(p[0] == "list" for p in props) else len(props))
                       for name, count, props in elements]
-            _scan_ascii(f, path, len(lines) + 1, blocks)
             props = elements[vertex][2]
             if vertex != 0 or any(p[0] == "list" for p in props):
+                _scan_ascii(f, path, len(lines) + 1, blocks)
                 return n, None
-            return n, _ply_ascii_columns(path, len(lines), n, [p[1] for p in props])
+            # the vertices come first, one scalar per property: kept by the checking pass
+            cols = {p[1]: i for i, p in enumerate(props)}
+            normal = ("nx", "ny", "nz")
+            use = [cols[a] for a in "xyz"] + ([cols[a] for a in normal]
+                                               if set(normal) <= set(cols) else [])
+            return n, _split_columns(_scan_ascii(f, path, len(lines) + 1, blocks, use), use)
         end = "<" if fmt == "binary_little_endian" else ">"
         size = path.stat().st_size
         at = offset
@@ -428,13 +435,8 @@ def _ply_header(path: Path):
         return n, None
 
 
-def _ply_ascii_columns(path: Path, header_lines: int, n: int, names: list):
-    """(positions, normals or None) of the first ``n`` ascii rows after the header."""
-    cols = {name: i for i, name in enumerate(names)}
-    normal = ("nx", "ny", "nz")
-    use = [cols[a] for a in "xyz"] + ([cols[a] for a in normal] if set(normal) <= set(cols) else [])
-    rows = np.loadtxt(path, dtype=np.float64, skiprows=header_lines, max_rows=n, usecols=use,
-                      ndmin=2) if n else np.zeros((0, len(use)))
+def _split_columns(rows, use):
+    """(positions, normals or None) of ascii rows read with the columns ``use``."""
     return np.ascontiguousarray(rows[:, :3]), (rows[:, 3:6].copy() if len(use) == 6 else None)
 
 
