@@ -332,8 +332,7 @@ class GraspJudge:
         q_fixed, _ = self.postures(grasp_type)
 
         def collides(T_obj_wrist, q):
-            T = np.asarray(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
-            q = np.asarray(q, dtype=np.float64).reshape(len(T), len(self.hand.joint_names))
+            T, q = self._batch(T_obj_wrist, q)
             return np.array([self.preshape_collision(T_world_obj @ Tk,
                                                      qk if drawn_posture else q_fixed) is not None
                              for Tk, qk in zip(T, q)], dtype=bool)
@@ -356,21 +355,13 @@ class GraspJudge:
         callable
             ``rejects(T_obj_wrist (k, 4, 4), q (k, J)) -> (k,) bool``.
         """
-        if int(min_points) < 1 or int(n_points) < int(min_points):
-            raise InputError(f"Expected 1 <= min_points <= n_points, got {min_points} and "
-                             f"{n_points}")
-        T_world_obj = self.T_world_obj if T_world_obj is None else as_transform(
-            T_world_obj, "T_world_obj")
+        T_world_obj, empty = self._region_test(grasp_type, T_world_obj, drawn_posture,
+                                               min_points, n_points)
         collides = self.collision_check(grasp_type, T_world_obj, drawn_posture)
-        inside, region = self._in_closing_region(grasp_type, T_world_obj, drawn_posture,
-                                                 n_points)
 
         def rejects(T_obj_wrist, q):
-            T = np.asarray(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
-            q = np.asarray(q, dtype=np.float64).reshape(len(T), len(self.hand.joint_names))
-            out = np.zeros(len(T), dtype=bool)
-            for i, (Tk, qk) in enumerate(zip(T, q)):
-                out[i] = len(inside(Tk, region(qk))) < int(min_points)
+            T, q = self._batch(T_obj_wrist, q)
+            out = np.array([empty(Tk, qk) for Tk, qk in zip(T, q)], dtype=bool)
             rest = np.flatnonzero(~out)  # the cheap test first; FCL only for what passes
             if len(rest):
                 out[rest] = collides(T[rest], q[rest])
@@ -421,23 +412,17 @@ class GraspJudge:
         margin_min = float(min_margin_deg)
         if not math.isfinite(margin_min):
             raise InputError(f"Expected a finite min_margin_deg, got {min_margin_deg!r}")
-        if int(min_points) < 1 or int(n_points) < int(min_points):
-            raise InputError(f"Expected 1 <= min_points <= n_points, got {min_points} and "
-                             f"{n_points}")
-        T_world_obj = self.T_world_obj if T_world_obj is None else as_transform(
-            T_world_obj, "T_world_obj")
+        T_world_obj, empty = self._region_test(grasp_type, T_world_obj, drawn_posture,
+                                               min_points, n_points)
         fixed = self.postures(grasp_type)
-        inside, region = self._in_closing_region(grasp_type, T_world_obj, drawn_posture,
-                                                 n_points)
 
         def rejects(T_obj_wrist, q):
-            T = np.asarray(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
-            q = np.asarray(q, dtype=np.float64).reshape(len(T), len(self.hand.joint_names))
+            T, q = self._batch(T_obj_wrist, q)
             out = np.ones(len(T), dtype=bool)
             for i, Tk in enumerate(T):
                 q_pre, q_end = (self.hand.executed_postures(grasp_type, q[i]) if drawn_posture
                                 else fixed)
-                if len(inside(Tk, region(q_pre))) < int(min_points):
+                if empty(Tk, q_pre):
                     continue  # the cheap test first: nothing to close on
                 v = self.judge(T_world_obj @ Tk, grasp_type, q_preshape=q_pre, q_closed=q_end)
                 margin = v.friction_margin_deg
@@ -445,6 +430,27 @@ class GraspJudge:
             return out
 
         return rejects
+
+    def _batch(self, T_obj_wrist, q):
+        """Proposals as arrays: wrist poses (k, 4, 4) and finger joints (k, J)."""
+        T = np.asarray(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
+        return T, np.asarray(q, dtype=np.float64).reshape(len(T), len(self.hand.joint_names))
+
+    def _region_test(self, grasp_type, T_world_obj, drawn_posture, min_points, n_points):
+        """(the object's pose, ``empty(T_obj_wrist, q) -> bool``): True where the closing
+        region at that pose holds fewer than ``min_points`` of ``n_points`` surface points."""
+        if int(min_points) < 1 or int(n_points) < int(min_points):
+            raise InputError(f"Expected 1 <= min_points <= n_points, got {min_points} and "
+                             f"{n_points}")
+        T_world_obj = self.T_world_obj if T_world_obj is None else as_transform(
+            T_world_obj, "T_world_obj")
+        inside, region = self._in_closing_region(grasp_type, T_world_obj, drawn_posture,
+                                                 n_points)
+
+        def empty(T, q):
+            return len(inside(T, region(q))) < int(min_points)
+
+        return T_world_obj, empty
 
     def _in_closing_region(self, grasp_type, T_world_obj, drawn_posture, n_points):
         """``inside(T_obj_wrist, box) -> points (k, 3)`` in the closing region ``box``'s
@@ -487,8 +493,8 @@ class GraspJudge:
                                                  n_points)
 
         def adjust(T_obj_wrist, q):
-            T = np.array(T_obj_wrist, dtype=np.float64).reshape(-1, 4, 4)
-            q = np.asarray(q, dtype=np.float64).reshape(len(T), len(self.hand.joint_names))
+            T, q = self._batch(T_obj_wrist, q)
+            T = T.copy()  # slid in place
             for Tk, qk in zip(T, q):
                 box = region(qk)  # the posture stays: one region per draw
                 for _ in range(3):  # points beyond a pad enter the region as it slides
