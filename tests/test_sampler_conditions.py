@@ -8,7 +8,8 @@ import pytest
 from graspmatch.bench.sampler import _folds
 from graspmatch.exceptions import InputError
 from graspmatch.learn.sampler import (SHAPE_FEATURES, GraspDataset, GraspSampler,
-                                      ObjectProperties, SamplerConfig, shape_descriptor)
+                                      ObjectProperties, SamplerConfig, shape_descriptor,
+                                      sorting_rotation)
 from graspmatch.sim.objects import PROCEDURAL_SHAPES, is_object_name, list_objects, make_object
 from scipy.spatial.transform import Rotation
 
@@ -109,3 +110,71 @@ def test_folds_deal_every_object_once():
     assert _folds(objects, None, 0) == [[o] for o in objects]
     with pytest.raises(InputError):
         _folds(objects, 1, 0)
+
+
+def test_sorting_rotation_is_a_proper_relabelling_largest_extent_first():
+    bounds = np.array([[[-0.01, -0.03, 0.0], [0.01, 0.03, 0.1]],   # z, y, x largest first
+                       [[0.0, 0.0, 0.0], [0.05, 0.02, 0.08]]])      # z, x, y
+    P = sorting_rotation(bounds)
+    assert P.shape == (2, 3, 3)
+    for Pi, b in zip(P, bounds):
+        np.testing.assert_allclose(Pi @ Pi.T, np.eye(3), atol=0)
+        assert np.linalg.det(Pi) == pytest.approx(1.0)
+        assert set(np.abs(Pi).sum(axis=0)) == {1.0}  # a permutation with signs
+        turned = np.abs(Pi) @ (b[1] - b[0])
+        assert np.all(np.diff(turned) <= 0)  # largest along x, smallest along z
+    np.testing.assert_array_equal(sorting_rotation(bounds[0]), P[0])  # one box or many
+    cube = sorting_rotation(np.array([[0.0, 0, 0], [1, 1, 1]]))
+    np.testing.assert_array_equal(cube, np.eye(3))  # ties keep the axes' order
+
+
+def _turned(props, R):
+    """The same object with its frame turned by the axis relabelling R (p' = R p)."""
+    c = np.stack([R @ props.bounds[0], R @ props.bounds[1]])
+    return ObjectProperties(props.extents, props.mass, props.name,
+                            np.stack([c.min(axis=0), c.max(axis=0)]), props.shape)
+
+
+def test_sorted_axes_give_the_same_grasps_whichever_way_the_frame_was_chosen():
+    data = _dataset(True)
+    s = GraspSampler.fit(data, "factorised", SamplerConfig(max_components=2, axes="sorted"))
+    assert s.config.axes == "sorted"
+    h = 0.095
+    props = ObjectProperties((h, 0.06, 0.06), 0.2, "new",
+                             [[-0.03, -0.03, 0.0], [0.03, 0.03, h]], (h * 5, h * 3, h, h))
+    g = s.sample(props, "pinch", 100, seed=3)
+    # the grasps still sit at half the height, along the object's own z
+    assert abs(np.median(g.positions_obj[:, 2]) - h / 2) < 0.012
+    # the same object with its axes relabelled (z -> x -> y -> z): the same grasps, turned
+    R = np.array([[0.0, 0, 1], [1, 0, 0], [0, 1, 0]])
+    g2 = s.sample(_turned(props, R), "pinch", 100, seed=3)
+    np.testing.assert_allclose(g2.positions_obj, g.positions_obj @ R.T, atol=1e-12)
+    np.testing.assert_allclose(g2.T_obj_wrist[:, :3, :3], R @ g.T_obj_wrist[:, :3, :3],
+                               atol=1e-12)
+    centre = np.einsum("nij,j->ni", g.T_obj_wrist[:, :3, :3], s.centres_wrist["pinch"])
+    np.testing.assert_allclose(centre + g.T_obj_wrist[:, :3, 3], g.positions_obj, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(g.T_obj_wrist[:, :3, :3]), 1.0, atol=1e-9)
+    # the density ranks the turned draws as it ranks the originals
+    np.testing.assert_allclose(s.log_density(_turned(props, R), g2), s.log_density(props, g),
+                               rtol=1e-9, atol=1e-9)
+    # an object model in the object's own axes does not see the relabelled frame as the same
+    o = GraspSampler.fit(data, "factorised", SamplerConfig(max_components=2))
+    g3 = o.sample(_turned(props, R), "pinch", 100, seed=3)
+    assert not np.allclose(g3.positions_obj, g.positions_obj @ R.T, atol=1e-3)
+    with pytest.raises(InputError, match="bounds"):
+        s.sample(ObjectProperties((h, 0.06, 0.06), 0.2), "pinch", 3)
+    with pytest.raises(InputError, match="axes"):
+        GraspSampler.fit(data, "factorised", SamplerConfig(axes="diagonal"))
+
+
+def test_sorted_axes_survive_save_and_load(tmp_path):
+    s = GraspSampler.fit(_dataset(True), "factorised",
+                         SamplerConfig(max_components=2, axes="sorted"))
+    path = s.save(tmp_path / "s.npz")
+    t = GraspSampler.load(path)
+    assert t.config.axes == "sorted"
+    h = 0.07
+    props = ObjectProperties((h, 0.06, 0.06), 0.2, "new",
+                             [[-0.03, -0.03, 0.0], [0.03, 0.03, h]], (h * 5, h * 3, h, h))
+    np.testing.assert_allclose(t.sample(props, "pinch", 20, seed=1).T_obj_wrist,
+                               s.sample(props, "pinch", 20, seed=1).T_obj_wrist)

@@ -35,7 +35,7 @@ import numpy as np
 from graspmatch.bench.executors import make_executor
 from graspmatch.bench.report import check_outputs, json_ready, write_json
 from graspmatch.exceptions import InputError
-from graspmatch.learn.sampler import VARIANTS, GraspDataset, GraspSampler, SamplerConfig
+from graspmatch.learn.sampler import AXES, VARIANTS, GraspDataset, GraspSampler, SamplerConfig
 from graspmatch.robots.hands import load_hand
 from graspmatch.sim.grasp_data import heuristic_dataset, object_properties
 from graspmatch.sim.heuristic import HeuristicConfig
@@ -703,6 +703,9 @@ def add_sampler_arguments(parser, count=int, seed=int):
     parser.add_argument("--position-frame", choices=("object", "box"), default="object",
                         help="model grasp centres in the object frame (default) or relative "
                              "to the object's box")
+    parser.add_argument("--axes", choices=AXES, default="object",
+                        help="frame the sampler models grasps in: the object's own axes "
+                             "(default) or its box's axes sorted, largest first")
     parser.add_argument("--json-out", default="out/bench_sampler.json",
                         help="JSON result file (default out/bench_sampler.json); an existing "
                              "file is replaced only if graspmatch wrote it, unless --force")
@@ -718,6 +721,7 @@ def run_sampler_cli(args) -> int:
     if args.json_out:
         check_outputs(args.json_out, None, "sampler", force)
     config = SamplerConfig(position_frame=getattr(args, "position_frame", "object"),
+                           axes=getattr(args, "axes", "object"),
                            condition=getattr(args, "condition", "auto"))
     objects = []
     for o in args.objects:

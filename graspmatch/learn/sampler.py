@@ -77,6 +77,8 @@ __all__ = [
     "npz_format",
     "sample_wrist_poses",
     "shape_descriptor",
+    "sorting_rotation",
+    "AXES",
     "SHAPE_FEATURES",
 ]
 
@@ -576,6 +578,44 @@ def _from_box(u, bounds) -> np.ndarray:
     return 0.5 * (lo + hi) + u * (hi - lo)
 
 
+AXES = ("object", "sorted")
+
+
+def sorting_rotation(bounds) -> np.ndarray:
+    """The proper rotation ``P`` (3, 3) that sorts an object's box, largest along x.
+
+    ``p_sorted = P @ p_object``: row ``i`` of ``P`` is the object axis with
+    the ``i``-th largest extent of ``bounds`` (2, 3), ties kept in axis
+    order; the third row changes sign where the relabelling alone would
+    mirror the object. Batched over leading dimensions of ``bounds``.
+    """
+    b = np.asarray(bounds, dtype=np.float64)
+    ext = b[..., 1, :] - b[..., 0, :]
+    order = np.argsort(-ext, axis=-1, kind="stable")
+    P = np.zeros(ext.shape[:-1] + (3, 3))
+    np.put_along_axis(P, order[..., None], 1.0, axis=-1)
+    P[..., 2, :] *= np.linalg.det(P)[..., None]
+    return P
+
+
+def _rotate_bounds(P, bounds) -> np.ndarray:
+    """Boxes (..., 2, 3) turned by the axis relabellings ``P`` (..., 3, 3)."""
+    c = np.einsum("...ij,...kj->...ki", P, bounds)  # both corners turned
+    return np.stack([c.min(axis=-2), c.max(axis=-2)], axis=-2)
+
+
+def _sorted_dataset(dataset) -> "GraspDataset":
+    """``dataset`` with every row's object frame sorted (:func:`sorting_rotation`)."""
+    if not np.all(np.isfinite(dataset.bounds)):
+        raise InputError("axes='sorted' needs every object's bounds; build the dataset from "
+                         "SimObjects or give bounds in the properties")
+    P = sorting_rotation(dataset.bounds)
+    T = dataset.T_obj_wrist.copy()
+    T[:, :3, :3] = P @ T[:, :3, :3]
+    T[:, :3, 3] = np.einsum("nij,nj->ni", P, T[:, :3, 3])
+    return replace(dataset, T_obj_wrist=T, bounds=_rotate_bounds(P, dataset.bounds))
+
+
 def _grasp_centre(hand, grasp_type) -> np.ndarray:
     """Midpoint of the preshape's opposition pads, wrist frame (3,), metres."""
     pads, _ = hand.contact_pads(hand.preshape(grasp_type), grasp_type,
@@ -813,6 +853,16 @@ class SamplerConfig:
         ("object"), or relative to the object's axis-aligned box, centre 0
         and size 1 along each axis ("box"; needs the objects' bounds), so a
         grasp on the rim of a tall mug lands on the rim of a squat one.
+    axes : {"object", "sorted"}
+        The frame the models work in. ``"object"`` (default): the object's
+        own axes. ``"sorted"``: the object's axes relabelled by a proper
+        rotation so that its box is largest along x and smallest along z
+        (:func:`sorting_rotation`); training grasps, the ``"shape"``
+        condition's extents and the draws are expressed in that frame and
+        the draws turned back. A can standing and a can lying then give the
+        models one grasp, not two, and an object between the training ones
+        finds its neighbours whichever way its frame was chosen. Needs every
+        object's bounds.
     reg_covar : float
         Covariance regulariser, in standard deviations squared of the
         standardised features (1e-3: the conditions take one value per
@@ -846,6 +896,7 @@ class SamplerConfig:
     criterion: str = "aic"
     condition: str = "auto"
     position_frame: str = "object"
+    axes: str = "object"
     reg_covar: float = 1e-3
     n_init: int = 2
     rotation_bandwidth: float | None = None
@@ -1137,8 +1188,12 @@ class GraspSampler:
         if config.condition not in CONDITIONS + ("auto",):
             raise InputError(f"Expected condition among {CONDITIONS + ('auto',)}, "
                              f"got {config.condition!r}")
+        if config.axes not in AXES:
+            raise InputError(f"Expected axes among {AXES}, got {config.axes!r}")
         if config.condition == "auto":
             config = replace(config, condition="shape" if dataset.has_shape() else "size")
+        if config.axes == "sorted":
+            dataset = _sorted_dataset(dataset)
         j = len(dataset.joint_names)
         models, n_train = {}, {}
         for gt in dataset.grasp_types:
@@ -1209,11 +1264,7 @@ class GraspSampler:
         if n < 0:
             raise InputError(f"Expected n >= 0 grasps, got {n}")
         rng = np.random.default_rng(seed)
-        props = ObjectProperties.of(obj)
-        if self.config.position_frame == "box" and props.bounds is None:
-            raise InputError(f"This sampler's positions are relative to the object's box; "
-                             f"give the bounds of {props.name or 'the object'} "
-                             "(ObjectProperties(..., bounds=) or a SimObject)")
+        props, P = self._in_model_frame(obj)
         m = self._models[grasp_type]
         mean, scale = m["mean"], m["scale"]
         j = len(self.joint_names)
@@ -1249,10 +1300,34 @@ class GraspSampler:
         quat = np.where(norm > 1e-12, quat / np.where(norm > 1e-12, norm, 1.0), [1.0, 0, 0, 0])
         quat = quat * np.where(quat[:, :1] < 0, -1.0, 1.0)
         R = quat_wxyz_to_matrix(quat) if n else np.zeros((0, 3, 3))
+        if P is not None:  # back from the sorted frame to the object's
+            R = P.T @ R
+            pos = pos @ P
+            quat = matrix_to_quat_wxyz(R) if n else quat
         T = np.tile(np.eye(4), (n, 1, 1))
         T[:, :3, :3] = R
         T[:, :3, 3] = pos - R @ self.centres_wrist[grasp_type]
         return SampledGrasp(T, q, quat, pos, kappa, grasp_type, self.variant)
+
+    def _in_model_frame(self, obj):
+        """``obj``'s properties in the frame the models work in, and that frame's turn.
+
+        Returns ``(props, P)``: ``P`` (3, 3) the :func:`sorting_rotation` of
+        the object's box with ``axes="sorted"`` (props' bounds turned by it),
+        else None.
+        """
+        props = ObjectProperties.of(obj)
+        needs_box = self.config.position_frame == "box" or self.config.axes == "sorted"
+        if needs_box and props.bounds is None:
+            why = ("positions are relative to the object's box" if
+                   self.config.position_frame == "box" else "frame is the object's sorted box")
+            raise InputError(f"This sampler's {why}; give the bounds of "
+                             f"{props.name or 'the object'} "
+                             "(ObjectProperties(..., bounds=) or a SimObject)")
+        if self.config.axes != "sorted":
+            return props, None
+        P = sorting_rotation(props.bounds)
+        return replace(props, bounds=_rotate_bounds(P, props.bounds)), P
 
     def log_density(self, obj, grasps) -> np.ndarray:
         """``log p(posture, position | condition)`` of grasps under this sampler's models.
@@ -1279,7 +1354,7 @@ class GraspSampler:
         if gt not in self._models:
             raise InputError(f"Expected grasps of a type the sampler was trained on, one of "
                              f"{self.grasp_types}, got {gt!r}")
-        props = ObjectProperties.of(obj)
+        props, P = self._in_model_frame(obj)
         m = self._models[gt]
         mean, scale = m["mean"], m["scale"]
         nc = N_CONDITION[self.config.condition]
@@ -1287,7 +1362,7 @@ class GraspSampler:
         n = len(grasps)
         if not n:
             return np.zeros(0)
-        pos = grasps.positions_obj
+        pos = grasps.positions_obj if P is None else grasps.positions_obj @ P.T
         if self.config.position_frame == "box":
             pos = _to_box(pos, props.bounds)
         x = np.column_stack([np.tile(props.features(self.config.condition), (n, 1)),
@@ -1464,6 +1539,8 @@ class GraspSampler:
             config = SamplerConfig(**cfg)
             if config.condition not in CONDITIONS:
                 raise FileFormatError(f"{path}: unknown condition {config.condition!r}")
+            if config.axes not in AXES:
+                raise FileFormatError(f"{path}: unknown axes {config.axes!r}")
             if meta["variant"] not in VARIANTS:
                 raise FileFormatError(f"{path}: unknown variant {meta['variant']!r}")
             return cls(meta["variant"], meta["hand"], meta["joint_names"], z["lower"], z["upper"],
