@@ -484,8 +484,21 @@ def test_collision_free_benchmark_reports_free_and_raw_draws(can_cache, capsys):
     for v in ("factorised", "joint"):
         assert _kept(g, v) <= _kept(c, v)
     assert "holds the object antipodally" in format_table(g)
+    assert g["grip_margin_deg"] == 0.0 and c["grip_margin_deg"] is None
+    # a wider margin asked of the opposition contacts keeps no more draws
+    s = run_sampler_benchmark(["watering-can"], "franka", 6, 0, collision_free=True,
+                              max_draws=30, grip_check=True, grip_margin=30.0, **kw)
+    assert s["grip_margin_deg"] == 30.0
+    for v in ("factorised", "joint"):
+        assert _kept(s, v) <= _kept(g, v)
     with pytest.raises(InputError, match="collision_free"):
         run_sampler_benchmark(["watering-can"], "franka", 6, 0, grip_check=True, **kw)
+    with pytest.raises(InputError, match="grip check"):
+        run_sampler_benchmark(["watering-can"], "franka", 6, 0, collision_free=True,
+                              grip_margin=10.0, **kw)
+    with pytest.raises(InputError, match="margin"):
+        run_sampler_benchmark(["watering-can"], "franka", 6, 0, collision_free=True,
+                              grip_check=True, grip_margin=-1.0, **kw)
 
 
 def test_cli_options():
@@ -509,6 +522,11 @@ def test_cli_options():
     assert p.parse_args(["--collision-free", "--rank"]).rank and not p.parse_args([]).rank
     assert (p.parse_args(["--collision-free", "--grip-check"]).grip_check
             and not p.parse_args([]).grip_check)
+    assert p.parse_args(["--grip-check", "--grip-margin", "10"]).grip_margin == 10.0
+    assert p.parse_args([]).grip_margin == 0.0
+    assert p.parse_args([]).axes == "object" and p.parse_args(["--axes", "sorted"]).axes == "sorted"
+    with pytest.raises(SystemExit):
+        p.parse_args(["--axes", "pca"])
     assert p.parse_args(["--variants", "factorised", "joint"]).variants == ["factorised", "joint"]
     with pytest.raises(SystemExit):
         p.parse_args(["--variants", "cvae"])

@@ -108,10 +108,10 @@ class _JudgeJob:
     """
 
     def __init__(self, hand, judge, scene_seed, table=True, posture="drawn",
-                 closing_check=False, centre=False, grip_check=False):
+                 closing_check=False, centre=False, grip_check=False, grip_margin=0.0):
         self.hand, self.judge, self.scene_seed, self.table = hand, judge, scene_seed, table
         self.posture, self.closing_check, self.centre = posture, closing_check, centre
-        self.grip_check = grip_check
+        self.grip_check, self.grip_margin = grip_check, float(grip_margin)
 
     def setup(self):
         return {}
@@ -141,7 +141,8 @@ class _JudgeJob:
             draw_s = 0.0
             if isinstance(what, _Draw):
                 if self.grip_check:
-                    check = judge.grip_check(gt, drawn_posture=True)
+                    check = judge.grip_check(gt, drawn_posture=True,
+                                             min_margin_deg=self.grip_margin)
                 elif self.closing_check:
                     check = judge.proposal_check(gt, drawn_posture=True)
                 else:
@@ -249,7 +250,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                           postures=1, max_candidates=None, workers=1, in_hand=False,
                           collision_free=False, max_draws=None, posture="drawn",
                           closing_check=False, centre=False, rank=False,
-                          grip_check=False) -> dict:
+                          grip_check=False, grip_margin=0.0) -> dict:
     """Fit every sampler variant on heuristic grasps and judge what each draws.
 
     Parameters
@@ -323,6 +324,9 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         their opposition contacts are not antipodal
         (:meth:`graspmatch.sim.judge.GraspJudge.grip_check`; it replaces the
         closing check). No raw figures either.
+    grip_margin : float
+        With ``grip_check``, the least antipodal margin of the opposition
+        contacts a draw must have, degrees (0: inside the friction cones).
 
     Returns
     -------
@@ -351,6 +355,11 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         raise InputError(f"Expected a posture among {POSTURES}, got {posture!r}")
     n = int(n)
     max_draws = 10 * n if max_draws is None else int(max_draws)
+    grip_margin = float(grip_margin)
+    if not math.isfinite(grip_margin) or grip_margin < 0:
+        raise InputError(f"Expected a grip margin of 0 degrees or more, got {grip_margin}")
+    if grip_margin and not grip_check:
+        raise InputError("A grip margin needs the grip check (grip_check=True)")
     if (closing_check or centre or rank or grip_check) and not collision_free:
         raise InputError("The closing and grip checks, the centring and the ranking act on "
                          "collision-free draws; pass collision_free=True with them")
@@ -406,7 +415,9 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                   in_hand=bool(in_hand), collision_free=bool(collision_free),
                   max_draws=max_draws if collision_free else None, posture=posture,
                   closing_check=bool(closing_check), centre=bool(centre), rank=bool(rank),
-                  grip_check=bool(grip_check), train_grasps=train_counts,
+                  grip_check=bool(grip_check),
+                  grip_margin_deg=grip_margin if grip_check else None,
+                  train_grasps=train_counts,
                   heuristic=heuristic_counts,
                   config=config.__dict__.copy(),
                   dataset_seconds=t_data, executor=executor.describe())
@@ -419,7 +430,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                       free_grasps=0, free_draws=0) for v in variants}
     job = _JudgeJob(hand_obj.name, judge, scene_seed, table=not in_hand, posture=posture,
                     closing_check=bool(closing_check), centre=bool(centre),
-                    grip_check=bool(grip_check))
+                    grip_check=bool(grip_check), grip_margin=grip_margin)
     for protocol, evaluate in protocols:
         train = dataset if protocol == "seen" else dataset.without_objects(evaluate)
         train, kept = fit_types(train)
@@ -683,6 +694,10 @@ def add_sampler_arguments(parser, count=int, seed=int):
                         help="with --collision-free, also close each draw's fingers "
                              "kinematically on the object and draw again unless they hold it "
                              "(static judge) with antipodal opposition contacts")
+    parser.add_argument("--grip-margin", type=float, default=0.0, metavar="DEG",
+                        help="with --grip-check, the least antipodal margin of the opposition "
+                             "contacts a draw must have, degrees (default 0: inside the "
+                             "friction cones)")
     parser.add_argument("--centre", action="store_true",
                         help="with --collision-free, slide each draw along its closing axis to "
                              "centre the object between the pads before checking it")
@@ -740,7 +755,8 @@ def run_sampler_cli(args) -> int:
                                    closing_check=getattr(args, "closing_check", False),
                                    centre=getattr(args, "centre", False),
                                    rank=getattr(args, "rank", False),
-                                   grip_check=getattr(args, "grip_check", False))
+                                   grip_check=getattr(args, "grip_check", False),
+                                   grip_margin=getattr(args, "grip_margin", 0.0))
     ready = json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
         write_json(args.json_out, ready, force=force)
