@@ -9,7 +9,7 @@ from graspmatch.bench.sampler import _folds
 from graspmatch.exceptions import InputError
 from graspmatch.learn.sampler import (SHAPE_FEATURES, GraspDataset, GraspSampler,
                                       ObjectProperties, SamplerConfig, shape_descriptor,
-                                      sorting_rotation)
+                                      sorted_frame)
 from graspmatch.sim.objects import PROCEDURAL_SHAPES, is_object_name, list_objects, make_object
 from scipy.spatial.transform import Rotation
 
@@ -112,20 +112,24 @@ def test_folds_deal_every_object_once():
         _folds(objects, 1, 0)
 
 
-def test_sorting_rotation_is_a_proper_relabelling_largest_extent_first():
+def test_sorted_frame_centres_the_box_and_sorts_its_axes_by_a_rotation():
     bounds = np.array([[[-0.01, -0.03, 0.0], [0.01, 0.03, 0.1]],   # z, y, x largest first
                        [[0.0, 0.0, 0.0], [0.05, 0.02, 0.08]]])      # z, x, y
-    P = sorting_rotation(bounds)
-    assert P.shape == (2, 3, 3)
-    for Pi, b in zip(P, bounds):
-        np.testing.assert_allclose(Pi @ Pi.T, np.eye(3), atol=0)
-        assert np.linalg.det(Pi) == pytest.approx(1.0)
-        assert set(np.abs(Pi).sum(axis=0)) == {1.0}  # a permutation with signs
-        turned = np.abs(Pi) @ (b[1] - b[0])
+    S = sorted_frame(bounds)
+    assert S.shape == (2, 4, 4)
+    for Si, b in zip(S, bounds):
+        P = Si[:3, :3]
+        np.testing.assert_allclose(P @ P.T, np.eye(3), atol=0)
+        assert np.linalg.det(P) == pytest.approx(1.0)
+        assert set(np.abs(P).sum(axis=0)) == {1.0}  # a permutation with signs
+        turned = np.abs(P) @ (b[1] - b[0])
         assert np.all(np.diff(turned) <= 0)  # largest along x, smallest along z
-    np.testing.assert_array_equal(sorting_rotation(bounds[0]), P[0])  # one box or many
-    cube = sorting_rotation(np.array([[0.0, 0, 0], [1, 1, 1]]))
-    np.testing.assert_array_equal(cube, np.eye(3))  # ties keep the axes' order
+        corners = b @ P.T + Si[:3, 3]
+        np.testing.assert_allclose(corners.sum(axis=0), 0.0, atol=1e-15)  # centred
+        np.testing.assert_array_equal(Si[3], [0, 0, 0, 1])
+    np.testing.assert_array_equal(sorted_frame(bounds[0]), S[0])  # one box or many
+    cube = sorted_frame(np.array([[0.0, 0, 0], [1, 1, 1]]))
+    np.testing.assert_array_equal(cube[:3, :3], np.eye(3))  # ties keep the axes' order
 
 
 def _turned(props, R):

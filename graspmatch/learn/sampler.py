@@ -77,7 +77,7 @@ __all__ = [
     "npz_format",
     "sample_wrist_poses",
     "shape_descriptor",
-    "sorting_rotation",
+    "sorted_frame",
     "AXES",
     "SHAPE_FEATURES",
 ]
@@ -581,13 +581,15 @@ def _from_box(u, bounds) -> np.ndarray:
 AXES = ("object", "sorted")
 
 
-def sorting_rotation(bounds) -> np.ndarray:
-    """The proper rotation ``P`` (3, 3) that sorts an object's box, largest along x.
+def sorted_frame(bounds) -> np.ndarray:
+    """The frame of an object's box with its axes sorted, largest along x: ``T_sorted_obj``.
 
-    ``p_sorted = P @ p_object``: row ``i`` of ``P`` is the object axis with
-    the ``i``-th largest extent of ``bounds`` (2, 3), ties kept in axis
-    order; the third row changes sign where the relabelling alone would
-    mirror the object. Batched over leading dimensions of ``bounds``.
+    ``p_sorted = T_sorted_obj @ p_object`` (homogeneous): the origin moves to
+    the centre of ``bounds`` (2, 3), and row ``i`` of the rotation is the
+    object axis with the ``i``-th largest extent, ties kept in axis order;
+    the third row changes sign where the relabelling alone would mirror the
+    object (the rotation is proper). Batched over leading dimensions of
+    ``bounds``: (..., 4, 4).
     """
     b = np.asarray(bounds, dtype=np.float64)
     ext = b[..., 1, :] - b[..., 0, :]
@@ -595,25 +597,27 @@ def sorting_rotation(bounds) -> np.ndarray:
     P = np.zeros(ext.shape[:-1] + (3, 3))
     np.put_along_axis(P, order[..., None], 1.0, axis=-1)
     P[..., 2, :] *= np.linalg.det(P)[..., None]
-    return P
+    T = np.zeros(ext.shape[:-1] + (4, 4))
+    T[..., :3, :3] = P
+    T[..., :3, 3] = -np.einsum("...ij,...j->...i", P, 0.5 * (b[..., 0, :] + b[..., 1, :]))
+    T[..., 3, 3] = 1.0
+    return T
 
 
-def _rotate_bounds(P, bounds) -> np.ndarray:
-    """Boxes (..., 2, 3) turned by the axis relabellings ``P`` (..., 3, 3)."""
-    c = np.einsum("...ij,...kj->...ki", P, bounds)  # both corners turned
+def _moved_bounds(T, bounds) -> np.ndarray:
+    """Boxes (..., 2, 3) in the frames ``T`` (..., 4, 4) of :func:`sorted_frame`."""
+    c = np.einsum("...ij,...kj->...ki", T[..., :3, :3], bounds) + T[..., None, :3, 3]
     return np.stack([c.min(axis=-2), c.max(axis=-2)], axis=-2)
 
 
 def _sorted_dataset(dataset) -> "GraspDataset":
-    """``dataset`` with every row's object frame sorted (:func:`sorting_rotation`)."""
+    """``dataset`` with every row in its object's :func:`sorted_frame`."""
     if not np.all(np.isfinite(dataset.bounds)):
         raise InputError("axes='sorted' needs every object's bounds; build the dataset from "
                          "SimObjects or give bounds in the properties")
-    P = sorting_rotation(dataset.bounds)
-    T = dataset.T_obj_wrist.copy()
-    T[:, :3, :3] = P @ T[:, :3, :3]
-    T[:, :3, 3] = np.einsum("nij,nj->ni", P, T[:, :3, 3])
-    return replace(dataset, T_obj_wrist=T, bounds=_rotate_bounds(P, dataset.bounds))
+    S = sorted_frame(dataset.bounds)
+    return replace(dataset, T_obj_wrist=S @ dataset.T_obj_wrist,
+                   bounds=_moved_bounds(S, dataset.bounds))
 
 
 def _grasp_centre(hand, grasp_type) -> np.ndarray:
@@ -857,9 +861,9 @@ class SamplerConfig:
         The frame the models work in. ``"object"`` (default): the object's
         own axes. ``"sorted"``: the object's axes relabelled by a proper
         rotation so that its box is largest along x and smallest along z
-        (:func:`sorting_rotation`); training grasps, the ``"shape"``
-        condition's extents and the draws are expressed in that frame and
-        the draws turned back. A can standing and a can lying then give the
+        and the origin at the box's centre (:func:`sorted_frame`); training
+        grasps, the ``"shape"`` condition's extents and the draws are
+        expressed in that frame and the draws moved back. A can standing and a can lying then give the
         models one grasp, not two, and an object between the training ones
         finds its neighbours whichever way its frame was chosen. Needs every
         object's bounds.
@@ -1264,7 +1268,7 @@ class GraspSampler:
         if n < 0:
             raise InputError(f"Expected n >= 0 grasps, got {n}")
         rng = np.random.default_rng(seed)
-        props, P = self._in_model_frame(obj)
+        props, S = self._in_model_frame(obj)
         m = self._models[grasp_type]
         mean, scale = m["mean"], m["scale"]
         j = len(self.joint_names)
@@ -1300,9 +1304,9 @@ class GraspSampler:
         quat = np.where(norm > 1e-12, quat / np.where(norm > 1e-12, norm, 1.0), [1.0, 0, 0, 0])
         quat = quat * np.where(quat[:, :1] < 0, -1.0, 1.0)
         R = quat_wxyz_to_matrix(quat) if n else np.zeros((0, 3, 3))
-        if P is not None:  # back from the sorted frame to the object's
-            R = P.T @ R
-            pos = pos @ P
+        if S is not None:  # back from the sorted frame to the object's
+            R = S[:3, :3].T @ R
+            pos = (pos - S[:3, 3]) @ S[:3, :3]
             quat = matrix_to_quat_wxyz(R) if n else quat
         T = np.tile(np.eye(4), (n, 1, 1))
         T[:, :3, :3] = R
@@ -1312,9 +1316,8 @@ class GraspSampler:
     def _in_model_frame(self, obj):
         """``obj``'s properties in the frame the models work in, and that frame's turn.
 
-        Returns ``(props, P)``: ``P`` (3, 3) the :func:`sorting_rotation` of
-        the object's box with ``axes="sorted"`` (props' bounds turned by it),
-        else None.
+        Returns ``(props, S)``: ``S`` (4, 4) the :func:`sorted_frame` of the
+        object's box with ``axes="sorted"`` (props' bounds in it), else None.
         """
         props = ObjectProperties.of(obj)
         needs_box = self.config.position_frame == "box" or self.config.axes == "sorted"
@@ -1326,8 +1329,8 @@ class GraspSampler:
                              "(ObjectProperties(..., bounds=) or a SimObject)")
         if self.config.axes != "sorted":
             return props, None
-        P = sorting_rotation(props.bounds)
-        return replace(props, bounds=_rotate_bounds(P, props.bounds)), P
+        S = sorted_frame(props.bounds)
+        return replace(props, bounds=_moved_bounds(S, props.bounds)), S
 
     def log_density(self, obj, grasps) -> np.ndarray:
         """``log p(posture, position | condition)`` of grasps under this sampler's models.
@@ -1354,7 +1357,7 @@ class GraspSampler:
         if gt not in self._models:
             raise InputError(f"Expected grasps of a type the sampler was trained on, one of "
                              f"{self.grasp_types}, got {gt!r}")
-        props, P = self._in_model_frame(obj)
+        props, S = self._in_model_frame(obj)
         m = self._models[gt]
         mean, scale = m["mean"], m["scale"]
         nc = N_CONDITION[self.config.condition]
@@ -1362,7 +1365,9 @@ class GraspSampler:
         n = len(grasps)
         if not n:
             return np.zeros(0)
-        pos = grasps.positions_obj if P is None else grasps.positions_obj @ P.T
+        pos = grasps.positions_obj
+        if S is not None:
+            pos = pos @ S[:3, :3].T + S[:3, 3]
         if self.config.position_frame == "box":
             pos = _to_box(pos, props.bounds)
         x = np.column_stack([np.tile(props.features(self.config.condition), (n, 1)),
