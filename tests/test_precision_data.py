@@ -215,6 +215,36 @@ def test_the_grip_check_keeps_what_holds_with_antipodal_opposition(tripods):
         judge.grip_check("tripod", min_margin_deg=float("nan"))
 
 
+def test_the_grip_check_asks_the_opposition_links_to_press(tripods):
+    scene, judge, cands, T, q = tripods
+    hand = judge.hand
+    q_pre, q_closed = hand.executed_postures("tripod", q[0])
+    # a link stopped at once has all its travel left, one that ran it all none
+    np.testing.assert_allclose(judge.squeeze("tripod", q_pre, q_closed, q_pre), [1.0, 1.0])
+    np.testing.assert_allclose(judge.squeeze("tripod", q_pre, q_closed, q_closed), [0.0, 0.0])
+    np.testing.assert_allclose(
+        judge.squeeze("tripod", q_pre, q_closed, 0.75 * q_pre + 0.25 * q_closed), [0.75, 0.75])
+    # on the candidates, the check with a squeeze rejects exactly the grasps it kept
+    # whose opposition links stopped with less than that share of their travel left
+    plain = judge.grip_check("tripod", drawn_posture=True)(T, q)
+    share = []
+    for Tk, qk in zip(T, q):
+        qp, qc = hand.executed_postures("tripod", qk)
+        share.append(judge.squeeze("tripod", qp, qc,
+                                   judge.close(scene.T_world_target @ Tk, qp, qc)).min())
+    share = np.array(share)
+    kept = share[~plain]
+    assert len(kept) >= 2 and kept.min() < kept.max()
+    cut = float(np.median(kept))
+    pressing = judge.grip_check("tripod", drawn_posture=True, min_squeeze=cut)(T, q)
+    np.testing.assert_array_equal(pressing, plain | (share < cut))
+    assert pressing.sum() > plain.sum()
+    np.testing.assert_array_equal(
+        judge.grip_check("tripod", drawn_posture=True, min_squeeze=0.0)(T, q), plain)
+    with pytest.raises(InputError, match="min_squeeze"):
+        judge.grip_check("tripod", min_squeeze=1.5)
+
+
 def test_the_shake_judge_checks_and_centres_proposals_as_the_static_one(tripods):
     from graspmatch.sim.shake import make_judge
 
@@ -226,3 +256,6 @@ def test_the_shake_judge_checks_and_centres_proposals_as_the_static_one(tripods)
                                   judge.centring("tripod", drawn_posture=True)(T, q))
     np.testing.assert_array_equal(shake.grip_check("tripod", drawn_posture=True)(T, q),
                                   judge.grip_check("tripod", drawn_posture=True)(T, q))
+    np.testing.assert_array_equal(
+        shake.grip_check("tripod", drawn_posture=True, min_squeeze=0.2)(T, q),
+        judge.grip_check("tripod", drawn_posture=True, min_squeeze=0.2)(T, q))

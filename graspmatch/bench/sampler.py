@@ -108,10 +108,12 @@ class _JudgeJob:
     """
 
     def __init__(self, hand, judge, scene_seed, table=True, posture="drawn",
-                 closing_check=False, centre=False, grip_check=False, grip_margin=0.0):
+                 closing_check=False, centre=False, grip_check=False, grip_margin=0.0,
+                 grip_squeeze=0.0):
         self.hand, self.judge, self.scene_seed, self.table = hand, judge, scene_seed, table
         self.posture, self.closing_check, self.centre = posture, closing_check, centre
         self.grip_check, self.grip_margin = grip_check, float(grip_margin)
+        self.grip_squeeze = float(grip_squeeze)
 
     def setup(self):
         return {}
@@ -142,7 +144,8 @@ class _JudgeJob:
             if isinstance(what, _Draw):
                 if self.grip_check:
                     check = judge.grip_check(gt, drawn_posture=True,
-                                             min_margin_deg=self.grip_margin)
+                                             min_margin_deg=self.grip_margin,
+                                             min_squeeze=self.grip_squeeze)
                 elif self.closing_check:
                     check = judge.proposal_check(gt, drawn_posture=True)
                 else:
@@ -250,7 +253,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                           postures=1, max_candidates=None, workers=1, in_hand=False,
                           collision_free=False, max_draws=None, posture="drawn",
                           closing_check=False, centre=False, rank=False,
-                          grip_check=False, grip_margin=0.0) -> dict:
+                          grip_check=False, grip_margin=0.0, grip_squeeze=0.0) -> dict:
     """Fit every sampler variant on heuristic grasps and judge what each draws.
 
     Parameters
@@ -327,6 +330,10 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     grip_margin : float
         With ``grip_check``, the least antipodal margin of the opposition
         contacts a draw must have, degrees (0: inside the friction cones).
+    grip_squeeze : float
+        With ``grip_check``, the least share of its closing travel each
+        opposition link must have left where it stopped on the object
+        (:meth:`graspmatch.sim.judge.GraspJudge.squeeze`; 0: not tested).
 
     Returns
     -------
@@ -360,6 +367,11 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         raise InputError(f"Expected a grip margin of 0 degrees or more, got {grip_margin}")
     if grip_margin and not grip_check:
         raise InputError("A grip margin needs the grip check (grip_check=True)")
+    grip_squeeze = float(grip_squeeze)
+    if not 0.0 <= grip_squeeze <= 1.0:
+        raise InputError(f"Expected a grip squeeze between 0 and 1, got {grip_squeeze}")
+    if grip_squeeze and not grip_check:
+        raise InputError("A grip squeeze needs the grip check (grip_check=True)")
     if (closing_check or centre or rank or grip_check) and not collision_free:
         raise InputError("The closing and grip checks, the centring and the ranking act on "
                          "collision-free draws; pass collision_free=True with them")
@@ -417,6 +429,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                   closing_check=bool(closing_check), centre=bool(centre), rank=bool(rank),
                   grip_check=bool(grip_check),
                   grip_margin_deg=grip_margin if grip_check else None,
+                  grip_squeeze=grip_squeeze if grip_check else None,
                   train_grasps=train_counts,
                   heuristic=heuristic_counts,
                   config=config.__dict__.copy(),
@@ -430,7 +443,8 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                       free_grasps=0, free_draws=0) for v in variants}
     job = _JudgeJob(hand_obj.name, judge, scene_seed, table=not in_hand, posture=posture,
                     closing_check=bool(closing_check), centre=bool(centre),
-                    grip_check=bool(grip_check), grip_margin=grip_margin)
+                    grip_check=bool(grip_check), grip_margin=grip_margin,
+                    grip_squeeze=grip_squeeze)
     for protocol, evaluate in protocols:
         train = dataset if protocol == "seen" else dataset.without_objects(evaluate)
         train, kept = fit_types(train)
@@ -698,6 +712,10 @@ def add_sampler_arguments(parser, count=int, seed=int):
                         help="with --grip-check, the least antipodal margin of the opposition "
                              "contacts a draw must have, degrees (default 0: inside the "
                              "friction cones)")
+    parser.add_argument("--grip-squeeze", type=float, default=0.0, metavar="SHARE",
+                        help="with --grip-check, the least share of its closing travel each "
+                             "opposition link must have left where it stopped on the object "
+                             "(default 0: not tested)")
     parser.add_argument("--centre", action="store_true",
                         help="with --collision-free, slide each draw along its closing axis to "
                              "centre the object between the pads before checking it")
@@ -756,7 +774,8 @@ def run_sampler_cli(args) -> int:
                                    centre=getattr(args, "centre", False),
                                    rank=getattr(args, "rank", False),
                                    grip_check=getattr(args, "grip_check", False),
-                                   grip_margin=getattr(args, "grip_margin", 0.0))
+                                   grip_margin=getattr(args, "grip_margin", 0.0),
+                                   grip_squeeze=getattr(args, "grip_squeeze", 0.0))
     ready = json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
         write_json(args.json_out, ready, force=force)

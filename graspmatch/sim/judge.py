@@ -370,7 +370,7 @@ class GraspJudge:
         return rejects
 
     def grip_check(self, grasp_type, T_world_obj=None, drawn_posture=False, min_margin_deg=0.0,
-                   min_points=5, n_points=1000):
+                   min_points=5, n_points=1000, min_squeeze=0.0):
         """The closing of a proposed grasp tried before it is executed, for
         :meth:`graspmatch.learn.GraspSampler.sample_free`: it is rejected when the
         closing region holds fewer than ``min_points`` of the target's surface
@@ -381,7 +381,8 @@ class GraspJudge:
         two opposition contacts lie less than ``min_margin_deg`` inside their
         friction cones (:func:`antipodal_margin`, at ``JudgeConfig.antipodal_mu``;
         a grasp whose opposition links do not both touch is not judged by the
-        margin).
+        margin), or when an opposition link stopped on the object with less
+        than ``min_squeeze`` of its closing travel left (:meth:`squeeze`).
 
         Pads whose line leaves the friction cones squeeze a free object out of
         the hand as they close, where this judge, holding the object still,
@@ -403,6 +404,12 @@ class GraspJudge:
             opposition contacts inside both cones).
         min_points, n_points : int
             The closing region's test (:meth:`proposal_check`).
+        min_squeeze : float
+            The least share of its closing travel each opposition link must
+            have left where it stopped on the object (0 to 1; 0: not tested).
+            A position-controlled finger presses in proportion to how far its
+            target lies past the contact: one that meets the object at the end
+            of its travel touches it without squeezing.
 
         Returns
         -------
@@ -412,6 +419,9 @@ class GraspJudge:
         margin_min = float(min_margin_deg)
         if not math.isfinite(margin_min):
             raise InputError(f"Expected a finite min_margin_deg, got {min_margin_deg!r}")
+        squeeze_min = float(min_squeeze)
+        if not 0.0 <= squeeze_min <= 1.0:
+            raise InputError(f"Expected min_squeeze between 0 and 1, got {min_squeeze!r}")
         T_world_obj, empty = self._region_test(grasp_type, T_world_obj, drawn_posture,
                                                min_points, n_points)
         fixed = self.postures(grasp_type)
@@ -427,9 +437,49 @@ class GraspJudge:
                 v = self.judge(T_world_obj @ Tk, grasp_type, q_preshape=q_pre, q_closed=q_end)
                 margin = v.friction_margin_deg
                 out[i] = not v.success or (margin is not None and margin < margin_min)
+                if not out[i] and squeeze_min > 0.0:
+                    out[i] = self.squeeze(grasp_type, q_pre, q_end, v.q_final).min() < squeeze_min
             return out
 
         return rejects
+
+    def squeeze(self, grasp_type, q_preshape, q_closed, q_stop) -> np.ndarray:
+        """Share of its closing travel each opposition link had left where it stopped.
+
+        For each of the grasp type's two opposition links, over the joints that
+        move it and travel from ``q_preshape`` to ``q_closed``, the largest
+        ``|q_closed - q_stop| / |q_closed - q_preshape|``: 1 for a link stopped
+        at once, 0 for one that ran its whole travel (it reached the closed
+        posture, touching the object or not). With position-controlled
+        fingers, the target's overshoot past the contact is what presses.
+
+        Parameters
+        ----------
+        grasp_type : str
+        q_preshape, q_closed : array-like, shape (n,)
+            The closing's start and target (``hand.joint_names`` order).
+        q_stop : array-like, shape (n,)
+            Where the closing stopped (:meth:`close`, ``Verdict.q_final``).
+
+        Returns
+        -------
+        numpy.ndarray, shape (2,)
+            In the order of ``hand.opposition_links(grasp_type)``; 0 for a link
+            no joint moves.
+        """
+        names = self.hand.joint_names
+        q0 = np.asarray(joint_vector(q_preshape, names, "q_preshape"), dtype=np.float64)
+        q1 = np.asarray(joint_vector(q_closed, names, "q_closed"), dtype=np.float64)
+        qs = np.asarray(joint_vector(q_stop, names, "q_stop"), dtype=np.float64)
+        travel = np.abs(q1 - q0)
+        left = np.where(travel > 1e-12, np.abs(q1 - qs) / np.where(travel > 1e-12, travel, 1.0),
+                        0.0)
+        links = [name for name, _ in self._links]
+        out = np.zeros(2)
+        for k, link in enumerate(self.hand.opposition_links(grasp_type)):
+            moves = self._moves[:, links.index(link)] & (travel > 1e-12)
+            out[k] = float(np.clip(left[moves], 0.0, 1.0).max()) if moves.any() else 0.0
+        return out
 
     def _batch(self, T_obj_wrist, q):
         """Proposals as arrays: wrist poses (k, 4, 4) and finger joints (k, J)."""

@@ -677,10 +677,10 @@ class ShakeJudge:
                                           n_points)
 
     def grip_check(self, grasp_type, T_world_obj=None, drawn_posture=False, min_margin_deg=0.0,
-                   min_points=5, n_points=1000):
+                   min_points=5, n_points=1000, min_squeeze=0.0):
         """The static judge's grip check of proposals (:meth:`GraspJudge.grip_check`)."""
         return self.static.grip_check(grasp_type, T_world_obj, drawn_posture, min_margin_deg,
-                                      min_points, n_points)
+                                      min_points, n_points, min_squeeze)
 
     def centring(self, grasp_type, T_world_obj=None, drawn_posture=False, n_points=1000):
         """The static judge's centring of proposals (:meth:`GraspJudge.centring`)."""
