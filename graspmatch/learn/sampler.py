@@ -863,10 +863,11 @@ class SamplerConfig:
         rotation so that its box is largest along x and smallest along z
         and the origin at the box's centre (:func:`sorted_frame`); training
         grasps, the ``"shape"`` condition's extents and the draws are
-        expressed in that frame and the draws moved back. A can standing and a can lying then give the
-        models one grasp, not two, and an object between the training ones
-        finds its neighbours whichever way its frame was chosen. Needs every
-        object's bounds.
+        expressed in that frame and the draws moved back, so that a can
+        standing and a can lying give the models one grasp, not two. Needs
+        every object's bounds. On the Allegro's precision types it did worse
+        than the object's axes, which are z up: which way gravity pulls
+        matters to a grasp (``docs/sampler.md``).
     reg_covar : float
         Covariance regulariser, in standard deviations squared of the
         standardised features (1e-3: the conditions take one value per
