@@ -12,6 +12,7 @@ from graspmatch.bench.sampler import run_sampler_benchmark
 from graspmatch.exceptions import InputError
 from graspmatch.sim.heuristic import (HeuristicConfig, heuristic_candidates,
                                       heuristic_demonstrations)
+from graspmatch.sim.judge import MIN_SQUEEZE
 
 
 def test_heuristic_draws_postures_and_counts_per_type():
@@ -199,10 +200,10 @@ def test_the_grip_check_keeps_what_holds_with_antipodal_opposition(tripods):
     expected = np.array([not v.success or (m is not None and m < 0.0)
                          for v, m in zip(verdicts, margin)])
     assert (~expected).any() and expected.any()  # both kinds among these candidates
-    rejects = judge.grip_check("tripod", drawn_posture=True)
+    rejects = judge.grip_check("tripod", drawn_posture=True, min_squeeze=0.0)
     np.testing.assert_array_equal(rejects(T, q), expected)
     # a margin no grasp reaches rejects every grasp whose opposition links both touch
-    strict = judge.grip_check("tripod", drawn_posture=True, min_margin_deg=90.0)
+    strict = judge.grip_check("tripod", drawn_posture=True, min_margin_deg=90.0, min_squeeze=0.0)
     tight = strict(T, q)
     np.testing.assert_array_equal(tight, expected | np.array([m is not None for m in margin]))
     assert tight.sum() > expected.sum()
@@ -226,7 +227,7 @@ def test_the_grip_check_asks_the_opposition_links_to_press(tripods):
         judge.squeeze("tripod", q_pre, q_closed, 0.75 * q_pre + 0.25 * q_closed), [0.75, 0.75])
     # on the candidates, the check with a squeeze rejects exactly the grasps it kept
     # whose opposition links stopped with less than that share of their travel left
-    plain = judge.grip_check("tripod", drawn_posture=True)(T, q)
+    plain = judge.grip_check("tripod", drawn_posture=True, min_squeeze=0.0)(T, q)
     share = []
     for Tk, qk in zip(T, q):
         qp, qc = hand.executed_postures("tripod", qk)
@@ -239,8 +240,9 @@ def test_the_grip_check_asks_the_opposition_links_to_press(tripods):
     pressing = judge.grip_check("tripod", drawn_posture=True, min_squeeze=cut)(T, q)
     np.testing.assert_array_equal(pressing, plain | (share < cut))
     assert pressing.sum() > plain.sum()
-    np.testing.assert_array_equal(
-        judge.grip_check("tripod", drawn_posture=True, min_squeeze=0.0)(T, q), plain)
+    # by default the check asks for MIN_SQUEEZE
+    np.testing.assert_array_equal(judge.grip_check("tripod", drawn_posture=True)(T, q),
+                                  plain | (share < MIN_SQUEEZE))
     with pytest.raises(InputError, match="min_squeeze"):
         judge.grip_check("tripod", min_squeeze=1.5)
 

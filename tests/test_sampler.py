@@ -20,6 +20,7 @@ from graspmatch.learn.sampler import (
     sample_wrist_poses,
 )
 from graspmatch.sim.grasp_data import heuristic_dataset, object_properties
+from graspmatch.sim.judge import MIN_SQUEEZE
 from graspmatch.robots.hands import load_hand
 
 CENTRE = np.array([0.0, 0.0, 0.1])
@@ -485,7 +486,7 @@ def test_collision_free_benchmark_reports_free_and_raw_draws(can_cache, capsys):
         assert _kept(g, v) <= _kept(c, v)
     assert "holds the object antipodally" in format_table(g)
     assert g["grip_margin_deg"] == 0.0 and c["grip_margin_deg"] is None
-    assert g["grip_squeeze"] == 0.0 and c["grip_squeeze"] is None
+    assert g["grip_squeeze"] == MIN_SQUEEZE and c["grip_squeeze"] is None
     # a wider margin asked of the opposition contacts keeps no more draws
     s = run_sampler_benchmark(["watering-can"], "franka", 6, 0, collision_free=True,
                               max_draws=30, grip_check=True, grip_margin=30.0, **kw)
@@ -532,7 +533,7 @@ def test_cli_options():
     assert p.parse_args(["--grip-check", "--grip-margin", "10"]).grip_margin == 10.0
     assert p.parse_args([]).grip_margin == 0.0
     assert p.parse_args(["--grip-check", "--grip-squeeze", "0.05"]).grip_squeeze == 0.05
-    assert p.parse_args([]).grip_squeeze == 0.0
+    assert p.parse_args([]).grip_squeeze is None  # the benchmark's default: MIN_SQUEEZE
     assert p.parse_args([]).axes == "object" and p.parse_args(["--axes", "sorted"]).axes == "sorted"
     with pytest.raises(SystemExit):
         p.parse_args(["--axes", "pca"])

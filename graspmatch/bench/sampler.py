@@ -39,7 +39,7 @@ from graspmatch.learn.sampler import AXES, VARIANTS, GraspDataset, GraspSampler,
 from graspmatch.robots.hands import load_hand
 from graspmatch.sim.grasp_data import heuristic_dataset, object_properties
 from graspmatch.sim.heuristic import HeuristicConfig
-from graspmatch.sim.judge import GraspJudge, JudgeConfig
+from graspmatch.sim.judge import MIN_SQUEEZE, GraspJudge, JudgeConfig
 from graspmatch.sim.shake import JUDGE_KINDS, make_judge
 from graspmatch.sim.objects import OBJECT_SETS
 from graspmatch.sim.scene import make_scene
@@ -109,7 +109,7 @@ class _JudgeJob:
 
     def __init__(self, hand, judge, scene_seed, table=True, posture="drawn",
                  closing_check=False, centre=False, grip_check=False, grip_margin=0.0,
-                 grip_squeeze=0.0):
+                 grip_squeeze=MIN_SQUEEZE):
         self.hand, self.judge, self.scene_seed, self.table = hand, judge, scene_seed, table
         self.posture, self.closing_check, self.centre = posture, closing_check, centre
         self.grip_check, self.grip_margin = grip_check, float(grip_margin)
@@ -253,7 +253,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
                           postures=1, max_candidates=None, workers=1, in_hand=False,
                           collision_free=False, max_draws=None, posture="drawn",
                           closing_check=False, centre=False, rank=False,
-                          grip_check=False, grip_margin=0.0, grip_squeeze=0.0) -> dict:
+                          grip_check=False, grip_margin=0.0, grip_squeeze=None) -> dict:
     """Fit every sampler variant on heuristic grasps and judge what each draws.
 
     Parameters
@@ -330,10 +330,11 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     grip_margin : float
         With ``grip_check``, the least antipodal margin of the opposition
         contacts a draw must have, degrees (0: inside the friction cones).
-    grip_squeeze : float
+    grip_squeeze : float, optional
         With ``grip_check``, the least share of its closing travel each
         opposition link must have left where it stopped on the object
-        (:meth:`graspmatch.sim.judge.GraspJudge.squeeze`; 0: not tested).
+        (:meth:`graspmatch.sim.judge.GraspJudge.squeeze`; 0: not tested;
+        default :data:`graspmatch.sim.judge.MIN_SQUEEZE`).
 
     Returns
     -------
@@ -367,11 +368,11 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
         raise InputError(f"Expected a grip margin of 0 degrees or more, got {grip_margin}")
     if grip_margin and not grip_check:
         raise InputError("A grip margin needs the grip check (grip_check=True)")
-    grip_squeeze = float(grip_squeeze)
+    if grip_squeeze is not None and float(grip_squeeze) and not grip_check:
+        raise InputError("A grip squeeze needs the grip check (grip_check=True)")
+    grip_squeeze = MIN_SQUEEZE if grip_squeeze is None else float(grip_squeeze)
     if not 0.0 <= grip_squeeze <= 1.0:
         raise InputError(f"Expected a grip squeeze between 0 and 1, got {grip_squeeze}")
-    if grip_squeeze and not grip_check:
-        raise InputError("A grip squeeze needs the grip check (grip_check=True)")
     if (closing_check or centre or rank or grip_check) and not collision_free:
         raise InputError("The closing and grip checks, the centring and the ranking act on "
                          "collision-free draws; pass collision_free=True with them")
@@ -712,10 +713,10 @@ def add_sampler_arguments(parser, count=int, seed=int):
                         help="with --grip-check, the least antipodal margin of the opposition "
                              "contacts a draw must have, degrees (default 0: inside the "
                              "friction cones)")
-    parser.add_argument("--grip-squeeze", type=float, default=0.0, metavar="SHARE",
+    parser.add_argument("--grip-squeeze", type=float, default=None, metavar="SHARE",
                         help="with --grip-check, the least share of its closing travel each "
-                             "opposition link must have left where it stopped on the object "
-                             "(default 0: not tested)")
+                             f"opposition link must have left where it stopped on the object "
+                             f"(default {MIN_SQUEEZE:g}; 0: not tested)")
     parser.add_argument("--centre", action="store_true",
                         help="with --collision-free, slide each draw along its closing axis to "
                              "centre the object between the pads before checking it")

@@ -58,9 +58,13 @@ from graspmatch.robots.grip import hand_geometry
 from graspmatch.robots.hands import joint_vector, load_hand
 from graspmatch.robots.quality import force_closure
 
-__all__ = ["GRAVITY", "GraspJudge", "JudgeConfig", "Verdict", "antipodal_margin", "judge_grasp"]
+__all__ = ["GRAVITY", "MIN_SQUEEZE", "GraspJudge", "JudgeConfig", "Verdict", "antipodal_margin",
+           "judge_grasp"]
 
 GRAVITY = 9.81
+#: the grip check's default: the least share of its closing travel an opposition link must have
+#: left where it stopped on the object (:meth:`GraspJudge.squeeze`)
+MIN_SQUEEZE = 0.05
 
 
 @dataclass(frozen=True)
@@ -370,7 +374,7 @@ class GraspJudge:
         return rejects
 
     def grip_check(self, grasp_type, T_world_obj=None, drawn_posture=False, min_margin_deg=0.0,
-                   min_points=5, n_points=1000, min_squeeze=0.0):
+                   min_points=5, n_points=1000, min_squeeze=None):
         """The closing of a proposed grasp tried before it is executed, for
         :meth:`graspmatch.learn.GraspSampler.sample_free`: it is rejected when the
         closing region holds fewer than ``min_points`` of the target's surface
@@ -404,9 +408,10 @@ class GraspJudge:
             opposition contacts inside both cones).
         min_points, n_points : int
             The closing region's test (:meth:`proposal_check`).
-        min_squeeze : float
+        min_squeeze : float, optional
             The least share of its closing travel each opposition link must
-            have left where it stopped on the object (0 to 1; 0: not tested).
+            have left where it stopped on the object (0 to 1; 0: not tested;
+            default :data:`MIN_SQUEEZE`, 0.05: 3 of the closing's 60 steps).
             A position-controlled finger presses in proportion to how far its
             target lies past the contact: one that meets the object at the end
             of its travel touches it without squeezing.
@@ -419,7 +424,7 @@ class GraspJudge:
         margin_min = float(min_margin_deg)
         if not math.isfinite(margin_min):
             raise InputError(f"Expected a finite min_margin_deg, got {min_margin_deg!r}")
-        squeeze_min = float(min_squeeze)
+        squeeze_min = MIN_SQUEEZE if min_squeeze is None else float(min_squeeze)
         if not 0.0 <= squeeze_min <= 1.0:
             raise InputError(f"Expected min_squeeze between 0 and 1, got {min_squeeze!r}")
         T_world_obj, empty = self._region_test(grasp_type, T_world_obj, drawn_posture,

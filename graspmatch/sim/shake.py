@@ -677,7 +677,7 @@ class ShakeJudge:
                                           n_points)
 
     def grip_check(self, grasp_type, T_world_obj=None, drawn_posture=False, min_margin_deg=0.0,
-                   min_points=5, n_points=1000, min_squeeze=0.0):
+                   min_points=5, n_points=1000, min_squeeze=None):
         """The static judge's grip check of proposals (:meth:`GraspJudge.grip_check`)."""
         return self.static.grip_check(grasp_type, T_world_obj, drawn_posture, min_margin_deg,
                                       min_points, n_points, min_squeeze)
