@@ -227,22 +227,24 @@ def test_the_grip_check_asks_the_opposition_links_to_press(tripods):
         judge.squeeze("tripod", q_pre, q_closed, 0.75 * q_pre + 0.25 * q_closed), [0.75, 0.75])
     # on the candidates, the check with a squeeze rejects exactly the grasps it kept
     # whose opposition links stopped with less than that share of their travel left
+    # (where both opposition links touch: the others are judged by neither test)
     plain = judge.grip_check("tripod", drawn_posture=True, min_squeeze=0.0)(T, q)
-    share = []
+    share, both = [], []
     for Tk, qk in zip(T, q):
         qp, qc = hand.executed_postures("tripod", qk)
-        share.append(judge.squeeze("tripod", qp, qc,
-                                   judge.close(scene.T_world_target @ Tk, qp, qc)).min())
-    share = np.array(share)
-    kept = share[~plain]
+        v = judge.judge(scene.T_world_target @ Tk, "tripod", q_preshape=qp, q_closed=qc)
+        share.append(judge.squeeze("tripod", qp, qc, v.q_final).min())
+        both.append(v.friction_margin_deg is not None)
+    share, both = np.array(share), np.array(both)
+    kept = share[~plain & both]
     assert len(kept) >= 2 and kept.min() < kept.max()
     cut = float(np.median(kept))
     pressing = judge.grip_check("tripod", drawn_posture=True, min_squeeze=cut)(T, q)
-    np.testing.assert_array_equal(pressing, plain | (share < cut))
+    np.testing.assert_array_equal(pressing, plain | (both & (share < cut)))
     assert pressing.sum() > plain.sum()
     # by default the check asks for MIN_SQUEEZE
     np.testing.assert_array_equal(judge.grip_check("tripod", drawn_posture=True)(T, q),
-                                  plain | (share < MIN_SQUEEZE))
+                                  plain | (both & (share < MIN_SQUEEZE)))
     with pytest.raises(InputError, match="min_squeeze"):
         judge.grip_check("tripod", min_squeeze=1.5)
 

@@ -776,7 +776,7 @@ def run_sampler_cli(args) -> int:
                                    rank=getattr(args, "rank", False),
                                    grip_check=getattr(args, "grip_check", False),
                                    grip_margin=getattr(args, "grip_margin", 0.0),
-                                   grip_squeeze=getattr(args, "grip_squeeze", 0.0))
+                                   grip_squeeze=getattr(args, "grip_squeeze", None))
     ready = json_ready(result)  # empty cells' NaN rates become null: valid JSON
     if args.json_out:
         write_json(args.json_out, ready, force=force)

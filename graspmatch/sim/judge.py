@@ -386,7 +386,9 @@ class GraspJudge:
         friction cones (:func:`antipodal_margin`, at ``JudgeConfig.antipodal_mu``;
         a grasp whose opposition links do not both touch is not judged by the
         margin), or when an opposition link stopped on the object with less
-        than ``min_squeeze`` of its closing travel left (:meth:`squeeze`).
+        than ``min_squeeze`` of its closing travel left (:meth:`squeeze`; a
+        grasp whose opposition links do not both touch is not judged by that
+        either).
 
         Pads whose line leaves the friction cones squeeze a free object out of
         the hand as they close, where this judge, holding the object still,
@@ -442,7 +444,7 @@ class GraspJudge:
                 v = self.judge(T_world_obj @ Tk, grasp_type, q_preshape=q_pre, q_closed=q_end)
                 margin = v.friction_margin_deg
                 out[i] = not v.success or (margin is not None and margin < margin_min)
-                if not out[i] and squeeze_min > 0.0:
+                if not out[i] and squeeze_min > 0.0 and margin is not None:
                     out[i] = self.squeeze(grasp_type, q_pre, q_end, v.q_final).min() < squeeze_min
             return out
 
