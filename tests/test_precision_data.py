@@ -12,6 +12,7 @@ from graspmatch.bench.sampler import run_sampler_benchmark
 from graspmatch.exceptions import InputError
 from graspmatch.sim.heuristic import (HeuristicConfig, heuristic_candidates,
                                       heuristic_demonstrations)
+from graspmatch.robots.grip import squeeze
 from graspmatch.sim.judge import MIN_SQUEEZE
 
 
@@ -221,10 +222,10 @@ def test_the_grip_check_asks_the_opposition_links_to_press(tripods):
     hand = judge.hand
     q_pre, q_closed = hand.executed_postures("tripod", q[0])
     # a link stopped at once has all its travel left, one that ran it all none
-    np.testing.assert_allclose(judge.squeeze("tripod", q_pre, q_closed, q_pre), [1.0, 1.0])
-    np.testing.assert_allclose(judge.squeeze("tripod", q_pre, q_closed, q_closed), [0.0, 0.0])
+    np.testing.assert_allclose(squeeze(hand, "tripod", q_pre, q_closed, q_pre), [1.0, 1.0])
+    np.testing.assert_allclose(squeeze(hand, "tripod", q_pre, q_closed, q_closed), [0.0, 0.0])
     np.testing.assert_allclose(
-        judge.squeeze("tripod", q_pre, q_closed, 0.75 * q_pre + 0.25 * q_closed), [0.75, 0.75])
+        squeeze(hand, "tripod", q_pre, q_closed, 0.75 * q_pre + 0.25 * q_closed), [0.75, 0.75])
     # on the candidates, the check with a squeeze rejects exactly the grasps it kept
     # whose opposition links stopped with less than that share of their travel left
     # (where both opposition links touch: the others are judged by neither test)
@@ -233,7 +234,7 @@ def test_the_grip_check_asks_the_opposition_links_to_press(tripods):
     for Tk, qk in zip(T, q):
         qp, qc = hand.executed_postures("tripod", qk)
         v = judge.judge(scene.T_world_target @ Tk, "tripod", q_preshape=qp, q_closed=qc)
-        share.append(judge.squeeze("tripod", qp, qc, v.q_final).min())
+        share.append(squeeze(hand, "tripod", qp, qc, v.q_final).min())
         both.append(v.friction_margin_deg is not None)
     share, both = np.array(share), np.array(both)
     kept = share[~plain & both]

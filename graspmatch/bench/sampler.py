@@ -333,7 +333,7 @@ def run_sampler_benchmark(objects, hand, n, seed, grasp_types=None, progress=Tru
     grip_squeeze : float, optional
         With ``grip_check``, the least share of its closing travel each
         opposition link must have left where it stopped on the object
-        (:meth:`graspmatch.sim.judge.GraspJudge.squeeze`; 0: not tested;
+        (:func:`graspmatch.robots.grip.squeeze`; 0: not tested;
         default :data:`graspmatch.sim.judge.MIN_SQUEEZE`).
 
     Returns

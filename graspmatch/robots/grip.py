@@ -34,10 +34,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from graspmatch.robots.hands import load_hand
+from graspmatch.robots.hands import joint_vector, load_hand
 from graspmatch.robots.quality import force_closure
 
-__all__ = ["PATCH_SPREAD", "Closing", "close_on_points", "hand_geometry", "points_in_hand"]
+__all__ = ["PATCH_SPREAD", "Closing", "close_on_points", "hand_geometry", "points_in_hand",
+           "squeeze"]
 
 #: a touching patch whose second spread (standard deviation, metres) is below this is a line
 #: or a point, and gives no plane: the normal comes from the surface around it
@@ -137,6 +138,48 @@ def hand_geometry(hand) -> _Geometry:
     geo = _Geometry(tuple(n for n, _, _ in hulls), tuple(planes), moves, tuple(reach))
     _GEOMETRY[id(hand)] = (hand, geo)
     return geo
+
+
+def squeeze(hand, grasp_type, q_start, q_end, q_stop) -> np.ndarray:
+    """Share of its closing travel each opposition link had left where it stopped.
+
+    For each of the grasp type's two opposition links, over the joints that
+    move it and travel from ``q_start`` to ``q_end``, the largest
+    ``|q_end - q_stop| / |q_end - q_start|``: 1 for a link stopped at once,
+    0 for one that ran its whole travel (it reached the closed posture,
+    touching the object or not). With position-controlled fingers, the
+    target's overshoot past the contact is what presses.
+
+    Parameters
+    ----------
+    hand : Hand or str
+    grasp_type : str
+    q_start, q_end : array-like, shape (n,)
+        The closing's start and target (``hand.joint_names`` order).
+    q_stop : array-like, shape (n,)
+        Where the closing stopped (for example
+        :meth:`graspmatch.sim.judge.GraspJudge.close`, or ``Closing.q``).
+
+    Returns
+    -------
+    numpy.ndarray, shape (2,)
+        In the order of ``hand.opposition_links(grasp_type)``; 0 for a link
+        no joint moves.
+    """
+    hand = load_hand(hand)
+    geo = hand_geometry(hand)
+    names = hand.joint_names
+    q0 = np.asarray(joint_vector(q_start, names, "q_start"), dtype=np.float64)
+    q1 = np.asarray(joint_vector(q_end, names, "q_end"), dtype=np.float64)
+    qs = np.asarray(joint_vector(q_stop, names, "q_stop"), dtype=np.float64)
+    travel = np.abs(q1 - q0)
+    moving = travel > 1e-12
+    left = np.abs(q1 - qs) / np.where(moving, travel, 1.0)
+    out = np.zeros(2)
+    for k, link in enumerate(hand.opposition_links(grasp_type)):
+        moves = geo.moves[:, geo.names.index(link)] & moving
+        out[k] = float(np.clip(left[moves], 0.0, 1.0).max()) if moves.any() else 0.0
+    return out
 
 
 def _signed_distance(planes, T_wrist_link, points_wrist):

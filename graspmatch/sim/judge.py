@@ -54,7 +54,7 @@ import numpy as np
 
 from graspmatch.exceptions import InputError
 from graspmatch.poses import as_transform
-from graspmatch.robots.grip import hand_geometry
+from graspmatch.robots.grip import hand_geometry, squeeze
 from graspmatch.robots.hands import joint_vector, load_hand
 from graspmatch.robots.quality import force_closure
 
@@ -63,7 +63,7 @@ __all__ = ["GRAVITY", "MIN_SQUEEZE", "GraspJudge", "JudgeConfig", "Verdict", "an
 
 GRAVITY = 9.81
 #: the grip check's default: the least share of its closing travel an opposition link must have
-#: left where it stopped on the object (:meth:`GraspJudge.squeeze`)
+#: left where it stopped on the object (:func:`graspmatch.robots.grip.squeeze`)
 MIN_SQUEEZE = 0.05
 
 
@@ -386,7 +386,8 @@ class GraspJudge:
         friction cones (:func:`antipodal_margin`, at ``JudgeConfig.antipodal_mu``;
         a grasp whose opposition links do not both touch is not judged by the
         margin), or when an opposition link stopped on the object with less
-        than ``min_squeeze`` of its closing travel left (:meth:`squeeze`; a
+        than ``min_squeeze`` of its closing travel left
+        (:func:`graspmatch.robots.grip.squeeze`; a
         grasp whose opposition links do not both touch is not judged by that
         either).
 
@@ -445,48 +446,11 @@ class GraspJudge:
                 margin = v.friction_margin_deg
                 out[i] = not v.success or (margin is not None and margin < margin_min)
                 if not out[i] and squeeze_min > 0.0 and margin is not None:
-                    out[i] = self.squeeze(grasp_type, q_pre, q_end, v.q_final).min() < squeeze_min
+                    pressed = squeeze(self.hand, grasp_type, q_pre, q_end, v.q_final)
+                    out[i] = pressed.min() < squeeze_min
             return out
 
         return rejects
-
-    def squeeze(self, grasp_type, q_preshape, q_closed, q_stop) -> np.ndarray:
-        """Share of its closing travel each opposition link had left where it stopped.
-
-        For each of the grasp type's two opposition links, over the joints that
-        move it and travel from ``q_preshape`` to ``q_closed``, the largest
-        ``|q_closed - q_stop| / |q_closed - q_preshape|``: 1 for a link stopped
-        at once, 0 for one that ran its whole travel (it reached the closed
-        posture, touching the object or not). With position-controlled
-        fingers, the target's overshoot past the contact is what presses.
-
-        Parameters
-        ----------
-        grasp_type : str
-        q_preshape, q_closed : array-like, shape (n,)
-            The closing's start and target (``hand.joint_names`` order).
-        q_stop : array-like, shape (n,)
-            Where the closing stopped (:meth:`close`, ``Verdict.q_final``).
-
-        Returns
-        -------
-        numpy.ndarray, shape (2,)
-            In the order of ``hand.opposition_links(grasp_type)``; 0 for a link
-            no joint moves.
-        """
-        names = self.hand.joint_names
-        q0 = np.asarray(joint_vector(q_preshape, names, "q_preshape"), dtype=np.float64)
-        q1 = np.asarray(joint_vector(q_closed, names, "q_closed"), dtype=np.float64)
-        qs = np.asarray(joint_vector(q_stop, names, "q_stop"), dtype=np.float64)
-        travel = np.abs(q1 - q0)
-        left = np.where(travel > 1e-12, np.abs(q1 - qs) / np.where(travel > 1e-12, travel, 1.0),
-                        0.0)
-        links = [name for name, _ in self._links]
-        out = np.zeros(2)
-        for k, link in enumerate(self.hand.opposition_links(grasp_type)):
-            moves = self._moves[:, links.index(link)] & (travel > 1e-12)
-            out[k] = float(np.clip(left[moves], 0.0, 1.0).max()) if moves.any() else 0.0
-        return out
 
     def _batch(self, T_obj_wrist, q):
         """Proposals as arrays: wrist poses (k, 4, 4) and finger joints (k, J)."""
